@@ -1,0 +1,234 @@
+"""Controllers of section 4: PID, acceleration feed-forward, RBF identifier, RBF-PID.
+
+All act on the sling-torque error e = r (F_ref - F), N m, sampled at 1 kHz (readings in
+docs/model.md). The PID runs in incremental form,
+
+    u(k) = u(k-1) + kp (e(k) - e(k-1)) + ki T_s e(k) + (kd/T_s) (e_f(k) - 2 e_f(k-1) + e_f(k-2)),
+
+which equals the positional PID; e_f is e through an optional first-order derivative
+filter. The RBF-PID learns kp, ki T_s and kd/T_s from the RBF net's Jacobian estimate.
+The loop itself runs in the compiled kernel (:mod:`rig.kernel`); this module holds the
+settings and the RBF update shared by the kernel and by offline identification runs.
+"""
+
+import math
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from ._fields import param, validate
+from .errors import ConfigError
+from .params import MotorParams
+
+__all__ = [
+    "Controller",
+    "ControllerConfig",
+    "FeedForward",
+    "LearningSettings",
+    "PIDGains",
+    "RBFNet",
+    "rbf_step",
+]
+
+HIDDEN = 6  # the paper's six hidden neurons
+INPUTS = 3  # X = [du(k), y(k), y(k-1)]
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    """Continuous PID gains on the sling-torque error (section 3.3)."""
+
+    kp_v_per_nm: float = param(lo=0.0, hi=1e4, unit="V/(N m)")
+    ki_v_per_nm_s: float = param(lo=0.0, hi=1e6, unit="V/(N m s)")
+    kd_v_s_per_nm: float = param(lo=0.0, hi=100.0, unit="V s/(N m)")
+    derivative_filter_s: float = param(0.0, lo=0.0, hi=1.0, unit="s")  # 0: unfiltered
+
+    def __post_init__(self) -> None:
+        validate(self, "controller.pid")
+
+    def incremental(self, sample_time_s: float) -> tuple[float, float, float]:
+        """(kp, ki T_s, kd/T_s): the paper's incremental gains (5, 0.03, 2 at 1 kHz)."""
+        return (self.kp_v_per_nm, self.ki_v_per_nm_s * sample_time_s,
+                self.kd_v_s_per_nm / sample_time_s)
+
+
+@dataclass(frozen=True)
+class FeedForward:
+    """u_ff = accel_gain a + velocity_gain integral(a dt), V: G_H = (R J s + K_T K_e)/(K_T r s)."""
+
+    accel_gain_v_s2_per_m: float
+    velocity_gain_v_s_per_m: float
+
+    @classmethod
+    def from_motor(cls, motor: MotorParams) -> "FeedForward":
+        """Section 4.1: R J/(K_T r) on a, K_e/r on its integral (the L J s^2 term dropped)."""
+        r = motor.drum_radius_m
+        kt = motor.torque_constant_n_m_per_a
+        return cls(motor.resistance_ohm * motor.inertia_kg_m2 / (kt * r),
+                   motor.back_emf_v_s_per_rad / r)
+
+
+@dataclass(frozen=True)
+class LearningSettings:
+    """How the RBF-PID learns (sections 4.2.1, 4.2.2, 4.2.4)."""
+
+    rbf_learning_rate: float = param(lo=0.0, hi=10.0)  # eta
+    rbf_momentum: float = param(lo=0.0, hi=1.0)  # alpha
+    eta_p: float = param(lo=0.0, hi=1e6)
+    eta_i: float = param(lo=0.0, hi=1e6)
+    eta_d: float = param(lo=0.0, hi=1e6)
+    dead_zone_n: float = param(lo=0.0, hi=100.0, unit="N")  # 0: no dead zone
+    dead_zone_samples: int = param(lo=1, hi=10**7)
+    kp_max: float = param(lo=0.0, hi=math.inf, unit="V/(N m)")
+    ki_max: float = param(lo=0.0, hi=math.inf, unit="V/(N m)")  # incremental, ki T_s
+    kd_max: float = param(lo=0.0, hi=math.inf, unit="V/(N m)")  # incremental, kd/T_s
+    min_width: float = param(1e-3, lo=0.0, lo_open=True, hi=1e3)
+    dead_zone_rule: str = "literal"  # or "counter" (readings in docs/model.md)
+
+    def __post_init__(self) -> None:
+        validate(self, "controller.rbf_pid")
+        if self.dead_zone_rule not in ("literal", "counter"):
+            raise ConfigError(f"[controller.rbf_pid] dead_zone_rule = {self.dead_zone_rule!r} "
+                              "is not 'literal' or 'counter'")
+
+
+@dataclass(frozen=True, eq=False)
+class RBFNet:
+    """Gaussian RBF net, h_j = exp(-|X - C_j|^2 / (2 b_j^2)), y_m = sum w_j h_j."""
+
+    centres: np.ndarray  # (6, 3): [du in V, y in N m, y(k-1) in N m]
+    widths: np.ndarray  # (6,)
+    weights: np.ndarray  # (6,), N m
+
+    def __post_init__(self) -> None:
+        shapes = (self.centres.shape, self.widths.shape, self.weights.shape)
+        if shapes != ((HIDDEN, INPUTS), (HIDDEN,), (HIDDEN,)):
+            raise ConfigError(f"RBF net shapes {shapes} are not ((6, 3), (6,), (6,))")
+        if not np.all(self.widths > 0):
+            raise ConfigError(f"RBF widths {self.widths} must be positive")
+
+    @classmethod
+    def slope_matched(cls, torque_nm: float, slope_nm_per_v: float, *,
+                      du_spacing_v: float = 1.0, width: float = 2.0) -> "RBFNet":
+        """A start that outputs ``torque_nm`` with Jacobian ``slope_nm_per_v`` at rest.
+
+        Centres at du = (-2.5 .. 2.5) * du_spacing_v, y = torque_nm; the weights are the
+        least-norm solution of y_m(X0) = torque_nm and dy_m/du(X0) = slope at
+        X0 = [0, torque_nm, torque_nm]. A model-based default, before the ant colony.
+        """
+        du = (np.arange(HIDDEN) - (HIDDEN - 1) / 2) * du_spacing_v
+        centres = np.column_stack([du, np.full(HIDDEN, torque_nm), np.full(HIDDEN, torque_nm)])
+        widths = np.full(HIDDEN, width)
+        h = np.exp(-du**2 / (2 * width**2))
+        rows = np.vstack([h, h * du / width**2])
+        weights = np.linalg.lstsq(rows, np.array([torque_nm, slope_nm_per_v]), rcond=None)[0]
+        return cls(centres, widths, weights)
+
+    def as_vector(self) -> np.ndarray:
+        """Centres, widths, weights flattened into one vector of 30."""
+        return np.concatenate([self.centres.ravel(), self.widths, self.weights])
+
+    @classmethod
+    def from_vector(cls, v: np.ndarray) -> "RBFNet":
+        """Inverse of :meth:`as_vector`."""
+        n = HIDDEN * INPUTS
+        return cls(np.array(v[:n]).reshape(HIDDEN, INPUTS), np.array(v[n:n + HIDDEN]),
+                   np.array(v[n + HIDDEN:]))
+
+
+@dataclass(frozen=True, eq=False)
+class Controller:
+    """One controller: 'open_loop' (voltage held), 'pid' or 'rbf_pid', feed-forward optional."""
+
+    kind: str
+    gains: PIDGains
+    sample_time_s: float
+    feedforward: FeedForward | None = None
+    net: RBFNet | None = None
+    learning: LearningSettings | None = None
+    voltage_limit_v: float = math.inf
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("open_loop", "pid", "rbf_pid"):
+            raise ConfigError(f"controller kind {self.kind!r} is not open_loop, pid or rbf_pid")
+        if self.kind == "rbf_pid" and (self.net is None or self.learning is None):
+            raise ConfigError("an rbf_pid controller needs a net and learning settings")
+        if not self.voltage_limit_v > 0:
+            raise ConfigError(f"voltage_limit_v = {self.voltage_limit_v} must be positive")
+
+    def with_feedforward(self, ff: FeedForward | None) -> "Controller":
+        """The same controller with feed-forward ``ff`` (None: none)."""
+        return Controller(self.kind, self.gains, self.sample_time_s, ff, self.net,
+                          self.learning, self.voltage_limit_v)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """The [controller] table: sample time, PID gains, RBF-PID learning, voltage limit."""
+
+    sample_time_s: float = param(lo=0.0, lo_open=True, hi=0.1, unit="s")
+    voltage_limit_v: float = param(math.inf, lo=0.0, lo_open=True, unit="V")
+    pid: PIDGains = field(default_factory=lambda: PIDGains(5.0, 30.0, 0.002))
+    rbf_pid: LearningSettings | None = None
+
+    def __post_init__(self) -> None:
+        validate(self, "controller")
+
+    def pid_controller(self, ff: FeedForward | None = None) -> Controller:
+        """The paper's PID, optionally with feed-forward."""
+        return Controller("pid", self.pid, self.sample_time_s, ff, None, None,
+                          self.voltage_limit_v)
+
+    def rbf_pid_controller(self, net: RBFNet, ff: FeedForward | None = None,
+                           learning: LearningSettings | None = None) -> Controller:
+        """The RBF-PID started from the PID gains and ``net``."""
+        learning = learning or self.rbf_pid
+        if learning is None:
+            raise ConfigError("[controller.rbf_pid] missing table")
+        return Controller("rbf_pid", self.pid, self.sample_time_s, ff, net, learning,
+                          self.voltage_limit_v)
+
+    def open_loop(self) -> Controller:
+        """Voltage held at its starting value (e.g. the drum braked)."""
+        return Controller("open_loop", self.pid, self.sample_time_s)
+
+
+@numba.njit(cache=True, fastmath=False)
+def rbf_step(x, y, c, b, w, c1, b1, w1, lr, mom, min_width, h):
+    """One online step of the RBF identifier; returns (y_m, dy/du estimate).
+
+    x: input (3,), y: target, N m; c, b, w: parameters now (updated in place);
+    c1, b1, w1: their previous values (for momentum, updated in place); h: scratch (6,).
+    Gradient descent on (y - y_m)^2 / 2 with momentum, as in section 4.2.1.
+    """
+    nh, ni = c.shape
+    ym = 0.0
+    for j in range(nh):
+        d2 = 0.0
+        for i in range(ni):
+            d = x[i] - c[j, i]
+            d2 += d * d
+        h[j] = math.exp(-d2 / (2.0 * b[j] * b[j]))
+        ym += w[j] * h[j]
+    err = y - ym
+    for j in range(nh):
+        d2 = 0.0
+        for i in range(ni):
+            d = x[i] - c[j, i]
+            d2 += d * d
+        bj, wj = b[j], w[j]
+        g = err * wj * h[j]
+        wn = wj + lr * err * h[j] + mom * (wj - w1[j])
+        bn = bj + lr * g * d2 / (bj * bj * bj) + mom * (bj - b1[j])
+        for i in range(ni):
+            cn = c[j, i] + lr * g * (x[i] - c[j, i]) / (bj * bj) + mom * (c[j, i] - c1[j, i])
+            c1[j, i] = c[j, i]
+            c[j, i] = cn
+        w1[j], b1[j] = wj, bj
+        w[j] = wn
+        b[j] = bn if bn > min_width else min_width
+    jac = 0.0
+    for j in range(nh):
+        jac += w[j] * h[j] * (c[j, 0] - x[0]) / (b[j] * b[j])
+    return ym, jac

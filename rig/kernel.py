@@ -1,0 +1,208 @@
+"""The compiled closed-loop kernel: one loop over time per candidate, candidates in parallel.
+
+Everything is precomputed by :mod:`rig.simulator`: the exact zero-order-hold plant
+matrices for sliding and for stuck drum (``ad``, ``bd``), the tension output rows
+(``cc``, ``dd``), the noise draws and the scenario inputs. Per controller period T_s the
+controller samples the tension, computes a voltage held over the period, and the plant
+takes ``n_sub`` exact steps, each deciding stick or slip (Karnopp's rule):
+
+- stuck: the drum stays while |K_T i - r F + tau_ripple| <= static friction of that sign;
+- sliding: Coulomb (+ Stribeck) friction of the sliding direction is held over the step,
+  viscous friction is in the matrices; if the speed crosses zero within a step, the
+  drum stops there and the stick test decides whether it stays.
+"""
+
+import math
+
+import numba
+import numpy as np
+
+from .controllers import rbf_step
+
+# Plant scalars, pp[j, :]
+P_R, P_LA, P_TP, P_KT, P_B, P_FCP, P_FCN, P_SP, P_SN, P_WS, P_RIPTS = range(11)
+N_PLANT = 11
+# Controller scalars, cp[j, :]
+(C_KIND, C_KP, C_KI, C_KD, C_BETA, C_FFA, C_FFV, C_UMAX, C_LR, C_MOM, C_ETAP, C_ETAI,
+ C_ETAD, C_DZ, C_DZRULE, C_DZN, C_KPMAX, C_KIMAX, C_KDMAX, C_BMIN) = range(20)
+N_CTRL = 20
+KIND_OPEN, KIND_PID, KIND_RBF = 0, 1, 2
+
+SIGNALS = (
+    "tension_n", "tension_measured_n", "reference_n", "rod_angle_rad", "drum_angle_rad",
+    "drum_velocity_rad_s", "current_a", "voltage_v", "feedforward_v", "kp_v_per_nm",
+    "ki_v_per_nm_s", "kd_v_s_per_nm", "load_position_m", "load_velocity_m_s",
+    "load_accel_m_s2", "load_accel_measured_m_s2", "rbf_output_nm", "jacobian_nm_per_v",
+    "drum_stuck", "ripple_nm", "friction_nm",
+)
+(S_F, S_FM, S_REF, S_ROD, S_DRUM, S_W, S_I, S_U, S_UFF, S_KP, S_KI, S_KD, S_Y, S_V, S_A,
+ S_AM, S_YM, S_JAC, S_STUCK, S_RIP, S_FRIC) = range(len(SIGNALS))
+
+
+@numba.njit(cache=True, inline="always")
+def _dot5(row, x):
+    return row[0] * x[0] + row[1] * x[1] + row[2] * x[2] + row[3] * x[3] + row[4] * x[4]
+
+
+@numba.njit(cache=True, inline="always")
+def _put(out, slot, j, s, k, value):
+    if slot[s] >= 0:
+        out[j, slot[s], k] = value
+
+
+@numba.njit(cache=True, inline="always")
+def _clamp(v, lo, hi):
+    return lo if v < lo else (hi if v > hi else v)
+
+
+@numba.njit(cache=True)
+def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0, accel,
+             fref, ripple, fnoise, anoise, ts, n_sub, k_static, braked, div_n, slot, out,
+             diverged):
+    n = fref.shape[1]
+    h = ts / n_sub
+    r, la, tp, kt, visc = pp[j, P_R], pp[j, P_LA], pp[j, P_TP], pp[j, P_KT], pp[j, P_B]
+    fcp, fcn, sp, sn, ws = pp[j, P_FCP], pp[j, P_FCN], pp[j, P_SP], pp[j, P_SN], pp[j, P_WS]
+    rip_ts = pp[j, P_RIPTS]
+    n_rip = ripple.shape[1]
+    has_friction = fcp > 0.0 or fcn > 0.0 or sp > 0.0 or sn > 0.0
+    has_fn, has_an = fnoise.shape[1] > 0, anoise.shape[1] > 0
+
+    x = x0[j].copy()
+    xn = np.empty(5)
+    stuck = (stuck0[j] and has_friction) or braked
+    direction = 0.0
+    kind = int(cp[j, C_KIND])
+    kp, ki, kd = cp[j, C_KP], cp[j, C_KI], cp[j, C_KD]
+    ki0 = ki
+    beta, ffa, ffv, umax = cp[j, C_BETA], cp[j, C_FFA], cp[j, C_FFV], cp[j, C_UMAX]
+    lr, mom, bmin = cp[j, C_LR], cp[j, C_MOM], cp[j, C_BMIN]
+    eta_p, eta_i, eta_d = cp[j, C_ETAP], cp[j, C_ETAI], cp[j, C_ETAD]
+    dz, dz_rule, dz_n = cp[j, C_DZ], int(cp[j, C_DZRULE]), int(cp[j, C_DZN])
+    kp_max, ki_max, kd_max = cp[j, C_KPMAX], cp[j, C_KIMAX], cp[j, C_KDMAX]
+    c, b, w = net_c[j].copy(), net_b[j].copy(), net_w[j].copy()
+    c1, b1, w1 = c.copy(), b.copy(), w.copy()
+    hbuf = np.empty(c.shape[0])
+    xin = np.zeros(3)
+    u_fb = u0[j]
+    volt = u_fb
+    e1 = ef1 = ef2 = 0.0
+    a_int = 0.0
+    y_prev = 0.0
+    quiet = 0
+    ym = jac = 0.0
+
+    for k in range(n):
+        a = accel[j, k]
+        for s in range(n_sub):
+            t = (k * n_sub + s) * h
+            i_rip = int(t / rip_ts + 1e-9)
+            tau_r = ripple[j, i_rip if i_rip < n_rip else n_rip - 1]
+            for q in range(harm.shape[1]):
+                tau_r += harm[j, q, 1] * math.sin(harm[j, q, 0] * x[2] + harm[j, q, 2])
+            # Stick or slip for this step.
+            if stuck and not braked:
+                net = kt * x[0] - r * (tp + _dot5(cc[j, 1], x) + dd[j, 1, 1] * a) + tau_r
+                if abs(net) > ((fcp + sp) if net > 0.0 else (fcn + sn)):
+                    stuck = False
+                    direction = 1.0 if net > 0.0 else -1.0
+            mode = 1 if stuck else 0
+            tau = 0.0
+            f_sliding = 0.0
+            if not stuck:
+                if x[1] != 0.0:
+                    direction = 1.0 if x[1] > 0.0 else -1.0
+                if has_friction:
+                    g = math.exp(-(x[1] / ws) ** 2)
+                    f_sliding = direction * ((fcp + sp * g) if direction > 0 else (fcn + sn * g))
+                tau = -r * tp + tau_r - f_sliding
+
+            if s == 0:  # sample, control, record at t_k
+                force = tp + _dot5(cc[j, mode], x) + dd[j, mode, 1] * a + dd[j, mode, 2] * tau
+                force_m = force + (fnoise[j, k] if has_fn else 0.0)
+                accel_m = a + (anoise[j, k] if has_an else 0.0)
+                f_ref = fref[j, k]
+                if not math.isfinite(force) or (k >= k_static and abs(f_ref - force) > div_n):
+                    diverged[j] = k
+                    for q in range(out.shape[1]):
+                        for kk in range(k, n):
+                            out[j, q, kk] = np.nan
+                    return
+                uff = 0.0
+                if kind != KIND_OPEN:
+                    e = r * (f_ref - force_m)
+                    ef = ef1 + beta * (e - ef1)
+                    xc1, xc2, xc3 = e - e1, e, ef - 2.0 * ef1 + ef2
+                    y = r * force_m
+                    if kind == KIND_RBF:
+                        if k == 0:
+                            xin[0], xin[1], xin[2] = 0.0, y, y
+                        ym, jac = rbf_step(xin, y, c, b, w, c1, b1, w1, lr, mom, bmin, hbuf)
+                        if k >= k_static:
+                            kp = _clamp(kp + eta_p * e * jac * xc1, 0.0, kp_max)
+                            kd = _clamp(kd + eta_d * e * jac * xc3, 0.0, kd_max)
+                            if dz > 0.0 and abs(e) <= dz * r:
+                                quiet += 1
+                                if dz_rule == 0 or quiet >= dz_n:
+                                    ki = ki0  # literal: k_i0 inside the zone; counter: after dz_n
+                            else:
+                                ki = _clamp(ki + eta_i * e * jac * xc2, 0.0, ki_max)
+                                quiet = 0
+                    u_fb += kp * xc1 + ki * xc2 + kd * xc3
+                    a_int += accel_m * ts
+                    uff = ffa * accel_m + ffv * a_int
+                    u_new = _clamp(u_fb + uff, -umax, umax)
+                    u_fb = u_new - uff  # anti-windup: the integrator holds what was applied
+                    if kind == KIND_RBF:
+                        xin[0], xin[1], xin[2] = u_new - volt, y, y if k == 0 else y_prev
+                    volt = u_new
+                    y_prev = y
+                    e1, ef2, ef1 = e, ef1, ef
+                if stuck:
+                    friction = -(kt * x[0] - r * force + tau_r)
+                else:
+                    friction = -f_sliding - visc * x[1]
+                _put(out, slot, j, S_F, k, force)
+                _put(out, slot, j, S_FM, k, force_m)
+                _put(out, slot, j, S_REF, k, f_ref)
+                _put(out, slot, j, S_ROD, k, (r * x[2] - x[3]) / la)
+                _put(out, slot, j, S_DRUM, k, x[2])
+                _put(out, slot, j, S_W, k, x[1])
+                _put(out, slot, j, S_I, k, x[0])
+                _put(out, slot, j, S_U, k, volt)
+                _put(out, slot, j, S_UFF, k, uff)
+                _put(out, slot, j, S_KP, k, kp)
+                _put(out, slot, j, S_KI, k, ki / ts)
+                _put(out, slot, j, S_KD, k, kd * ts)
+                _put(out, slot, j, S_Y, k, x[3])
+                _put(out, slot, j, S_V, k, x[4])
+                _put(out, slot, j, S_A, k, a)
+                _put(out, slot, j, S_AM, k, accel_m)
+                _put(out, slot, j, S_YM, k, ym)
+                _put(out, slot, j, S_JAC, k, jac)
+                _put(out, slot, j, S_STUCK, k, 1.0 if stuck else 0.0)
+                _put(out, slot, j, S_RIP, k, tau_r)
+                _put(out, slot, j, S_FRIC, k, friction)
+
+            # One exact step: x <- Ad x + Bd [U, a, tau].
+            for q in range(5):
+                xn[q] = (_dot5(ad[j, mode, q], x) + bd[j, mode, q, 0] * volt
+                         + bd[j, mode, q, 1] * a + bd[j, mode, q, 2] * tau)
+            if not stuck and has_friction and xn[1] * direction < 0.0:
+                xn[1] = 0.0  # the drum stopped within the step
+                net = kt * xn[0] - r * (tp + _dot5(cc[j, 1], xn) + dd[j, 1, 1] * a) + tau_r
+                if abs(net) <= ((fcp + sp) if net > 0.0 else (fcn + sn)):
+                    stuck = True
+                else:
+                    direction = 1.0 if net > 0.0 else -1.0
+            x, xn = xn, x
+
+
+@numba.njit(cache=True, parallel=True)
+def run_batch(ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0, accel, fref,
+              ripple, fnoise, anoise, ts, n_sub, k_static, braked, div_n, slot, out, diverged):
+    """Simulate every candidate j; traces into out[j, slot[s], k], divergence step into diverged."""
+    for j in numba.prange(pp.shape[0]):
+        _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0, accel,
+                 fref, ripple, fnoise, anoise, ts, n_sub, k_static, braked, div_n, slot, out,
+                 diverged)

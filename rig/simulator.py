@@ -1,0 +1,192 @@
+"""Batched closed-loop simulation: N candidates (plants, controllers, seeds) in one call.
+
+Candidate j draws its randomness from ``SeedSequence(seeds[j])`` spawned into independent
+streams (ripple, disturbance, force sensor, accelerometer), so a candidate's run does not
+depend on the batch it is in, and switching sensors on does not change the ripple.
+"""
+
+import functools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import kernel
+from .controllers import HIDDEN, INPUTS, Controller
+from .errors import SimulationError
+from .linear import discretise, drum_state_space
+from .params import RigParams
+from .scenarios import Scenario, band_limited_noise
+from .sensors import SensorModel
+
+__all__ = ["SIGNALS", "SimResult", "SimSettings", "simulate"]
+
+SIGNALS = kernel.SIGNALS
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Integration settings: plant steps per controller period, divergence threshold."""
+
+    plant_substeps: int = 4
+    divergence_error_n: float = 200.0
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.plant_substeps <= 1000:
+            raise SimulationError(f"plant_substeps = {self.plant_substeps} is outside 1..1000")
+        if not self.divergence_error_n > 0:
+            raise SimulationError(f"divergence_error_n = {self.divergence_error_n} must be > 0")
+
+
+@dataclass(frozen=True, eq=False)
+class SimResult:
+    """Traces at the controller samples: ``traces[name]`` has shape (N, n_samples)."""
+
+    time_s: np.ndarray
+    traces: dict[str, np.ndarray]
+    diverged_at_s: np.ndarray  # (N,), NaN where the run did not diverge
+    scenario: Scenario
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.traces[name]
+
+    @property
+    def tension_error_n(self) -> np.ndarray:
+        """Tension minus reference, N, shape (N, n)."""
+        return self.traces["tension_n"] - self.traces["reference_n"]
+
+
+@functools.lru_cache(maxsize=256)
+def _plant_matrices(plant: RigParams, step_s: float):
+    ad, bd, cc, dd = (np.empty((2, 5, 5)), np.empty((2, 5, 3)), np.empty((2, 5)),
+                      np.empty((2, 3)))
+    for mode, stuck in enumerate((False, True)):
+        a, b, c, d = drum_state_space(plant, stuck=stuck)
+        ad[mode], bd[mode] = discretise(a, b, step_s)
+        cc[mode], dd[mode] = c, d
+    return ad, bd, cc, dd
+
+
+def _controller_row(ctrl: Controller) -> np.ndarray:
+    row = np.zeros(kernel.N_CTRL)
+    ts = ctrl.sample_time_s
+    row[kernel.C_KIND] = {"open_loop": kernel.KIND_OPEN, "pid": kernel.KIND_PID,
+                          "rbf_pid": kernel.KIND_RBF}[ctrl.kind]
+    row[kernel.C_KP:kernel.C_KD + 1] = ctrl.gains.incremental(ts)
+    row[kernel.C_BETA] = ts / (ctrl.gains.derivative_filter_s + ts)
+    if ctrl.feedforward is not None:
+        row[kernel.C_FFA] = ctrl.feedforward.accel_gain_v_s2_per_m
+        row[kernel.C_FFV] = ctrl.feedforward.velocity_gain_v_s_per_m
+    row[kernel.C_UMAX] = ctrl.voltage_limit_v
+    if ctrl.learning is not None:
+        ls = ctrl.learning
+        row[[kernel.C_LR, kernel.C_MOM, kernel.C_ETAP, kernel.C_ETAI, kernel.C_ETAD,
+             kernel.C_DZ, kernel.C_DZN, kernel.C_KPMAX, kernel.C_KIMAX, kernel.C_KDMAX,
+             kernel.C_BMIN]] = (ls.rbf_learning_rate, ls.rbf_momentum, ls.eta_p, ls.eta_i,
+                                ls.eta_d, ls.dead_zone_n, ls.dead_zone_samples, ls.kp_max,
+                                ls.ki_max, ls.kd_max, ls.min_width)
+        row[kernel.C_DZRULE] = {"literal": 0, "counter": 1}[ls.dead_zone_rule]
+    return row
+
+
+def _broadcast(items, n: int, what: str) -> list:
+    items = list(items) if isinstance(items, Sequence) and not isinstance(items, str) else [items]
+    if len(items) == 1:
+        return items * n
+    if len(items) != n:
+        raise SimulationError(f"{len(items)} {what} for a batch of {n}")
+    return items
+
+
+def simulate(plants: RigParams | Sequence[RigParams],
+             controllers: Controller | Sequence[Controller],
+             scenario: Scenario,
+             seeds: int | Sequence[int] = 0,
+             *,
+             sensors: SensorModel | None = None,
+             signals: Sequence[str] | None = None,
+             settings: SimSettings = SimSettings()) -> SimResult:
+    """Simulate a batch; plants, controllers and seeds broadcast against each other."""
+    seeds_list = list(np.atleast_1d(seeds))
+    sizes = [len(x) if isinstance(x, Sequence) else 1 for x in (plants, controllers)]
+    n_cand = max(*sizes, len(seeds_list))
+    plants = _broadcast(plants, n_cand, "plants")
+    controllers = _broadcast(controllers, n_cand, "controllers")
+    seeds_list = _broadcast(seeds_list, n_cand, "seeds")
+    ts = controllers[0].sample_time_s
+    if any(c.sample_time_s != ts for c in controllers):
+        raise SimulationError("all controllers of a batch must share one sample time")
+    n = round(scenario.duration_s / ts)
+    t = np.arange(n) * ts
+    t_mid = t + 0.5 * ts
+    step = ts / settings.plant_substeps
+    names = list(SIGNALS) if signals is None else list(signals)
+    unknown = [s for s in names if s not in SIGNALS]
+    if unknown:
+        raise SimulationError(f"unknown signal {unknown[0]!r}")
+    slot = np.full(len(SIGNALS), -1, dtype=np.int64)
+    for i, name in enumerate(names):
+        slot[SIGNALS.index(name)] = i
+
+    n_harm = max(len(p.ripple.harmonics) for p in plants)
+    ad = np.empty((n_cand, 2, 5, 5))
+    bd = np.empty((n_cand, 2, 5, 3))
+    cc = np.empty((n_cand, 2, 5))
+    dd = np.empty((n_cand, 2, 3))
+    pp = np.empty((n_cand, kernel.N_PLANT))
+    harm = np.zeros((n_cand, n_harm, 3))
+    cp = np.empty((n_cand, kernel.N_CTRL))
+    net_c = np.zeros((n_cand, HIDDEN, INPUTS))
+    net_b = np.ones((n_cand, HIDDEN))
+    net_w = np.zeros((n_cand, HIDDEN))
+    x0 = np.zeros((n_cand, 5))
+    u0 = np.zeros(n_cand)
+    accel = np.empty((n_cand, n))
+    fref = np.empty((n_cand, n))
+    n_rip = max(math.floor(t[-1] / p.ripple.sample_time_s + 1e-9) + 1 for p in plants)
+    ripple = np.zeros((n_cand, n_rip))
+    noisy = sensors is not None
+    fnoise = np.zeros((n_cand, n if noisy else 0))
+    anoise = np.zeros((n_cand, n if noisy else 0))
+
+    for j, (p, ctrl, seed) in enumerate(zip(plants, controllers, seeds_list, strict=True)):
+        ad[j], bd[j], cc[j], dd[j] = _plant_matrices(p, step)
+        m, f = p.motor, p.friction
+        tp = p.weight_n if scenario.coordinates == "equilibrium" else 0.0
+        pp[j] = (m.drum_radius_m, p.rod_length_m, tp, m.torque_constant_n_m_per_a,
+                 f.viscous_nm_s_per_rad, f.coulomb_pos_nm, f.coulomb_neg_nm, f.stribeck_pos_nm,
+                 f.stribeck_neg_nm, f.stribeck_velocity_rad_s, p.ripple.sample_time_s)
+        for q, hm in enumerate(p.ripple.harmonics):
+            harm[j, q] = (hm.order, hm.amplitude_nm, hm.phase_rad)
+        cp[j] = _controller_row(ctrl)
+        if ctrl.net is not None:
+            net_c[j], net_b[j], net_w[j] = ctrl.net.centres, ctrl.net.widths, ctrl.net.weights
+        preload = scenario.friction_preload_nm if scenario.coordinates == "equilibrium" else 0.0
+        static = (f.coulomb_pos_nm + f.stribeck_pos_nm if preload > 0
+                  else f.coulomb_neg_nm + f.stribeck_neg_nm)
+        if abs(preload) > static:
+            raise SimulationError(f"scenario {scenario.name}: friction preload {preload:g} N m "
+                                  f"exceeds the static friction {static:g} N m")
+        x0[j, 0] = (m.drum_radius_m * tp + preload) / m.torque_constant_n_m_per_a
+        u0[j] = m.resistance_ohm * x0[j, 0]
+        rng_ripple, rng_dist, rng_force, rng_accel = (
+            np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(4))
+        if p.ripple.noise_power > 0:
+            ripple[j, :] = band_limited_noise(p.ripple.noise_power, p.ripple.sample_time_s,
+                                              np.arange(n_rip) * p.ripple.sample_time_s,
+                                              rng_ripple)
+        accel[j] = scenario.load_accel(t_mid, rng_dist)
+        fref[j] = scenario.reference(t, p.weight_n)
+        if noisy:
+            fnoise[j], anoise[j] = sensors.in_loop_noise(n, rng_force, rng_accel)
+
+    out = np.empty((n_cand, len(names), n))
+    diverged = np.full(n_cand, -1, dtype=np.int64)
+    k_static = round(scenario.static_until_s / ts)
+    kernel.run_batch(ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0,
+                     np.ones(n_cand, dtype=np.bool_), u0, accel, fref, ripple, fnoise, anoise,
+                     ts, settings.plant_substeps, k_static, scenario.drum_braked,
+                     settings.divergence_error_n, slot, out, diverged)
+    traces = {name: out[:, i, :] for i, name in enumerate(names)}
+    return SimResult(t, traces, np.where(diverged >= 0, diverged * ts, np.nan), scenario)
