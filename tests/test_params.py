@@ -1,0 +1,90 @@
+"""Rig parameters against section 3.1 of Cao et al. (2023), and config validation."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from pipeline.config import DEFAULT_RIG_CONFIG, load_config
+from rig import BufferOverride, ConfigError
+
+
+def test_springs_section_3_1(cfg):
+    # Section 3.1: K2 = 0.688 N/mm; 50 kg: K1 = 2.506 N/mm, K_h = 68.92 N/rad; 10 kg:
+    # K_h = 45 N/rad (section 4.3). g = 9.8. Tolerance 0.1 %.
+    p50, p10 = cfg.rig.at_mass(50.0), cfg.rig.at_mass(10.0)
+    assert p50.k2_n_per_m == pytest.approx(688.0, rel=1e-3)
+    assert p50.k1_n_per_m == pytest.approx(2506.0, rel=1e-3)
+    assert p50.buffer_stiffness_n_per_rad == pytest.approx(68.92, rel=1e-3)
+    assert p10.buffer_stiffness_n_per_rad == pytest.approx(45.0, rel=1e-3)
+    # Eq. (14): J_h = 0.154, eta_h = 3.846 (printed to three decimals).
+    assert p50.buffer_inertia_kg_m == pytest.approx(0.154, abs=5e-4)
+    assert p50.buffer_damping_n_s_per_rad == pytest.approx(3.846, abs=5e-4)
+
+
+def test_preload_holds_the_weight(cfg):
+    # T_p = (K1 l_b l_c - K2 l_f l_e)/l_a must equal m g at every load (closed form).
+    geo = cfg.rig.buffer
+    for m in np.linspace(10, 100, 7):
+        p = cfg.rig.at_mass(float(m))
+        tp = (p.k1_n_per_m * geo.ob_length_m * geo.c_x_m
+              - p.k2_n_per_m * geo.f_length_m * geo.e_x_m) / geo.rod_length_m
+        assert tp == pytest.approx(m * 9.8, rel=1e-12)
+
+
+@pytest.mark.parametrize(("k_h", "m0"), [(40.0, 10.0), (68.92, 50.0), (120.0, 30.0)])
+def test_measured_stiffness_carried_by_spring_model(cfg, k_h, m0):
+    # An identified K_h at m0 moves with the load as the derived one does: only K1 changes,
+    # so K_h(m) - K_h(m0) equals the derived difference exactly.
+    rig = cfg.rig
+    measured = type(rig)(**{**rig.__dict__, "buffer_override": BufferOverride(
+        stiffness_n_per_rad=k_h, stiffness_load_mass_kg=m0)})
+    for m in (10.0, 35.0, 80.0):
+        derived_shift = (rig.at_mass(m).buffer_stiffness_n_per_rad
+                         - rig.at_mass(m0).buffer_stiffness_n_per_rad)
+        assert measured.at_mass(m).buffer_stiffness_n_per_rad == pytest.approx(
+            k_h + derived_shift, rel=1e-12)
+
+
+def test_mass_outside_range_is_rejected(cfg):
+    with pytest.raises(ConfigError, match=r"mass_kg=120.0 is outside 10..100 kg"):
+        cfg.rig.at_mass(120.0)
+
+
+def _write_config(tmp_path, old, new):
+    text = DEFAULT_RIG_CONFIG.read_text()
+    assert old in text
+    path = tmp_path / "rig.toml"
+    path.write_text(text.replace(old, new))
+    return path
+
+
+@pytest.mark.parametrize(("old", "new", "message"), [
+    ("coulomb_pos_nm = 2.0", "coulomb_pos_nm = -1.0",
+     r"\[friction\] coulomb_pos_nm = -1.0 is outside 0..1000 N m"),
+    ("resistance_ohm = 1.85", "resistance_ohm = 0.0",
+     r"\[motor\] resistance_ohm = 0.0 is outside \(0..1000 ohm"),
+    ("noise_power = 3e-4", "noise_power = \"big\"", r"ripple.noise_power = 'big' is not a number"),
+    ("drum_radius_m = 0.1", "drum_radius_mm = 100", r"\[motor\] unknown key 'drum_radius_mm'"),
+    ("[friction]", "[frictions]", r"unknown table \[frictions\]"),
+    ("dead_zone_rule = \"literal\"", "dead_zone_rule = \"maybe\"", r"dead_zone_rule = 'maybe'"),
+])
+def test_bad_config_value_names_file_key_and_range(tmp_path, old, new, message):
+    path = _write_config(tmp_path, old, new)
+    with pytest.raises(ConfigError, match=message) as info:
+        load_config(path)
+    assert str(info.value).startswith(str(path))
+    assert "\n" not in str(info.value)
+
+
+def test_bad_config_through_cli_is_one_line_exit_2(tmp_path):
+    path = _write_config(tmp_path, "inductance_h = 3.8e-3", "inductance_h = -3.8e-3")
+    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "model", "--mass", "50",
+                          "--config", str(path)], capture_output=True, text=True, check=False)
+    assert run.returncode == 2
+    assert run.stdout == ""
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1
+    assert "inductance_h = -0.0038 is outside (0..10 H" in lines[0]
+    assert "Traceback" not in run.stderr
