@@ -19,7 +19,8 @@ import numpy as np
 
 from ._fields import param, validate
 from .errors import ConfigError
-from .params import MotorParams
+from .linear import one_sample_slope_nm_per_v
+from .params import MotorParams, RigParams
 
 __all__ = [
     "Controller",
@@ -124,6 +125,12 @@ class RBFNet:
         rows = np.vstack([h, h * du / width**2])
         weights = np.linalg.lstsq(rows, np.array([torque_nm, slope_nm_per_v]), rcond=None)[0]
         return cls(centres, widths, weights)
+
+    @classmethod
+    def for_plant(cls, plant: RigParams, sample_time_s: float) -> "RBFNet":
+        """The slope-matched start at the plant's holding torque r m g and one-sample slope."""
+        return cls.slope_matched(plant.weight_n * plant.motor.drum_radius_m,
+                                 one_sample_slope_nm_per_v(plant, sample_time_s))
 
     def as_vector(self) -> np.ndarray:
         """Centres, widths, weights flattened into one vector of 30."""

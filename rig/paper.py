@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import ControllerConfig, FeedForward, RBFNet
-from .linear import one_sample_slope_nm_per_v, tf_buffer, tf_torque_over_voltage
+from .linear import tf_buffer, tf_torque_over_voltage
 from .metrics import moving_average, peak_abs, settling_time_s, steady_error
 from .params import FrictionParams, RigConfig, RigParams, RippleParams
 from .scenarios import ScenarioConfig
@@ -36,8 +36,7 @@ class PaperSetup:
 
     def default_net(self, p: RigParams) -> RBFNet:
         """The model-based RBF start (before any ant colony search)."""
-        return RBFNet.slope_matched(p.weight_n * p.motor.drum_radius_m,
-                                    one_sample_slope_nm_per_v(p, self.controller.sample_time_s))
+        return RBFNet.for_plant(p, self.controller.sample_time_s)
 
 
 @dataclass(frozen=True)

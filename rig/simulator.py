@@ -27,10 +27,10 @@ SIGNALS = kernel.SIGNALS
 
 @dataclass(frozen=True)
 class SimSettings:
-    """Integration settings: plant steps per controller period, divergence threshold."""
+    """The [simulator] table: plant steps per controller period, divergence threshold, N."""
 
-    plant_substeps: int = 4
-    divergence_error_n: float = 200.0
+    plant_substeps: int
+    divergence_error_n: float
 
     def __post_init__(self) -> None:
         if not 1 <= self.plant_substeps <= 1000:
@@ -106,8 +106,13 @@ def simulate(plants: RigParams | Sequence[RigParams],
              *,
              sensors: SensorModel | None = None,
              signals: Sequence[str] | None = None,
-             settings: SimSettings = SimSettings()) -> SimResult:
-    """Simulate a batch; plants, controllers and seeds broadcast against each other."""
+             settings: SimSettings) -> SimResult:
+    """Simulate a batch; plants, controllers and seeds broadcast against each other.
+
+    A run is flagged diverged (and its traces NaN from there) when the tension is not
+    finite, or, after the scenario's static stage, off its reference by more than
+    ``settings.divergence_error_n``. ``signals`` selects the traces kept (default all).
+    """
     seeds_list = list(np.atleast_1d(seeds))
     sizes = [len(x) if isinstance(x, Sequence) else 1 for x in (plants, controllers)]
     n_cand = max(*sizes, len(seeds_list))

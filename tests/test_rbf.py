@@ -96,7 +96,7 @@ def test_rbf_pid_with_dead_zone_stays_bounded(setup):
     ctrl = setup.controller.rbf_pid_controller(setup.default_net(p),
                                                FeedForward.from_motor(p.motor))
     r = simulate(p, ctrl, setup.scenarios.accel_step(20.0), list(range(3)),
-                 signals=["ki_v_per_nm_s"])
+                 signals=["ki_v_per_nm_s"], settings=setup.simulator)
     assert np.all(np.abs(r["ki_v_per_nm_s"][:, -1] / setup.controller.pid.ki_v_per_nm_s - 1)
                   < 0.1)
 
@@ -109,7 +109,8 @@ def test_learning_is_held_in_the_static_stage(setup):
     ctrl = setup.controller.rbf_pid_controller(setup.default_net(p), None, learning)
 
     r = simulate(p, ctrl, setup.scenarios.accel_step(3.5), 0,
-                 signals=["kp_v_per_nm", "ki_v_per_nm_s", "kd_v_s_per_nm", "rbf_output_nm"])
+                 signals=["kp_v_per_nm", "ki_v_per_nm_s", "kd_v_s_per_nm", "rbf_output_nm"],
+                 settings=setup.simulator)
     before = r.time_s < setup.scenarios.step_time_s
     for name, start in (("kp_v_per_nm", 5.0), ("ki_v_per_nm_s", 30.0), ("kd_v_s_per_nm", 0.002)):
         np.testing.assert_allclose(r[name][0, before], start, rtol=1e-12)

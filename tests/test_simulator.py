@@ -14,7 +14,6 @@ from rig import (
     FrictionParams,
     Harmonic,
     RippleParams,
-    SimSettings,
     SimulationError,
     paper,
     simulate,
@@ -38,7 +37,7 @@ def test_pid_step_matches_independent_discrete_loop(cfg):
     p = cfg.rig.at_mass(50.0).replace(friction=FrictionParams.none(), ripple=RippleParams.none())
     ctrl = cfg.controller.pid_controller()
     ts = ctrl.sample_time_s
-    r = simulate(p, ctrl, cfg.scenarios.reference_step(1.0))
+    r = simulate(p, ctrl, cfg.scenarios.reference_step(1.0), settings=cfg.simulator)
     tf = tf_torque_over_voltage_minimal(p)
     ad, bd, cd, _, _ = scipy.signal.cont2discrete(scipy.signal.tf2ss(tf.num, tf.den), ts)
     kp, ki, kd = ctrl.gains.incremental(ts)
@@ -67,7 +66,7 @@ def test_pid_steady_error_under_accel_step_closed_form(cfg, mass, back_emf, ki, 
                   motor=dataclasses.replace(p.motor, back_emf_v_s_per_rad=back_emf))
     gains = dataclasses.replace(cfg.controller.pid, ki_v_per_nm_s=ki)
     ctrl = dataclasses.replace(cfg.controller, pid=gains).pid_controller()
-    r = simulate(p, ctrl, cfg.scenarios.accel_step(10.0, accel_m_s2=accel))
+    r = simulate(p, ctrl, cfg.scenarios.accel_step(10.0, accel_m_s2=accel), settings=cfg.simulator)
     expected = -back_emf * accel / (ki * p.motor.drum_radius_m**2)
     assert r.tension_error_n[0, -1] == pytest.approx(expected, rel=0.02)
 
@@ -106,7 +105,7 @@ def test_ripple_variance_follows_the_band_limited_convention(cfg):
     # variance = power / T_s: the held noise has std sqrt(3e-4/0.005) = 0.245 N m.
     p = cfg.rig.at_mass(50.0)
     r = simulate(p, cfg.controller.pid_controller(), cfg.scenarios.hold(200.0), seeds=3,
-                 signals=["ripple_nm"])
+                 signals=["ripple_nm"], settings=cfg.simulator)
     assert r["ripple_nm"][0].std() == pytest.approx(p.ripple.std_nm, rel=0.03)
     assert p.ripple.std_nm == pytest.approx(0.2449, rel=1e-3)
 
@@ -120,7 +119,7 @@ def test_sliding_friction_closed_form(cfg, coulomb_pos, coulomb_neg, viscous):
     p = cfg.rig.at_mass(40.0).replace(
         friction=FrictionParams(coulomb_pos, coulomb_neg, viscous), ripple=RippleParams.none())
     sc = cfg.scenarios.friction_sweep(40.0)
-    r = simulate(p, cfg.controller.pid_controller(), sc)
+    r = simulate(p, cfg.controller.pid_controller(), sc, settings=cfg.simulator)
     v, acc = r["load_velocity_m_s"][0], r["load_accel_m_s2"][0]
     last_change = np.maximum.accumulate(np.where(acc != 0, np.arange(len(acc)), 0))
     settled = (np.arange(len(acc)) - last_change > 2500) & (np.abs(v) > 0.01)
@@ -143,7 +142,7 @@ def test_drum_stays_stuck_below_static_friction(cfg, fraction):
     p = cfg.rig.at_mass(20.0).replace(ripple=RippleParams.none())
     preload = fraction * p.friction.coulomb_pos_nm
     sc = dataclasses.replace(cfg.scenarios.hold(2.0), friction_preload_nm=preload)
-    r = simulate(p, cfg.controller.pid_controller(), sc)
+    r = simulate(p, cfg.controller.pid_controller(), sc, settings=cfg.simulator)
     assert r["drum_stuck"][0].min() == 1.0
     np.testing.assert_allclose(r["friction_nm"][0], -preload, atol=1e-9)
     np.testing.assert_allclose(r["tension_n"][0], p.weight_n, atol=1e-9)
@@ -154,7 +153,7 @@ def test_preload_beyond_static_friction_is_rejected(cfg):
     sc = cfg.scenarios.accel_step(preload_nm=2.5)
     message = r"preload 2\.5 N m exceeds the static friction 2 N m"
     with pytest.raises(SimulationError, match=message):
-        simulate(p, cfg.controller.pid_controller(), sc)
+        simulate(p, cfg.controller.pid_controller(), sc, settings=cfg.simulator)
 
 
 @pytest.mark.parametrize(("jh", "eta", "kh"), [(0.154, 3.846, 68.92), (0.05, 0.5, 30.0),
@@ -164,7 +163,8 @@ def test_braked_drum_tension_is_the_buffer_alone(cfg, jh, eta, kh):
     # theta = -y/l_a), for any buffer constants; the chirp of the buffer excitation.
     rig = dataclasses.replace(cfg.rig, buffer_override=BufferOverride(jh, eta, kh, 30.0))
     p = rig.at_mass(30.0)
-    r = simulate(p, cfg.controller.open_loop(), cfg.scenarios.buffer_excitation(10.0))
+    r = simulate(p, cfg.controller.open_loop(), cfg.scenarios.buffer_excitation(10.0),
+                 settings=cfg.simulator)
     a, v, y = (r[s][0] for s in ("load_accel_m_s2", "load_velocity_m_s", "load_position_m"))
     expected = p.weight_n - (jh * a + eta * v + kh * y) / p.rod_length_m
     np.testing.assert_allclose(r["tension_n"][0], expected, atol=1e-9)
@@ -179,7 +179,7 @@ def test_halving_the_plant_step_moves_the_friction_peak_less_than_10mN(cfg):
     peaks = []
     for substeps in (cfg.simulator.plant_substeps, 2 * cfg.simulator.plant_substeps):
         r = simulate(p, cfg.controller.pid_controller(), sc,
-                     settings=SimSettings(plant_substeps=substeps))
+                     settings=dataclasses.replace(cfg.simulator, plant_substeps=substeps))
         peaks.append(np.abs(r.tension_error_n[0]).max())
     assert abs(peaks[0] - peaks[1]) < 0.01
 
@@ -217,14 +217,14 @@ def test_batch_equals_single_runs_and_seeds(cfg, setup):
     ctrls = [cfg.controller.pid_controller(), *_rbf_controllers(cfg, setup, plants[1], 3)]
     sc = cfg.scenarios.paper_validation(4.0)
     seeds = [4, 5, 6, 7]
-    batch = simulate(plants, ctrls, sc, seeds)
+    batch = simulate(plants, ctrls, sc, seeds, settings=cfg.simulator)
     for j in range(4):
-        single = simulate(plants[j], ctrls[j], sc, seeds[j])
+        single = simulate(plants[j], ctrls[j], sc, seeds[j], settings=cfg.simulator)
         for name, trace in batch.traces.items():
             np.testing.assert_array_equal(trace[j], single[name][0], err_msg=name)
-    again = simulate(plants, ctrls, sc, seeds)
+    again = simulate(plants, ctrls, sc, seeds, settings=cfg.simulator)
     np.testing.assert_array_equal(again["tension_n"], batch["tension_n"])
-    other = simulate(plants, ctrls, sc, [s + 100 for s in seeds])
+    other = simulate(plants, ctrls, sc, [s + 100 for s in seeds], settings=cfg.simulator)
     assert np.all(np.nanmax(np.abs(other["tension_n"] - batch["tension_n"]), axis=1) > 0.05)
 
 
@@ -232,9 +232,10 @@ def test_sensors_do_not_change_the_ripple_draw(cfg):
     # Independent streams: switching the sensor model on keeps the ripple realisation.
     p = cfg.rig.at_mass(50.0)
     sc = cfg.scenarios.friction_sweep(20.0)
-    a = simulate(p, cfg.controller.pid_controller(), sc, 9, signals=["ripple_nm", "tension_n"])
+    a = simulate(p, cfg.controller.pid_controller(), sc, 9, signals=["ripple_nm", "tension_n"],
+                 settings=cfg.simulator)
     b = simulate(p, cfg.controller.pid_controller(), sc, 9, sensors=cfg.sensors,
-                 signals=["ripple_nm", "tension_n", "tension_measured_n"])
+                 signals=["ripple_nm", "tension_n", "tension_measured_n"], settings=cfg.simulator)
     stuck_free = a["ripple_nm"][0] != 0
     assert stuck_free.any()
     np.testing.assert_array_equal(a["ripple_nm"], b["ripple_nm"])
@@ -247,7 +248,8 @@ def test_harmonic_ripple_is_angle_locked(cfg):
     h = Harmonic(order=6, amplitude_nm=0.2, phase_rad=0.4)
     p = cfg.rig.at_mass(30.0)
     p = p.replace(ripple=RippleParams(0.0, 0.005, (h,)))
-    r = simulate(p, cfg.controller.pid_controller(), cfg.scenarios.friction_sweep(30.0))
+    r = simulate(p, cfg.controller.pid_controller(), cfg.scenarios.friction_sweep(30.0),
+                 settings=cfg.simulator)
     theta = r["drum_angle_rad"][0]
     np.testing.assert_allclose(r["ripple_nm"][0], 0.2 * np.sin(6 * theta + 0.4), atol=1e-12)
 
@@ -257,4 +259,4 @@ def test_unknown_scenario_and_signal_are_clear_errors(cfg):
         ScenarioConfig().by_name("jump")
     with pytest.raises(SimulationError, match="unknown signal 'tension'"):
         simulate(cfg.rig.at_mass(10.0), cfg.controller.pid_controller(),
-                 Scenario("s", 0.1), signals=["tension"])
+                 Scenario("s", 0.1), signals=["tension"], settings=cfg.simulator)
