@@ -7,9 +7,9 @@ from .controllers import (
     LearningSettings,
     PIDGains,
     RBFNet,
-    rbf_step,
 )
 from .errors import ConfigError, LowgError, SimulationError
+from .kernel import rbf_step
 from .linear import (
     TransferFunction,
     discretise,

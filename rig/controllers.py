@@ -7,14 +7,14 @@ docs/model.md). The PID runs in incremental form,
 
 which equals the positional PID; e_f is e through an optional first-order derivative
 filter. The RBF-PID learns kp, ki T_s and kd/T_s from the RBF net's Jacobian estimate.
-The loop itself runs in the compiled kernel (:mod:`rig.kernel`); this module holds the
-settings and the RBF update shared by the kernel and by offline identification runs.
+The loop itself, and the RBF update it shares with offline identification runs
+(:func:`rig.kernel.rbf_step`), are compiled in :mod:`rig.kernel`; this module holds the
+settings.
 """
 
 import math
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 
 from ._fields import param, validate
@@ -29,7 +29,6 @@ __all__ = [
     "LearningSettings",
     "PIDGains",
     "RBFNet",
-    "rbf_step",
 ]
 
 HIDDEN = 6  # the paper's six hidden neurons
@@ -199,43 +198,3 @@ class ControllerConfig:
     def open_loop(self) -> Controller:
         """Voltage held at its starting value (e.g. the drum braked)."""
         return Controller("open_loop", self.pid, self.sample_time_s)
-
-
-@numba.njit(cache=True, fastmath=False)
-def rbf_step(x, y, c, b, w, c1, b1, w1, lr, mom, min_width, h):
-    """One online step of the RBF identifier; returns (y_m, dy/du estimate).
-
-    x: input (3,), y: target, N m; c, b, w: parameters now (updated in place);
-    c1, b1, w1: their previous values (for momentum, updated in place); h: scratch (6,).
-    Gradient descent on (y - y_m)^2 / 2 with momentum, as in section 4.2.1.
-    """
-    nh, ni = c.shape
-    ym = 0.0
-    for j in range(nh):
-        d2 = 0.0
-        for i in range(ni):
-            d = x[i] - c[j, i]
-            d2 += d * d
-        h[j] = math.exp(-d2 / (2.0 * b[j] * b[j]))
-        ym += w[j] * h[j]
-    err = y - ym
-    for j in range(nh):
-        d2 = 0.0
-        for i in range(ni):
-            d = x[i] - c[j, i]
-            d2 += d * d
-        bj, wj = b[j], w[j]
-        g = err * wj * h[j]
-        wn = wj + lr * err * h[j] + mom * (wj - w1[j])
-        bn = bj + lr * g * d2 / (bj * bj * bj) + mom * (bj - b1[j])
-        for i in range(ni):
-            cn = c[j, i] + lr * g * (x[i] - c[j, i]) / (bj * bj) + mom * (c[j, i] - c1[j, i])
-            c1[j, i] = c[j, i]
-            c[j, i] = cn
-        w1[j], b1[j] = wj, bj
-        w[j] = wn
-        b[j] = bn if bn > min_width else min_width
-    jac = 0.0
-    for j in range(nh):
-        jac += w[j] * h[j] * (c[j, 0] - x[0]) / (b[j] * b[j])
-    return ym, jac

@@ -17,8 +17,6 @@ import math
 import numba
 import numpy as np
 
-from .controllers import rbf_step
-
 # Plant scalars, pp[j, :]
 P_R, P_LA, P_TP, P_KT, P_B, P_FCP, P_FCN, P_SP, P_SN, P_WS, P_RIPTS = range(11)
 N_PLANT = 11
@@ -37,6 +35,46 @@ SIGNALS = (
 )
 (S_F, S_FM, S_REF, S_ROD, S_DRUM, S_W, S_I, S_U, S_UFF, S_KP, S_KI, S_KD, S_Y, S_V, S_A,
  S_AM, S_YM, S_JAC, S_STUCK, S_RIP, S_FRIC) = range(len(SIGNALS))
+
+
+@numba.njit(cache=True)
+def rbf_step(x, y, c, b, w, c1, b1, w1, lr, mom, min_width, h):
+    """One online step of the RBF identifier; returns (y_m, dy/du estimate).
+
+    x: input (3,), y: target, N m; c, b, w: parameters now (updated in place);
+    c1, b1, w1: their previous values (for momentum, updated in place); h: scratch (6,).
+    Gradient descent on (y - y_m)^2 / 2 with momentum, as in section 4.2.1.
+    """
+    nh, ni = c.shape
+    ym = 0.0
+    for j in range(nh):
+        d2 = 0.0
+        for i in range(ni):
+            d = x[i] - c[j, i]
+            d2 += d * d
+        h[j] = math.exp(-d2 / (2.0 * b[j] * b[j]))
+        ym += w[j] * h[j]
+    err = y - ym
+    for j in range(nh):
+        d2 = 0.0
+        for i in range(ni):
+            d = x[i] - c[j, i]
+            d2 += d * d
+        bj, wj = b[j], w[j]
+        g = err * wj * h[j]
+        wn = wj + lr * err * h[j] + mom * (wj - w1[j])
+        bn = bj + lr * g * d2 / (bj * bj * bj) + mom * (bj - b1[j])
+        for i in range(ni):
+            cn = c[j, i] + lr * g * (x[i] - c[j, i]) / (bj * bj) + mom * (c[j, i] - c1[j, i])
+            c1[j, i] = c[j, i]
+            c[j, i] = cn
+        w1[j], b1[j] = wj, bj
+        w[j] = wn
+        b[j] = bn if bn > min_width else min_width
+    jac = 0.0
+    for j in range(nh):
+        jac += w[j] * h[j] * (c[j, 0] - x[0]) / (b[j] * b[j])
+    return ym, jac
 
 
 @numba.njit(cache=True, inline="always")
