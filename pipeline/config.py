@@ -1,6 +1,7 @@
 """Loading the rig configuration (data/rig.toml) into typed, validated objects."""
 
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +19,8 @@ from rig import (
 )
 from rig._fields import build
 from rig.errors import ConfigError, LowgError
+from rig.experiments import ExperimentSetup
+from rig.recording import RecordingConfig
 
 __all__ = ["DEFAULT_RIG_CONFIG", "LowgConfig", "load_config"]
 
@@ -36,10 +39,20 @@ class LowgConfig:
     scenarios: ScenarioConfig
     simulator: SimSettings
     sensors: SensorModel
+    recording: RecordingConfig
+
+    def experiments(self) -> ExperimentSetup:
+        """What simulated experiments need."""
+        return ExperimentSetup(self.rig, self.controller, self.scenarios, self.simulator,
+                               self.sensors)
 
 
-def load_config(path: str | Path | None = None) -> LowgConfig:
-    """Read and validate a rig config; errors name the file and the key."""
+def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -> LowgConfig:
+    """Read and validate a rig config; errors name the file and the key.
+
+    ``overrides`` are ``table.key=value`` strings (TOML values) applied before validation,
+    e.g. ``friction.coulomb_pos_nm=1.5``.
+    """
     path = Path(path) if path is not None else DEFAULT_RIG_CONFIG
     try:
         with path.open("rb") as fh:
@@ -49,18 +62,37 @@ def load_config(path: str | Path | None = None) -> LowgConfig:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
     try:
+        for item in overrides:
+            _override(doc, item)
         return _from_document(path, doc)
     except LowgError as exc:
         raise ConfigError(f"{path}: {exc}") from None
 
 
+def _override(doc: dict, item: str) -> None:
+    name, sep, text = item.partition("=")
+    keys = name.strip().split(".")
+    if not sep or len(keys) < 2:
+        raise ConfigError(f"--set {item!r} is not TABLE.KEY=VALUE")
+    try:
+        value = tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text.strip()  # a bare word is a string
+    table = doc
+    for key in keys[:-1]:
+        table = table.setdefault(key, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"--set {item!r}: {key} is not a table")
+    table[keys[-1]] = value
+
+
 def _from_document(path: Path, doc: dict) -> LowgConfig:
     known = {"rig", "buffer", "buffer_override", "motor", "friction", "ripple", "controller",
-             "scenarios", "simulator", "sensors"}
+             "scenarios", "simulator", "sensors", "recording"}
     unknown = sorted(set(doc) - known)
     if unknown:
         raise ConfigError(f"unknown table [{unknown[0]}]")
-    for table in ("rig", "buffer", "motor", "friction", "ripple", "controller"):
+    for table in ("rig", "buffer", "motor", "friction", "ripple", "controller", "recording"):
         if table not in doc:
             raise ConfigError(f"missing table [{table}]")
     parts = {name: build(cls, doc[name], name) for name, cls in RIG_TABLES.items() if name in doc}
@@ -77,4 +109,5 @@ def _from_document(path: Path, doc: dict) -> LowgConfig:
         scenarios=build(ScenarioConfig, doc.get("scenarios", {}), "scenarios"),
         simulator=SimSettings(**sim_table),
         sensors=build(SensorModel, doc.get("sensors", {}), "sensors"),
+        recording=build(RecordingConfig, doc["recording"], "recording"),
     )

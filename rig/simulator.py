@@ -20,7 +20,7 @@ from .params import RigParams
 from .scenarios import Scenario, band_limited_noise
 from .sensors import SensorModel
 
-__all__ = ["SIGNALS", "SimResult", "SimSettings", "simulate"]
+__all__ = ["SIGNALS", "SimResult", "SimSettings", "noise_streams", "simulate"]
 
 SIGNALS = kernel.SIGNALS
 
@@ -88,6 +88,16 @@ def _controller_row(ctrl: Controller) -> np.ndarray:
                                 ls.ki_max, ls.kd_max, ls.min_width)
         row[kernel.C_DZRULE] = {"literal": 0, "counter": 1}[ls.dead_zone_rule]
     return row
+
+
+NOISE_STREAMS = ("ripple", "disturbance", "force_sensor", "accelerometer", "recorded_sensors")
+
+
+def noise_streams(seed: int) -> dict[str, np.random.Generator]:
+    """The independent random streams of one candidate, spawned from ``seed``."""
+    children = np.random.SeedSequence(seed).spawn(len(NOISE_STREAMS))
+    return {name: np.random.default_rng(c) for name, c in zip(NOISE_STREAMS, children,
+                                                                strict=True)}
 
 
 def _broadcast(items, n: int, what: str) -> list:
@@ -175,8 +185,9 @@ def simulate(plants: RigParams | Sequence[RigParams],
                                   f"exceeds the static friction {static:g} N m")
         x0[j, 0] = (m.drum_radius_m * tp + preload) / m.torque_constant_n_m_per_a
         u0[j] = m.resistance_ohm * x0[j, 0]
+        rng = noise_streams(int(seed))
         rng_ripple, rng_dist, rng_force, rng_accel = (
-            np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(4))
+            rng["ripple"], rng["disturbance"], rng["force_sensor"], rng["accelerometer"])
         if p.ripple.noise_power > 0:
             ripple[j, :] = band_limited_noise(p.ripple.noise_power, p.ripple.sample_time_s,
                                               np.arange(n_rip) * p.ripple.sample_time_s,
