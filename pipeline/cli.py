@@ -3,9 +3,11 @@
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
 from rig.errors import LowgError
+from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS
 
 from .config import load_config
 
@@ -62,6 +64,57 @@ def _reproduce(args) -> int:
     return 0
 
 
+def _simulate(args) -> int:
+    from rig.experiments import simulate_experiment
+
+    cfg = load_config(args.config, args.set)
+    setup = cfg.experiments()
+    if args.day:
+        masses = [float(m) for m in args.masses.split(",")]
+        day = Path(args.day)
+        for k, (mass, experiment) in enumerate(
+                (m, e) for m in masses for e in DEFAULT_DURATIONS_S):
+            out = day / f"{experiment}_{mass:g}kg.mcap"
+            simulate_experiment(setup, experiment, mass, out, duration_s=args.duration,
+                                seed=args.seed + k, start_ns=EPOCH_NS + k * 3600 * 10**9)
+            print(out)
+        return 0
+    if not (args.experiment and args.mass is not None and args.out):
+        raise LowgError("simulate needs --experiment, --mass and --out, or --day DIR")
+    print(simulate_experiment(setup, args.experiment, args.mass, Path(args.out),
+                              duration_s=args.duration, seed=args.seed))
+    return 0
+
+
+def _inspect(args) -> int:
+    from rig.recording import read_recording
+
+    cfg = load_config(args.config)
+    rec = read_recording(args.file, cfg.recording, salvage=args.salvage)
+    doc = {
+        "file": str(rec.path), "valid": True, "format": rec.rig["format"],
+        "duration_s": rec.duration_s, "start_time_ns": rec.start_time_ns,
+        "topics": rec.topics, "metadata": rec.metadata,
+        "repairs": [r.__dict__ for r in rec.repairs], "lost": rec.lost,
+        "signals": [c for c in rec.data.columns if c != "time_s"],
+    }
+    if args.json:
+        print(json.dumps(doc, indent=2))
+        return 0
+    print(f"{rec.path}: valid {rec.rig['format']} recording, {rec.duration_s:.3f} s")
+    print(f"  rig {rec.rig['rig_id']}, load {rec.load_mass_kg:g} kg, experiment "
+          f"{rec.experiment}, controller {rec.rig['controller']}")
+    for topic, info in rec.topics.items():
+        rate = f"{info['rate_hz']:.1f} Hz" if "rate_hz" in info else "on change"
+        print(f"  {topic:18s} {info['messages']:8d} messages  {rate}")
+    print(f"  repairs: {', '.join(f'{r.kind} {r.topic} {r.count}' for r in rec.repairs) or 'none'}")
+    if rec.lost:
+        print(f"  salvaged: {rec.lost}")
+    if rec.truth:
+        print(f"  truth: {len(rec.truth)} parameters (simulated recording)")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="lowg", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -74,6 +127,24 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true")
     r.add_argument("--config", help="rig config (default data/rig.toml)")
     r.set_defaults(run=_reproduce)
+    s = sub.add_parser("simulate", help="simulate rig experiments and write recordings")
+    s.add_argument("--experiment", choices=list(DEFAULT_DURATIONS_S))
+    s.add_argument("--mass", type=float, help="load mass, kg")
+    s.add_argument("--duration", type=float, help="s (default per experiment)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="override a config value, e.g. friction.coulomb_pos_nm=1.5")
+    s.add_argument("--out", help="the .mcap file to write")
+    s.add_argument("--day", metavar="DIR", help="one recording per experiment and mass")
+    s.add_argument("--masses", default="10,30,50", help="with --day: kg, comma-separated")
+    s.add_argument("--config", help="rig config (default data/rig.toml)")
+    s.set_defaults(run=_simulate)
+    i = sub.add_parser("inspect", help="check a recording and say what it holds")
+    i.add_argument("file")
+    i.add_argument("--json", action="store_true")
+    i.add_argument("--salvage", action="store_true", help="read the intact part of a cut file")
+    i.add_argument("--config", help="rig config (default data/rig.toml)")
+    i.set_defaults(run=_inspect)
     return ap
 
 

@@ -14,9 +14,7 @@ one uniform time base and reports every repair it made.
 import io
 import itertools
 import math
-import os
 import struct
-import tempfile
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -36,6 +34,7 @@ from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
 from ._fields import param, validate
+from .atomic import atomic_write
 from .errors import LowgError
 
 __all__ = [
@@ -215,32 +214,25 @@ def write_recording(path: str | Path, topics: Mapping[str, tuple[np.ndarray, Map
     t_all, topic_all, row_all = (np.concatenate(x) for x in (order_t, order_topic, order_row))
     order = np.lexsort((topic_all, t_all))
     meta = {"format": FORMAT, **{k: str(v) for k, v in rig.items()}}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-            w.start(profile="", library="lowg")
-            ids = []
-            for name in names:
-                sid = w.register_schema(name.strip("/").replace("/", "."), "jsonschema",
-                                        _schema_bytes(name))
-                ids.append(w.register_channel(name, "json", sid))
-            counts = [0] * len(names)
-            for k in order.tolist():
-                ti, row = int(topic_all[k]), int(row_all[k])
-                t = int(t_all[k])
-                w.add_message(ids[ti], log_time=t, data=payloads[ti][row], publish_time=t,
-                              sequence=counts[ti])
-                counts[ti] += 1
-            w.add_metadata("rig", meta)
-            if truth is not None:
-                w.add_metadata("truth", {k: repr(float(v)) for k, v in truth.items()})
-            w.finish()
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path) as fh:
+        w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        w.start(profile="", library="lowg")
+        ids = []
+        for name in names:
+            sid = w.register_schema(name.strip("/").replace("/", "."), "jsonschema",
+                                    _schema_bytes(name))
+            ids.append(w.register_channel(name, "json", sid))
+        counts = [0] * len(names)
+        for k in order.tolist():
+            ti, row = int(topic_all[k]), int(row_all[k])
+            t = int(t_all[k])
+            w.add_message(ids[ti], log_time=t, data=payloads[ti][row], publish_time=t,
+                          sequence=counts[ti])
+            counts[ti] += 1
+        w.add_metadata("rig", meta)
+        if truth is not None:
+            w.add_metadata("truth", {k: repr(float(v)) for k, v in truth.items()})
+        w.finish()
     return path
 
 
@@ -314,7 +306,7 @@ class _TopicDecoder:
 
     def __init__(self, topic: str, required: Sequence[str], optional: Sequence[str]):
         spec = [(f, float) for f in required] + [(f, float, math.nan) for f in optional]
-        struct_type = msgspec.defstruct("Msg" + topic.replace("/", "_"), spec)
+        struct_type = msgspec.defstruct("Msg" + topic.replace("/", "_"), spec, gc=False)
         self.topic, self.fields = topic, (*required, *optional)
         self.decoder = msgspec.json.Decoder(list[struct_type])
 
@@ -371,12 +363,13 @@ def _fail(path: Path, what: str) -> RecordingError:
 
 def read_topics(path: str | Path, fields: Mapping[str, tuple[Sequence[str], Sequence[str]]],
                 *, salvage: bool = False, start_ns: int | None = None,
-                end_ns: int | None = None) -> RawRead:
+                end_ns: int | None = None, unwindowed: Sequence[str] = ()) -> RawRead:
     """Each wanted topic's samples, in time order, as written.
 
     ``fields`` maps topic -> (required, optional) fields; other topics and fields are
-    skipped. Messages with log times outside [start_ns, end_ns) are left out. Chunks may
-    come in any time order; within one topic time must not step back.
+    skipped. Messages with log times outside [start_ns, end_ns) are left out, except on
+    the ``unwindowed`` topics (those written on change). Chunks may come in any time
+    order; within one topic time must not step back.
     """
     path = Path(path)
     try:
@@ -393,14 +386,16 @@ def read_topics(path: str | Path, fields: Mapping[str, tuple[Sequence[str], Sequ
             raise _fail(path, "truncated or never finished (no MCAP footer); --salvage reads "
                         "the intact part")
         fh.seek(0)
-        return _scan(path, fh, size, fields, salvage, start_ns, end_ns)
+        return _scan(path, fh, size, fields, salvage,
+                     _Scanner(path, fields, start_ns, end_ns, frozenset(unwindowed)))
 
 
 class _Scanner:
     """One linear pass over the file's records, chunk by chunk."""
 
-    def __init__(self, path: Path, fields, start_ns: int | None, end_ns: int | None):
-        self.path, self.fields = path, fields
+    def __init__(self, path: Path, fields, start_ns: int | None, end_ns: int | None,
+                 unwindowed: frozenset[str]):
+        self.path, self.fields, self.unwindowed = path, fields, unwindowed
         self.lo = -(2**63) if start_ns is None else start_ns
         self.hi = 2**63 - 1 if end_ns is None else end_ns
         self.schemas: dict[int, Schema] = {}
@@ -421,7 +416,10 @@ class _Scanner:
     def messages(self, chan: np.ndarray, times: np.ndarray, joined_for) -> None:
         """Decode the wanted topics among these messages (one chunk's, in file order)."""
         for cid, dec in self.decoders.items():
-            sel = np.nonzero((chan == cid) & (times >= self.lo) & (times < self.hi))[0]
+            mine = chan == cid
+            if dec.topic not in self.unwindowed:
+                mine &= (times >= self.lo) & (times < self.hi)
+            sel = np.nonzero(mine)[0]
             if len(sel):
                 joined, offsets = joined_for(sel)
                 vals = dec.decode(self.path, joined, offsets, times[sel])
@@ -445,7 +443,8 @@ class _Scanner:
     def chunk(self, chunk: Chunk) -> None:
         self.flush_loose()
         self.n_chunks += 1
-        if chunk.message_end_time < self.lo or chunk.message_start_time >= self.hi:
+        outside = chunk.message_end_time < self.lo or chunk.message_start_time >= self.hi
+        if outside and not self.unwindowed:
             return
         try:
             stream, length = get_chunk_data_stream(chunk, validate_crc=True)
@@ -518,8 +517,7 @@ def _records(fh, size: int):
         yield op, record, pos
 
 
-def _scan(path, fh, size, fields, salvage, start_ns, end_ns) -> RawRead:
-    sc = _Scanner(path, fields, start_ns, end_ns)
+def _scan(path, fh, size, fields, salvage, sc: "_Scanner") -> RawRead:
     good_pos, lost = 8, None
     fh.seek(8)
     try:
@@ -615,7 +613,9 @@ def read_recording(path: str | Path, config: RecordingConfig, *, salvage: bool =
         first = _first_log_time(path)
         window = (None if start_s is None else first + round(start_s * 1e9),
                   None if end_s is None else first + round(end_s * 1e9))
-    raw = read_topics(path, wanted, salvage=salvage, start_ns=window[0], end_ns=window[1])
+    held = {s.topic for s in config.signals if s.hold}
+    raw = read_topics(path, wanted, salvage=salvage, start_ns=window[0], end_ns=window[1],
+                      unwindowed=sorted(held))
     _check_metadata(raw)
     return _align(raw, config, [s for s in config.signals if s.topic in wanted])
 
@@ -670,7 +670,7 @@ def _align(raw: RawRead, config: RecordingConfig, signals: list[SignalMap]) -> R
     if t_last <= t_first:
         raise _fail(path, "the topics do not overlap in time")
     n = (t_last - t_first) // ts_ns + 1
-    grid_s = np.arange(n) * config.sample_time_s
+    grid_s = np.arange(n) * ts_ns / 1e9  # as the log times below: exact where they agree
     repairs: list[Repair] = []
     if raw.chunks_reordered:
         repairs.append(Repair("chunks_reordered", "*", raw.chunks_reordered,
