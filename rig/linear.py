@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 from .params import RigParams
 
@@ -42,8 +41,10 @@ class TransferFunction:
     num: np.ndarray
     den: np.ndarray
 
-    def to_scipy(self) -> scipy.signal.TransferFunction:
+    def to_scipy(self):
         """The same as a :class:`scipy.signal.TransferFunction`."""
+        import scipy.signal  # 1 s to import: only where it is used
+
         return scipy.signal.TransferFunction(self.num, self.den)
 
     def as_dict(self) -> dict[str, list[float]]:

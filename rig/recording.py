@@ -222,6 +222,10 @@ def write_recording(path: str | Path, topics: Mapping[str, tuple[np.ndarray, Map
             sid = w.register_schema(name.strip("/").replace("/", "."), "jsonschema",
                                     _schema_bytes(name))
             ids.append(w.register_channel(name, "json", sid))
+        # Metadata first, as a logger that knows it at the start: a cut file keeps it.
+        w.add_metadata("rig", meta)
+        if truth is not None:
+            w.add_metadata("truth", {k: repr(float(v)) for k, v in truth.items()})
         counts = [0] * len(names)
         for k in order.tolist():
             ti, row = int(topic_all[k]), int(row_all[k])
@@ -229,9 +233,6 @@ def write_recording(path: str | Path, topics: Mapping[str, tuple[np.ndarray, Map
             w.add_message(ids[ti], log_time=t, data=payloads[ti][row], publish_time=t,
                           sequence=counts[ti])
             counts[ti] += 1
-        w.add_metadata("rig", meta)
-        if truth is not None:
-            w.add_metadata("truth", {k: repr(float(v)) for k, v in truth.items()})
         w.finish()
     return path
 
@@ -341,11 +342,15 @@ class _TopicDecoder:
                     f"{times[idx]} ns")
         byte = int(text.split("(byte ")[1].rstrip(")")) if "(byte " in text else 0
         idx = max(int(np.searchsorted(offsets, byte, side="right")) - 1, 0)
+        if byte > 0 and joined[byte - 1] == ord("-"):
+            byte -= 1
         token = bytes(joined[byte:byte + 9])
-        if token.startswith((b"NaN", b"Infinity", b"-Infinity")):
-            return (f"{path}: {self.topic} has a non-finite value "
-                    f"({token.split(b',')[0].split(b'}')[0].decode()}) in the message at log "
-                    f"time {times[idx]} ns")
+        for word in (b"NaN", b"Infinity", b"-Infinity"):
+            if token.startswith(word):
+                before = bytes(joined[offsets[idx]:byte])
+                key = before.rsplit(b'"', 2)[-2].decode() if before.count(b'"') >= 2 else "?"
+                return (f"{path}: {self.topic} field {key} is not finite ({word.decode()}) in "
+                        f"the message at log time {times[idx]} ns")
         return (f"{path}: {self.topic} message at log time {times[idx]} ns is not valid JSON "
                 f"({text})")
 
@@ -411,6 +416,12 @@ class _Scanner:
         self.channels[ch.id] = ch
         if ch.topic in self.fields and ch.id not in self.decoders:
             req, opt = self.fields[ch.topic]
+            props = (_parse_schema(self.path, ch.topic, self.schemas.get(ch.schema_id))
+                     .get("properties"))
+            if props is not None:
+                for f in req:
+                    if f not in props:
+                        raise _fail(self.path, f"{ch.topic}: schema has no field {f} (required)")
             self.decoders[ch.id] = _TopicDecoder(ch.topic, req, opt)
 
     def messages(self, chan: np.ndarray, times: np.ndarray, joined_for) -> None:
@@ -471,15 +482,21 @@ class _Scanner:
         out = {}
         for ch in self.channels.values():
             schema = self.schemas.get(ch.schema_id)
-            parsed = None
-            if schema is not None and schema.encoding == "jsonschema":
-                try:
-                    parsed = msgspec.json.decode(schema.data)
-                except msgspec.DecodeError:
-                    raise _fail(self.path, f"{ch.topic}: its jsonschema is not JSON") from None
-            out[ch.topic] = {"schema": parsed, "message_encoding": ch.message_encoding,
+            out[ch.topic] = {"schema": _parse_schema(self.path, ch.topic, schema) or None,
+                             "message_encoding": ch.message_encoding,
                              "schema_encoding": schema.encoding if schema else None}
         return out
+
+
+def _parse_schema(path: Path, topic: str, schema: Schema | None) -> dict:
+    """A channel's JSON schema as a dict ({} when it has none or is not jsonschema)."""
+    if schema is None or schema.encoding != "jsonschema":
+        return {}
+    try:
+        parsed = msgspec.json.decode(schema.data)
+    except msgspec.DecodeError:
+        raise _fail(path, f"{topic}: its jsonschema is not JSON") from None
+    return parsed if isinstance(parsed, dict) else {}
 
 
 _RECORDS = {Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.METADATA: Metadata,
@@ -560,7 +577,8 @@ def _merge(path: Path, topic: str, pieces: list[_Piece]) -> tuple[TopicData, int
             raise _fail(path, f"{topic}: time steps back by {(p.times[k] - p.times[k + 1]) / 1e6:g}"
                         f" ms after log time {p.times[k]} ns (a clock jump)")
     order = sorted(range(len(pieces)), key=lambda i: (pieces[i].times[0], pieces[i].order))
-    moved = sum(1 for a, b in zip(order, sorted(order), strict=True) if a != b)
+    starts = np.array([p.times[0] for p in pieces])  # in file order
+    moved = int(np.sum(starts[1:] < np.maximum.accumulate(starts)[:-1]))  # behind a later one
     for a, b in itertools.pairwise(order):
         if pieces[b].times[0] < pieces[a].times[-1]:
             raise _fail(path, f"{topic}: chunks overlap in time at log time "

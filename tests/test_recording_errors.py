@@ -165,7 +165,7 @@ def test_valid_minimal_file_reads(tmp_path, cfg):
     assert set(rec.topics) == set(REQUIRED_TOPICS)
     assert len(rec.data) == 1000
     assert rec.data["tension_n"].iloc[0] == pytest.approx(490.5)
-    assert [r.kind for r in rec.repairs if r.kind != "held_back"] == []
+    assert rec.repairs == ()
     run = lowg("inspect", str(path))
     assert run.returncode == 0, run.stderr
     assert run.stderr == ""
@@ -271,7 +271,8 @@ def test_missing_required_field(tmp_path, cfg):
 
     path = write_log(tmp_path / "run.mcap", alter=alter,
                      schema_fields={"/rig/motor": ("voltage_v", "angle_rad", "velocity_rad_s")})
-    assert_rejected(path, cfg, "/rig/motor", "current_a")
+    message = assert_rejected(path, cfg, "/rig/motor", "current_a")
+    assert "does not match its schema" not in message  # it matches: the schema lacks it too
 
 
 # ---------------------------------------------------------------------------------------
@@ -295,13 +296,16 @@ def test_no_rig_metadata(tmp_path, cfg):
 
 
 @pytest.mark.parametrize("payload", [b'{"force_n":NaN}', b'{"force_n":Infinity}',
-                                     b'{"force_n":null}'], ids=["nan", "infinity", "null"])
+                                     b'{"force_n":null}', b'{"force_n":-Infinity}'],
+                         ids=["nan", "infinity", "null", "minus_infinity"])
 def test_non_finite_value(tmp_path, cfg, payload):
     # NaN, Infinity or null as force_n in one /rig/tension message names topic, field, time.
     t_bad = at(0.5)
     path = write_log(tmp_path / "run.mcap", alter=replace_payload("/rig/tension", t_bad, payload))
-    message = assert_rejected(path, cfg, "/rig/tension", "force_n", "finite", f"{t_bad} ns")
-    assert payload.split(b":")[1].rstrip(b"}").decode() in message
+    message = assert_rejected(path, cfg, "/rig/tension", "finite", f"{t_bad} ns")
+    value = payload.split(b":")[1].rstrip(b"}").decode()
+    assert f"({value})" in message, message
+    assert "force_n" in message, message
 
 
 # ---------------------------------------------------------------------------------------
