@@ -1,10 +1,10 @@
 """Recordings in the rig's format, lowg-rig-log/1 (shared/spec/rig-log-format.md).
 
-The container is read through the ``mcap`` package (records, chunk decompression, CRC
-checks); the messages of each chunk are split by a compiled loop and decoded in bulk, one
-JSON array per topic and chunk, by msgspec into typed structs. The library's own
-message-by-message path decodes about 30 thousand messages a second here; this one about
-a million.
+The container is read and written with the ``mcap`` package's record classes (chunk
+decompression and CRC checks included); the messages of each chunk are split by a
+compiled loop and decoded in bulk, one JSON array per topic and chunk, by msgspec into
+typed structs. The library's message-by-message paths read and write some 10 to 30
+thousand messages a second here; these, several hundred thousand.
 
 Reading has two layers: :func:`read_topics` returns each topic's samples as written (in
 time order, duplicates dropped), :func:`read_recording` aligns the configured signals on
@@ -31,9 +31,9 @@ from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, DataEnd, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
-from mcap.writer import CompressionType, Writer
 
 from ._fields import param, validate
+from ._mcap_write import write_mcap
 from .atomic import atomic_write
 from .errors import LowgError
 
@@ -189,51 +189,42 @@ def write_recording(path: str | Path, topics: Mapping[str, tuple[np.ndarray, Map
     """Write a lowg-rig-log/1 file atomically (temporary file, then rename).
 
     ``topics`` maps a spec topic to (log times in ns, {field: values}); messages are
-    written in time order, chunked, zstd, JSON with jsonschema schemas; ``rig`` becomes
-    the ``rig`` metadata record (format added), ``truth`` the ``truth`` record.
+    written in time order, chunked, zstd, JSON (numbers at repr precision) with jsonschema
+    schemas; ``rig`` becomes the ``rig`` metadata record (format added), ``truth`` the
+    ``truth`` record. Both are written before the messages, as a logger that knows them at
+    the start would, so that a cut file keeps them.
     """
     path = Path(path)
-    order_t, order_topic, order_row, payloads = [], [], [], []
     names = list(topics)
-    for ti, name in enumerate(names):
+    payloads, times, chan = [], [], []
+    for number, name in enumerate(names, start=1):
         if name not in TOPICS:
             raise RecordingError(f"{path}: {name} is not a topic of {FORMAT}")
-        times, values = topics[name]
+        t, values = topics[name]
         req, opt = TOPICS[name]
-        cols = [f for f in (*req, *opt) if f in values]
         missing = [f for f in req if f not in values]
         if missing:
             raise RecordingError(f"{path}: {name} needs field {missing[0]}")
-        rows = zip(*(np.asarray(values[f], dtype=float).tolist() for f in cols), strict=True)
-        keys = [f'"{c}":' for c in cols]
-        payloads.append([("{" + ",".join(k + repr(v) for k, v in zip(keys, row, strict=True))
-                          + "}").encode() for row in rows])
-        order_t.append(np.asarray(times, dtype=np.int64))
-        order_topic.append(np.full(len(times), ti))
-        order_row.append(np.arange(len(times)))
-    t_all, topic_all, row_all = (np.concatenate(x) for x in (order_t, order_topic, order_row))
-    order = np.lexsort((topic_all, t_all))
-    meta = {"format": FORMAT, **{k: str(v) for k, v in rig.items()}}
+        cols = [f for f in (*req, *opt) if f in values]
+        fmt = "{" + ",".join(f'"{c}":%r' for c in cols) + "}"
+        rows = zip(*(np.asarray(values[c], dtype=float).tolist() for c in cols), strict=True)
+        payloads.extend((fmt % row).encode() for row in rows)
+        times.append(np.asarray(t, dtype=np.int64))
+        chan.append(np.full(len(t), number, dtype=np.int64))
+    times_all, chan_all = np.concatenate(times), np.concatenate(chan)
+    order = np.lexsort((chan_all, times_all))  # time order; within a time, topic order
+    ordered = [payloads[k] for k in order.tolist()]
+    offsets = np.zeros(len(ordered) + 1, dtype=np.int64)
+    np.cumsum(np.fromiter(map(len, ordered), np.int64, len(ordered)), out=offsets[1:])
+    buf = np.frombuffer(b"".join(ordered), np.uint8)
+    schemas = [(n.strip("/").replace("/", "."), "jsonschema", _schema_bytes(n)) for n in names]
+    channels = [(n, "json", k) for k, n in enumerate(names, start=1)]
+    metadata = [("rig", {"format": FORMAT, **{k: str(v) for k, v in rig.items()}})]
+    if truth is not None:
+        metadata.append(("truth", {k: repr(float(v)) for k, v in truth.items()}))
     with atomic_write(path) as fh:
-        w = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        w.start(profile="", library="lowg")
-        ids = []
-        for name in names:
-            sid = w.register_schema(name.strip("/").replace("/", "."), "jsonschema",
-                                    _schema_bytes(name))
-            ids.append(w.register_channel(name, "json", sid))
-        # Metadata first, as a logger that knows it at the start: a cut file keeps it.
-        w.add_metadata("rig", meta)
-        if truth is not None:
-            w.add_metadata("truth", {k: repr(float(v)) for k, v in truth.items()})
-        counts = [0] * len(names)
-        for k in order.tolist():
-            ti, row = int(topic_all[k]), int(row_all[k])
-            t = int(t_all[k])
-            w.add_message(ids[ti], log_time=t, data=payloads[ti][row], publish_time=t,
-                          sequence=counts[ti])
-            counts[ti] += 1
-        w.finish()
+        write_mcap(fh, schemas, channels, metadata, chan_all[order], times_all[order], buf,
+                   offsets, chunk_size=chunk_size)
     return path
 
 

@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
 from rig import simulate
@@ -72,6 +72,9 @@ def test_our_files_pass_the_mcap_readers_checks(sweep_file):
         assert all(c.compression == "zstd" for c in summary.chunk_indexes)
         n = sum(1 for _ in reader.iter_messages(topics=["/rig/tension"]))
     assert n == 6000
+    with sweep_file.open("rb") as fh:  # the streaming reader checks the data-section CRC
+        streamed = sum(1 for _ in NonSeekingReader(fh, validate_crcs=True).iter_messages())
+    assert streamed == sum(summary.statistics.channel_message_counts.values())
     assert meta["rig"]["format"] == FORMAT
     assert set(meta["rig"]) == {"format", "rig_id", "load_mass_kg", "experiment",
                                 "controller", "notes"}
