@@ -15,6 +15,7 @@ from rig import (
     Harmonic,
     RippleParams,
     SimulationError,
+    drum_state_space,
     paper,
     simulate,
     tf_torque_over_voltage_minimal,
@@ -88,15 +89,39 @@ def test_feedforward_removes_the_steady_error(setup):
     assert paper.sweep_error(setup, feedforward=False) > 0.5
 
 
-def test_ripple_reaches_tension_only_while_the_drum_turns(setup):
-    # Section 3.5 says about 0.3 N more fluctuation. Ours, measured at constant speeds of
-    # the friction sweep: 0.37 N std at 1 kHz (0.15 N on a 10 ms average); see
-    # docs/model.md. Asserted: between the ripple's direct path through the buffer inertia
-    # (2.28 N per N m, 0.56 N for std 0.245 N m) scaled down by the loop, 0.25..0.45 N;
-    # and exactly nothing while friction holds the drum.
+def _linear_ripple_std(cfg, p, seconds=200.0, seed=0):
+    """Tension std of the sliding drum's linear closed loop (scipy ZOH, incremental PID)
+    driven by held ripple alone: an implementation independent of the kernel."""
+    ts = cfg.controller.sample_time_s
+    a, b, c, d = drum_state_space(p, stuck=False)
+    ad, bd, *_ = scipy.signal.cont2discrete((a, b, c[None, :], d[None, :]), ts)
+    kp, ki, kd = cfg.controller.pid.incremental(ts)
+    hold = round(p.ripple.sample_time_s / ts)
+    n = round(seconds / ts)
+    tau = np.repeat(np.random.default_rng(seed).standard_normal(n // hold + 1)
+                    * p.ripple.std_nm, hold)[:n]
+    x, u, e1, e2 = np.zeros(5), 0.0, 0.0, 0.0
+    radius = p.motor.drum_radius_m
+    out = np.empty(n)
+    for k in range(n):
+        out[k] = c @ x + d[2] * tau[k]
+        e = -radius * out[k]
+        u += kp * (e - e1) + ki * e + kd * (e - 2 * e1 + e2)
+        e2, e1 = e1, e
+        x = ad @ x + bd[:, 0] * u + bd[:, 2] * tau[k]
+    return out.std()
+
+
+def test_ripple_reaches_tension_only_while_the_drum_turns(cfg, setup):
+    # Section 3.5: "about 0.3 N more fluctuation". Ours at constant speeds of the friction
+    # sweep: 0.37 N std at 1 kHz (0.15 N on a 10 ms average), reported in docs/model.md as
+    # not reproducing the issue's 0.25..0.32 N. Asserted: it is what the linear loop gives
+    # for held ripple of std 0.245 N m (an independent computation, within 5 %), and
+    # exactly nothing reaches the tension while friction holds the drum.
     rip = paper.ripple_effect(setup)
     assert rip["stuck_while_turning"] == 0.0
-    assert 0.25 <= rip["std_turning_n"] <= 0.45
+    assert rip["std_turning_n"] == pytest.approx(_linear_ripple_std(cfg, setup.plant(50.0)),
+                                                 rel=0.05)
     assert rip["held_stuck"] == 1.0
     assert rip["held_effect_n"] == 0.0
 
