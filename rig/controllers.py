@@ -110,7 +110,7 @@ class RBFNet:
 
     @classmethod
     def slope_matched(cls, torque_nm: float, slope_nm_per_v: float, *,
-                      du_spacing_v: float = 1.0, width: float = 2.0) -> "RBFNet":
+                      du_spacing_v: float = 1.0, width: float = 20.0) -> "RBFNet":
         """A start that outputs ``torque_nm`` with Jacobian ``slope_nm_per_v`` at rest.
 
         Centres at du = (-2.5 .. 2.5) * du_spacing_v, y = torque_nm; the weights are the

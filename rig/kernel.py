@@ -10,6 +10,10 @@ takes ``n_sub`` exact steps, each deciding stick or slip (Karnopp's rule):
 - sliding: Coulomb (+ Stribeck) friction of the sliding direction is held over the step,
   viscous friction is in the matrices; if the speed crosses zero within a step, the
   drum stops there and the stick test decides whether it stays.
+
+The tension has direct feedthrough of the held inputs (load acceleration, drum torque),
+so it jumps where they step, at the sample instants; a sample takes the mean of the two
+sides, which is the continuous signal's value there for inputs sampled mid-period.
 """
 
 import math
@@ -127,6 +131,7 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
     e1 = ef1 = ef2 = 0.0
     a_int = 0.0
     y_prev = 0.0
+    force_left = 0.0
     quiet = 0
     ym = jac = 0.0
 
@@ -157,6 +162,8 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
 
             if s == 0:  # sample, control, record at t_k
                 force = tp + _dot5(cc[j, mode], x) + dd[j, mode, 1] * a + dd[j, mode, 2] * tau
+                if k > 0:  # inputs step at t_k: the sample sees the mean of both sides
+                    force = 0.5 * (force + force_left)
                 force_m = force + (fnoise[j, k] if has_fn else 0.0)
                 accel_m = a + (anoise[j, k] if has_an else 0.0)
                 f_ref = fref[j, k]
@@ -233,6 +240,9 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
                     stuck = True
                 else:
                     direction = 1.0 if net > 0.0 else -1.0
+            if s == n_sub - 1:  # the tension just before t_{k+1}, with this step's inputs
+                force_left = (tp + _dot5(cc[j, mode], xn) + dd[j, mode, 1] * a
+                              + dd[j, mode, 2] * tau)
             x, xn = xn, x
 
 

@@ -109,17 +109,21 @@ def ripple_effect(s: PaperSetup, mass_kg: float = 50.0, seeds: tuple = (1, 2, 3)
             "held_stuck": float(hold["drum_stuck"][0].mean())}
 
 
-def rbf_pid_ki_growth(s: PaperSetup, *, dead_zone: bool, mass_kg: float = 50.0,
-                      seeds: tuple = tuple(range(6)), duration_s: float = 20.0) -> dict:
-    """Figs. 30, 31: RBF-PID under friction and ripple after the 3 s step, all gains learning.
+def rbf_pid_ki_growth(s: PaperSetup, *, dead_zone: bool, only_ki: bool = False,
+                      mass_kg: float = 50.0, seeds: tuple = tuple(range(6)),
+                      duration_s: float = 20.0) -> dict:
+    """Figs. 30, 31: RBF-PID under friction and ripple after the 3 s step.
 
-    The model-based start net; k_i in continuous units (V/(N m s)); divergence as the
+    All three gains learning, or only k_i (eta_p = eta_d = 0, as Figs. 30 and 31 show
+    it). The model-based start net; k_i in continuous units (V/(N m s)); divergence as the
     simulator flags it (tension error past the configured threshold).
     """
     p = s.plant(mass_kg)
     learning = s.controller.rbf_pid
     if not dead_zone:
         learning = dataclasses.replace(learning, dead_zone_n=0.0)
+    if only_ki:
+        learning = dataclasses.replace(learning, eta_p=0.0, eta_d=0.0)
     ctrl = s.controller.rbf_pid_controller(s.default_net(p), FeedForward.from_motor(p.motor),
                                            learning)
     r = simulate(p, ctrl, s.scenarios.accel_step(duration_s), list(seeds),
@@ -179,11 +183,16 @@ def figures(s: PaperSetup) -> list[Figure]:
                        f"{rip['std_turning_n']:.3f} N / {rip['std_turning_10ms_n']:.3f} N"))
     rows.append(Figure("3.5", "ripple while friction holds the drum", "(not stated)",
                        f"{rip['held_effect_n']:.1e} N"))
-    for dz, paper in ((False, "k_i runs away, diverges after ~8 s"), (True, "bounded")):
-        g = rbf_pid_ki_growth(s, dead_zone=dz)
+    for only_ki, dz, paper in ((True, False, "k_i runs away, diverges after ~8 s (Fig. 30)"),
+                               (True, True, "bounded (Fig. 31)"),
+                               (False, False, "(not shown)"), (False, True, "(not shown)")):
+        g = rbf_pid_ki_growth(s, dead_zone=dz, only_ki=only_ki)
         div = [f"{v:.1f}" for v in g["diverged_at_s"] if v == v]
-        rows.append(Figure("4.2.4", f"RBF-PID {'with' if dz else 'without'} dead zone, 20 s, "
-                           "6 seeds", paper,
-                           f"diverged in {len(div)}/6 (at {', '.join(div) or '-'} s); "
-                           f"max k_i {max(g['ki_max']):.0f} V/(N m s)"))
+        ki8 = [v for v in g["ki_at_8s"] if v == v]
+        rows.append(Figure("4.2.4", f"RBF-PID, {'k_i' if only_ki else 'all gains'} learning, "
+                           f"{'with' if dz else 'no'} dead zone, 20 s, 6 seeds", paper,
+                           f"diverged in {len(div)}/6 (at {', '.join(div) or '-'} s); k_i at "
+                           f"8 s {min(ki8, default=float('nan')):.0f}.."
+                           f"{max(ki8, default=float('nan')):.0f}, max "
+                           f"{max(g['ki_max']):.0f} V/(N m s)"))
     return rows

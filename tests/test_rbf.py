@@ -75,10 +75,10 @@ def test_slope_matched_net(torque, slope):
 
 
 def test_rbf_pid_without_dead_zone_ki_runs_away(setup):
-    # Fig. 30: without the dead zone k_i grows under ripple. Measured (6 seeds, 50 kg,
-    # friction and ripple, model-based start): k_i at 8 s is over 10 times its start in
-    # every seed; the paper's divergence after ~8 s is reported in docs/model.md.
-    g = paper.rbf_pid_ki_growth(setup, dead_zone=False, duration_s=8.5)
+    # Fig. 30: only k_i learning, no dead zone, k_i grows under ripple. Measured (6 seeds,
+    # 50 kg, friction and ripple, model-based start): k_i at 8 s is over 10 times its start
+    # in every seed; whether the loop diverges is reported in docs/model.md.
+    g = paper.rbf_pid_ki_growth(setup, dead_zone=False, only_ki=True, duration_s=8.5)
     ki0 = setup.controller.pid.ki_v_per_nm_s
     ki8 = np.array(g["ki_at_8s"])
     diverged = np.isfinite(g["diverged_at_s"])

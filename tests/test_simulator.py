@@ -104,7 +104,7 @@ def _linear_ripple_std(cfg, p, seconds=200.0, seed=0):
     radius = p.motor.drum_radius_m
     out = np.empty(n)
     for k in range(n):
-        out[k] = c @ x + d[2] * tau[k]
+        out[k] = c @ x + d[2] * (tau[k] + tau[max(k - 1, 0)]) / 2  # mean of both sides
         e = -radius * out[k]
         u += kp * (e - e1) + ki * e + kd * (e - 2 * e1 + e2)
         e2, e1 = e1, e
@@ -113,12 +113,12 @@ def _linear_ripple_std(cfg, p, seconds=200.0, seed=0):
 
 
 def test_ripple_reaches_tension_only_while_the_drum_turns(cfg, setup):
-    # Section 3.5: "about 0.3 N more fluctuation". Ours at constant speeds of the friction
-    # sweep: 0.37 N std at 1 kHz (0.15 N on a 10 ms average), reported in docs/model.md as
-    # not reproducing the issue's 0.25..0.32 N. Asserted: it is what the linear loop gives
-    # for held ripple of std 0.245 N m (an independent computation, within 5 %), and
-    # exactly nothing reaches the tension while friction holds the drum.
+    # Section 3.5: "about 0.3 N more fluctuation"; accepted 0.25..0.32 N std at 1 kHz at
+    # constant speeds of the friction sweep. Also: it is what an independent linear loop
+    # gives for held ripple of std 0.245 N m (within 5 %), and exactly nothing reaches the
+    # tension while friction holds the drum.
     rip = paper.ripple_effect(setup)
+    assert 0.25 <= rip["std_turning_n"] <= 0.32
     assert rip["stuck_while_turning"] == 0.0
     assert rip["std_turning_n"] == pytest.approx(_linear_ripple_std(cfg, setup.plant(50.0)),
                                                  rel=0.05)
@@ -185,13 +185,15 @@ def test_preload_beyond_static_friction_is_rejected(cfg):
                                                (0.4, 15.0, 150.0)])
 def test_braked_drum_tension_is_the_buffer_alone(cfg, jh, eta, kh):
     # Drum braked: F = T_p - (J_h a + eta_h v + K_h y)/l_a exactly (eq. 13 with
-    # theta = -y/l_a), for any buffer constants; the chirp of the buffer excitation.
+    # theta = -y/l_a), for any buffer constants; the chirp of the buffer excitation. The
+    # acceleration is held per period, so a sample sees the mean of the two periods'.
     rig = dataclasses.replace(cfg.rig, buffer_override=BufferOverride(jh, eta, kh, 30.0))
     p = rig.at_mass(30.0)
     r = simulate(p, cfg.controller.open_loop(), cfg.scenarios.buffer_excitation(10.0),
                  settings=cfg.simulator)
     a, v, y = (r[s][0] for s in ("load_accel_m_s2", "load_velocity_m_s", "load_position_m"))
-    expected = p.weight_n - (jh * a + eta * v + kh * y) / p.rod_length_m
+    a_sample = 0.5 * (a + np.concatenate([a[:1], a[:-1]]))
+    expected = p.weight_n - (jh * a_sample + eta * v + kh * y) / p.rod_length_m
     np.testing.assert_allclose(r["tension_n"][0], expected, atol=1e-9)
     assert r["drum_velocity_rad_s"][0].max() == 0.0
     assert np.abs(r["rod_angle_rad"][0]).max() < np.radians(10)  # within the rod's +-10 deg

@@ -1,0 +1,136 @@
+"""Drum friction from the torque balance of the recordings where the drum turns.
+
+    y = K_T i - J w' - r F = tau_friction(w) - tau_ripple
+
+with F the measured tension, w and w' from the encoder angle by zero-lag (Savitzky-Golay)
+derivatives. Where the drum slides (|w| above ``min_speed``, away from reversals),
+``tau_friction = c_pos [w > 0] - c_neg [w < 0] + B w`` (+ the Stribeck term where the data
+reaches low speeds) is fitted by Huber-reweighted least squares with non-negative
+coefficients; the ripple is what is left, and its correlation is allowed for in the
+intervals (block standard errors).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rig import FrictionParams, MotorParams
+from rig.recording import Recording
+
+from .result import Estimate
+from .signals import derivative, fit_linear, segments
+
+__all__ = ["FrictionData", "FrictionSettings", "fit_friction", "torque_balance"]
+
+
+@dataclass(frozen=True)
+class FrictionSettings:
+    """How the friction fit selects and weighs samples (the [identify] table)."""
+
+    derivative_window_s: float = 0.015
+    min_speed_rad_s: float = 0.15
+    min_segment_s: float = 0.5
+    block_s: float = 0.1
+    huber_nm: float = 0.75
+    min_samples: int = 2000
+    min_speed_spread_rad_s: float = 0.3
+
+
+@dataclass(frozen=True, eq=False)
+class FrictionData:
+    """The sliding samples of one recording: speed, angle, torque-balance residual."""
+
+    source: str
+    omega_rad_s: np.ndarray
+    angle_rad: np.ndarray
+    y_nm: np.ndarray
+    segments: list[tuple[int, int]]
+    sample_time_s: float
+
+
+def torque_balance(rec: Recording, motor: MotorParams, s: FrictionSettings) -> FrictionData:
+    """The torque balance y = K_T i - J w' - r F of a recording, on its sliding stretches."""
+    d = rec.data
+    ts = rec.sample_time_s
+    angle = d["drum_angle_rad"].to_numpy()
+    omega = derivative(angle, ts, 1, s.derivative_window_s)
+    accel = derivative(angle, ts, 2, s.derivative_window_s)
+    y = (motor.torque_constant_n_m_per_a * d["current_a"].to_numpy()
+         - motor.inertia_kg_m2 * accel - motor.drum_radius_m * d["tension_n"].to_numpy())
+    sliding = np.abs(omega) > s.min_speed_rad_s
+    segs = segments(sliding, round(s.min_segment_s / ts))
+    trim = round(s.derivative_window_s / ts)  # away from the filter's reach of a stop
+    segs = [(a + trim, b - trim) for a, b in segs if b - a > 2 * trim + 1]
+    return FrictionData(str(rec.path.name), omega, angle, y, segs, ts)
+
+
+def _stacked(data: list[FrictionData]):
+    omega = np.concatenate([d.omega_rad_s[a:b] for d in data for a, b in d.segments] or [[]])
+    y = np.concatenate([d.y_nm[a:b] for d in data for a, b in d.segments] or [[]])
+    return omega, y
+
+
+def fit_friction(data: list[FrictionData], prior: FrictionParams,
+                 s: FrictionSettings) -> tuple[dict[str, Estimate], np.ndarray | None]:
+    """Coulomb per direction and viscous friction with 95 % intervals; the coefficients.
+
+    A parameter the data cannot determine (too few sliding samples in a direction, too
+    little speed range for the viscous term) keeps its configured value, marked so.
+    """
+    omega, y = _stacked(data)
+    sources = tuple(sorted({d.source for d in data if d.segments}))
+    pos, neg = omega > 0, omega < 0
+    ts = data[0].sample_time_s if data else 1e-3
+    block = max(1, round(s.block_s / ts))
+    have_pos, have_neg = pos.sum() >= s.min_samples, neg.sum() >= s.min_samples
+    spread = max(np.std(omega[pos]) if have_pos else 0.0, np.std(omega[neg]) if have_neg else 0.0)
+    have_visc = (have_pos or have_neg) and spread >= s.min_speed_spread_rad_s
+    cols, names = [], []
+    if have_pos:
+        cols.append(pos.astype(float))
+        names.append("coulomb_pos")
+    if have_neg:
+        cols.append(-neg.astype(float))
+        names.append("coulomb_neg")
+    target = y.copy()
+    if have_visc:
+        cols.append(omega)
+        names.append("viscous")
+    else:
+        target = target - prior.viscous_nm_s_per_rad * omega
+    configured = {"coulomb_pos": prior.coulomb_pos_nm, "coulomb_neg": prior.coulomb_neg_nm,
+                  "viscous": prior.viscous_nm_s_per_rad}
+    if not have_pos:
+        target = target - configured["coulomb_pos"] * pos
+    if not have_neg:
+        target = target + configured["coulomb_neg"] * neg
+    fitted: dict[str, tuple[float, float]] = {}
+    coef = None
+    if cols:
+        x = np.column_stack(cols)
+        fit = fit_linear(x, target, block=block, huber=s.huber_nm, lower=np.zeros(len(cols)))
+        coef = fit.coef
+        fitted = {n: (float(c), float(h)) for n, c, h in zip(names, fit.coef, fit.half_width,
+                                                              strict=True)}
+    units = {"coulomb_pos": "N m", "coulomb_neg": "N m", "viscous": "N m s/rad"}
+    keys = {"coulomb_pos": "friction.coulomb_pos_nm", "coulomb_neg": "friction.coulomb_neg_nm",
+            "viscous": "friction.viscous_nm_s_per_rad"}
+    why = {"coulomb_pos": "too few sliding samples winding",
+           "coulomb_neg": "too few sliding samples unwinding",
+           "viscous": "too little speed range"}
+    out = {}
+    for name, key in keys.items():
+        if name in fitted:
+            v, h = fitted[name]
+            out[key] = Estimate(v, (v - h, v + h), units[name], True, sources)
+        else:
+            out[key] = Estimate(configured[name], None, units[name], False, sources,
+                                f"not identified ({why[name]}); configured value kept")
+    return out, coef
+
+
+def friction_torque(omega: np.ndarray, est: dict[str, Estimate]) -> np.ndarray:
+    """The fitted sliding friction torque at speeds omega, N m."""
+    return (est["friction.coulomb_pos_nm"].value * (omega > 0)
+            - est["friction.coulomb_neg_nm"].value * (omega < 0)
+            + est["friction.viscous_nm_s_per_rad"].value * omega)
