@@ -5,8 +5,9 @@ the same zero-phase low-pass L (Butterworth, forward and backward) is applied to
 tension and to the angle, and L F is regressed on [1, (L th)'', (L th)', L th], the
 derivatives of the smooth L th by central differences. L is linear and time invariant, so
 it commutes with the derivatives and biases nothing, while it removes the code disk's
-quantisation noise that the second derivative would amplify. Block standard errors. The stiffness holds at the load the recording was made with; other
-loads get it through the spring model (``rig.BufferOverride``).
+quantisation noise that the second derivative would amplify. Block standard errors.
+The stiffness holds at the load the recording was made with; other loads get it through
+the spring model (``rig.BufferOverride``).
 """
 
 from dataclasses import dataclass

@@ -71,7 +71,7 @@ def fit_ripple(data: list[FrictionData], friction: dict[str, Estimate], s: Rippl
     spectra, weights = [], []
     start = 0
     nper = round(s.welch_segment_s / ts)
-    for d, a, b in pieces:
+    for _, a, b in pieces:
         n = b - a
         seg = noise[start:start + n]
         start += n

@@ -18,7 +18,7 @@ __all__ = ["Fit", "derivative", "fit_linear", "segments"]
 
 def derivative(x: np.ndarray, dt_s: float, order: int, window_s: float) -> np.ndarray:
     """The ``order``-th time derivative of x, Savitzky-Golay (cubic) over window_s."""
-    n = max(5, int(round(window_s / dt_s)) | 1)
+    n = max(5, round(window_s / dt_s) | 1)
     return scipy.signal.savgol_filter(x, n, 3, deriv=order, delta=dt_s, mode="interp")
 
 

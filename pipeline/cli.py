@@ -115,6 +115,26 @@ def _inspect(args) -> int:
     return 0
 
 
+def _identify(args) -> int:
+    from identify.run import IdentifySettings, identify, write_outputs
+    from rig.recording import read_recording
+
+    cfg = load_config(args.config)
+    recs = [read_recording(path, cfg.recording) for path in args.recordings]
+    result, fit_data = identify(recs, cfg.rig.motor, cfg.rig.friction,
+                                cfg.rig.ripple.sample_time_s, IdentifySettings())
+    path = write_outputs(result, fit_data, Path(args.out))
+    for name, est in result.parameters.items():
+        ci = f"[{est.ci95[0]:.5g}, {est.ci95[1]:.5g}]" if est.ci95 else "-"
+        flag = "" if est.identified else f"  NOT IDENTIFIED: {est.note}"
+        print(f"  {name:32s} {est.value:12.5g} {est.unit:10s} 95 % {ci}{flag}")
+    for h in result.ripple_harmonics:
+        print(f"  ripple harmonic order {h['order']}: {h['amplitude_nm']:.4g} N m, phase "
+              f"{h['phase_rad']:.3f} rad")
+    print(path)
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="lowg", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -145,6 +165,11 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("--salvage", action="store_true", help="read the intact part of a cut file")
     i.add_argument("--config", help="rig config (default data/rig.toml)")
     i.set_defaults(run=_inspect)
+    d = sub.add_parser("identify", help="friction, ripple and buffer from recordings")
+    d.add_argument("recordings", nargs="+", metavar="REC.mcap")
+    d.add_argument("--out", required=True, metavar="DIR")
+    d.add_argument("--config", help="rig config (default data/rig.toml)")
+    d.set_defaults(run=_identify)
     return ap
 
 
