@@ -20,7 +20,7 @@ from rig.recording import Recording
 from .result import Estimate
 from .signals import derivative, fit_linear, segments
 
-__all__ = ["FrictionData", "FrictionSettings", "fit_friction", "torque_balance"]
+__all__ = ["FrictionData", "FrictionSettings", "HarmonicFit", "fit_friction", "torque_balance"]
 
 
 @dataclass(frozen=True)
@@ -64,20 +64,37 @@ def torque_balance(rec: Recording, motor: MotorParams, s: FrictionSettings) -> F
     return FrictionData(str(rec.path.name), omega, angle, y, segs, ts)
 
 
-def _stacked(data: list[FrictionData]):
-    omega = np.concatenate([d.omega_rad_s[a:b] for d in data for a, b in d.segments] or [[]])
-    y = np.concatenate([d.y_nm[a:b] for d in data for a, b in d.segments] or [[]])
-    return omega, y
+def _stacked(data: list[FrictionData], name: str) -> np.ndarray:
+    return np.concatenate([getattr(d, name)[a:b] for d in data for a, b in d.segments] or [[]])
 
 
-def fit_friction(data: list[FrictionData], prior: FrictionParams,
-                 s: FrictionSettings) -> tuple[dict[str, Estimate], np.ndarray | None]:
-    """Coulomb per direction and viscous friction with 95 % intervals; the coefficients.
+@dataclass(frozen=True, eq=False)
+class HarmonicFit:
+    """The angle-locked ripple fitted beside the friction: sin/cos coefficients per order
+    (of the friction torque balance's residual, so of minus the ripple) and covariance."""
+
+    orders: np.ndarray
+    coef: np.ndarray  # [sin_1, cos_1, sin_2, ...]
+    cov: np.ndarray
+    residual: np.ndarray  # y minus friction minus harmonics, on the stacked samples
+    angle_rad: np.ndarray  # the stacked drum angle
+
+    def wave(self, i: int) -> np.ndarray:
+        """Order i's fitted part of y on the stacked samples."""
+        k = self.orders[i]
+        return (self.coef[2 * i] * np.sin(k * self.angle_rad)
+                + self.coef[2 * i + 1] * np.cos(k * self.angle_rad))
+
+
+def fit_friction(data: list[FrictionData], prior: FrictionParams, s: FrictionSettings,
+                 max_order: int) -> tuple[dict[str, Estimate], HarmonicFit | None]:
+    """Coulomb per direction and viscous friction with 95 % intervals, fitted jointly with
+    the ripple's harmonics of orders 1..max_order (which would bias a friction-only fit).
 
     A parameter the data cannot determine (too few sliding samples in a direction, too
     little speed range for the viscous term) keeps its configured value, marked so.
     """
-    omega, y = _stacked(data)
+    omega, y, angle = (_stacked(data, n) for n in ("omega_rad_s", "y_nm", "angle_rad"))
     sources = tuple(sorted({d.source for d in data if d.segments}))
     pos, neg = omega > 0, omega < 0
     ts = data[0].sample_time_s if data else 1e-3
@@ -105,13 +122,22 @@ def fit_friction(data: list[FrictionData], prior: FrictionParams,
     if not have_neg:
         target = target + configured["coulomb_neg"] * neg
     fitted: dict[str, tuple[float, float]] = {}
-    coef = None
+    harmonics = None
     if cols:
-        x = np.column_stack(cols)
-        fit = fit_linear(x, target, block=block, huber=s.huber_nm, lower=np.zeros(len(cols)))
-        coef = fit.coef
-        fitted = {n: (float(c), float(h)) for n, c, h in zip(names, fit.coef, fit.half_width,
-                                                              strict=True)}
+        # Harmonics are fitted where the sliding samples span two drum revolutions or more:
+        # over a shorter stretch of angle, sines of different orders are nearly dependent
+        # (and the low ones look like the Coulomb terms).
+        span = float(np.ptp(angle)) if len(angle) else 0.0
+        orders = np.arange(1, max_order + 1) if span >= 4 * np.pi else np.arange(0)
+        waves = [f(k * angle) for k in orders for f in (np.sin, np.cos)]
+        x = np.column_stack(cols + waves)
+        lower = np.concatenate([np.zeros(len(cols)), np.full(len(waves), -np.inf)])
+        fit = fit_linear(x, target, block=block, huber=s.huber_nm, lower=lower)
+        p = len(cols)
+        fitted = {n: (float(c), float(h)) for n, c, h in zip(names, fit.coef[:p],
+                                                              fit.half_width[:p], strict=True)}
+        harmonics = HarmonicFit(orders, fit.coef[p:], fit.cov[p:, p:],
+                                target - x @ fit.coef, angle)
     units = {"coulomb_pos": "N m", "coulomb_neg": "N m", "viscous": "N m s/rad"}
     keys = {"coulomb_pos": "friction.coulomb_pos_nm", "coulomb_neg": "friction.coulomb_neg_nm",
             "viscous": "friction.viscous_nm_s_per_rad"}
@@ -126,7 +152,7 @@ def fit_friction(data: list[FrictionData], prior: FrictionParams,
         else:
             out[key] = Estimate(configured[name], None, units[name], False, sources,
                                 f"not identified ({why[name]}); configured value kept")
-    return out, coef
+    return out, harmonics
 
 
 def friction_torque(omega: np.ndarray, est: dict[str, Estimate]) -> np.ndarray:

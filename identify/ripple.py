@@ -2,7 +2,8 @@
 
 The ripple torque is ``-(y - tau_friction)`` on the sliding stretches. Its angle-locked
 part is fitted as harmonics of the drum angle, ``A_k sin(k theta_d + phi_k)`` for orders
-1..``max_order``; an order is reported where its amplitude's 95 % interval excludes zero
+1..``max_order`` (those the drum angle covers twice over, fitted jointly with the friction);
+an order is reported where its amplitude's 95 % interval excludes zero
 and the amplitude is at least ``min_amplitude_nm``. The rest is band-limited noise: its
 power (variance x sample time, the simulator's convention) is half the one-sided Welch
 spectrum at low frequency, where a held noise's spectrum is flat at 2 x power whatever
@@ -14,9 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal
 
-from .friction import FrictionData, friction_torque
+from .friction import FrictionData, HarmonicFit
 from .result import Estimate
-from .signals import fit_linear
 
 __all__ = ["RippleSettings", "fit_ripple"]
 
@@ -32,41 +32,40 @@ class RippleSettings:
     block_s: float = 0.1
 
 
-def fit_ripple(data: list[FrictionData], friction: dict[str, Estimate], s: RippleSettings,
+def fit_ripple(data: list[FrictionData], harmonic_fit: HarmonicFit | None, s: RippleSettings,
                sample_time_s: float) -> tuple[dict[str, Estimate], list[dict], dict]:
     """Noise power and standard deviation, the significant harmonics, and the spectrum.
 
-    The standard deviation is sqrt(power / sample_time_s), the configured hold time of the
-    noise: the residual's own variance is filtered by the derivative and not reliable.
+    ``harmonic_fit`` comes from the friction fit (friction and harmonics are fitted
+    together). The standard deviation is sqrt(power / sample_time_s), the configured hold
+    time of the noise: the residual's own variance is filtered by the derivative.
     """
     sources = tuple(sorted({d.source for d in data if d.segments}))
     pieces = [(d, a, b) for d in data for a, b in d.segments]
-    if not pieces:
+    if not pieces or harmonic_fit is None:
         why = "no recording where the drum turns"
         return ({"ripple.noise_power": Estimate(float("nan"), None, "(N m)^2 s", False, (), why),
                  "ripple.std_nm": Estimate(float("nan"), None, "N m", False, (), why)}, [], {})
     ts = data[0].sample_time_s
-    angle = np.concatenate([d.angle_rad[a:b] for d, a, b in pieces])
-    ripple = -np.concatenate([d.y_nm[a:b] - friction_torque(d.omega_rad_s[a:b], friction)
-                              for d, a, b in pieces])
-    ripple -= ripple.mean()
-    orders = np.arange(1, s.max_order + 1)
-    x = np.column_stack([f(k * angle) for k in orders for f in (np.sin, np.cos)])
-    fit = fit_linear(x, ripple, block=max(1, round(s.block_s / ts)))
     harmonics = []
-    for i, k in enumerate(orders):
-        a, c = fit.coef[2 * i], fit.coef[2 * i + 1]
+    for i, k in enumerate(harmonic_fit.orders):
+        # The fit is of y = friction - ripple: the ripple's coefficients are the negatives.
+        a, c = -harmonic_fit.coef[2 * i], -harmonic_fit.coef[2 * i + 1]
         amp = float(np.hypot(a, c))
-        cov = fit.cov[2 * i:2 * i + 2, 2 * i:2 * i + 2]
+        cov = harmonic_fit.cov[2 * i:2 * i + 2, 2 * i:2 * i + 2]
         grad = np.array([a, c]) / max(amp, 1e-300)
         half = 1.96 * float(np.sqrt(grad @ cov @ grad))
         if amp - half > 0 and amp >= s.min_amplitude_nm:
             harmonics.append({"order": int(k), "amplitude_nm": amp,
                               "phase_rad": float(np.arctan2(c, a)),
                               "ci95_amplitude": [amp - half, amp + half]})
-    kept = [2 * (h["order"] - 1) for h in harmonics]
-    cols = sorted(kept + [i + 1 for i in kept])
-    noise = ripple - (x[:, cols] @ fit.coef[cols] if cols else 0.0)
+    # The noise: what is left once the significant harmonics are removed. The others'
+    # fitted parts go back in: they are noise that happened to project on them (removing
+    # all 2 x max_order of them took about 5 % of the noise power in the band).
+    significant = {h["order"] for h in harmonics}
+    noise = -(harmonic_fit.residual + sum(
+        (harmonic_fit.wave(i) for i, k in enumerate(harmonic_fit.orders)
+         if k not in significant), np.zeros_like(harmonic_fit.residual)))
     variance = float(np.var(noise))
     spectra, weights = [], []
     start = 0

@@ -72,8 +72,9 @@ def identify(recs: list[Recording], motor: MotorParams, prior: FrictionParams,
             used[rec.path.name] = "friction and ripple"
         else:
             used[rec.path.name] = "not used (the drum does not turn)"
-    friction, _ = fit_friction(sliding, prior, s.friction)
-    ripple, harmonics, spectrum = fit_ripple(sliding, friction, s.ripple, ripple_sample_time_s)
+    friction, harmonic_fit = fit_friction(sliding, prior, s.friction, s.ripple.max_order)
+    ripple, harmonics, spectrum = fit_ripple(sliding, harmonic_fit, s.ripple,
+                                             ripple_sample_time_s)
     buffer, load_kg, buffer_diag = fit_buffer(braked, s.buffer)
     params = {**friction, **ripple, **buffer}
     n_sliding = sum(b - a for d in sliding for a, b in d.segments)
