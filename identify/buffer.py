@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal
 
+from rig._fields import param, validate
 from rig.recording import Recording
 
 from .result import Estimate
@@ -25,12 +26,16 @@ __all__ = ["BufferSettings", "fit_buffer"]
 
 @dataclass(frozen=True)
 class BufferSettings:
-    """Derivative window, block length and the least excitation that identifies."""
+    """State-variable filter, block length and the least excitation that identifies
+    (the [identify.buffer] table)."""
 
-    filter_hz: float = 15.0
-    block_s: float = 0.1
-    min_samples: int = 5000
-    min_rod_angle_std_rad: float = 1e-3
+    filter_hz: float = param(lo=0.0, lo_open=True, hi=500.0, unit="Hz")
+    block_s: float = param(lo=0.0, lo_open=True, hi=100.0, unit="s")
+    min_samples: int = param(lo=1, hi=10**9)
+    min_rod_angle_std_rad: float = param(lo=0.0, hi=1.0, unit="rad")
+
+    def __post_init__(self) -> None:
+        validate(self, "identify.buffer")
 
 
 def fit_buffer(recs: list[Recording], s: BufferSettings) -> tuple[dict[str, Estimate],

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rig import FrictionParams, MotorParams
+from rig._fields import param, validate
 from rig.recording import Recording
 
 from .result import Estimate
@@ -25,15 +26,18 @@ __all__ = ["FrictionData", "FrictionSettings", "HarmonicFit", "fit_friction", "t
 
 @dataclass(frozen=True)
 class FrictionSettings:
-    """How the friction fit selects and weighs samples (the [identify] table)."""
+    """How the friction fit selects and weighs samples (the [identify.friction] table)."""
 
-    derivative_window_s: float = 0.015
-    min_speed_rad_s: float = 0.15
-    min_segment_s: float = 0.5
-    block_s: float = 0.1
-    huber_nm: float = 0.75
-    min_samples: int = 2000
-    min_speed_spread_rad_s: float = 0.3
+    derivative_window_s: float = param(lo=0.003, hi=1.0, unit="s")
+    min_speed_rad_s: float = param(lo=0.0, lo_open=True, hi=100.0, unit="rad/s")
+    min_segment_s: float = param(lo=0.0, hi=100.0, unit="s")
+    block_s: float = param(lo=0.0, lo_open=True, hi=100.0, unit="s")
+    huber_nm: float = param(lo=0.0, lo_open=True, hi=1e3, unit="N m")
+    min_samples: int = param(lo=1, hi=10**9)
+    min_speed_spread_rad_s: float = param(lo=0.0, hi=100.0, unit="rad/s")
+
+    def __post_init__(self) -> None:
+        validate(self, "identify.friction")
 
 
 @dataclass(frozen=True, eq=False)

@@ -15,6 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal
 
+from rig._fields import param, validate
+from rig.errors import ConfigError
+
 from .friction import FrictionData, HarmonicFit
 from .result import Estimate
 
@@ -23,13 +26,19 @@ __all__ = ["RippleSettings", "fit_ripple"]
 
 @dataclass(frozen=True)
 class RippleSettings:
-    """Harmonic search and the spectrum band the noise power is read from."""
+    """Harmonic search and the spectrum band the noise power is read from
+    (the [identify.ripple] table)."""
 
-    max_order: int = 24
-    min_amplitude_nm: float = 0.02
-    band_hz: tuple[float, float] = (0.5, 10.0)
-    welch_segment_s: float = 2.0
-    block_s: float = 0.1
+    max_order: int = param(lo=0, hi=1000)
+    min_amplitude_nm: float = param(lo=0.0, hi=100.0, unit="N m")
+    band_hz: tuple[float, ...] = param(lo=0.0, hi=1e4, unit="Hz")
+    welch_segment_s: float = param(lo=0.0, lo_open=True, hi=1e3, unit="s")
+
+    def __post_init__(self) -> None:
+        validate(self, "identify.ripple")
+        if len(self.band_hz) != 2 or not self.band_hz[0] < self.band_hz[1]:
+            raise ConfigError(f"[identify.ripple] band_hz = {list(self.band_hz)} is not "
+                              "[low, high] with low < high")
 
 
 def fit_ripple(data: list[FrictionData], harmonic_fit: HarmonicFit | None, s: RippleSettings,

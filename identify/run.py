@@ -6,13 +6,14 @@ content contradicts its ``experiment`` (a braked excitation whose drum turns, a 
 sweep whose drum never does, a hold that moves) is an error: it would be fitted wrongly.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from rig import FrictionParams, MotorParams
+from rig._fields import param, validate
 from rig.atomic import atomic_write
 from rig.errors import LowgError
 from rig.recording import Recording
@@ -37,10 +38,16 @@ class IdentifyError(LowgError, ValueError):
 class IdentifySettings:
     """The [identify] table."""
 
-    friction: FrictionSettings = field(default_factory=FrictionSettings)
-    ripple: RippleSettings = field(default_factory=RippleSettings)
-    buffer: BufferSettings = field(default_factory=BufferSettings)
-    still_rad_s: float = 0.05  # drum speed below which a braked drum counts as still
+    still_rad_s: float = param(lo=0.0, lo_open=True, hi=10.0, unit="rad/s")  # braked drum
+    friction: FrictionSettings = None  # type: ignore[assignment]
+    ripple: RippleSettings = None  # type: ignore[assignment]
+    buffer: BufferSettings = None  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        validate(self, "identify")
+        for name in ("friction", "ripple", "buffer"):
+            if getattr(self, name) is None:
+                raise IdentifyError(f"[identify.{name}] missing table")
 
 
 def _check(rec: Recording, turning: bool, still_drum: bool) -> None:

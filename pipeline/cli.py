@@ -116,13 +116,13 @@ def _inspect(args) -> int:
 
 
 def _identify(args) -> int:
-    from identify.run import IdentifySettings, identify, write_outputs
+    from identify.run import identify, write_outputs
     from rig.recording import read_recording
 
     cfg = load_config(args.config)
     recs = [read_recording(path, cfg.recording) for path in args.recordings]
     result, fit_data = identify(recs, cfg.rig.motor, cfg.rig.friction,
-                                cfg.rig.ripple.sample_time_s, IdentifySettings())
+                                cfg.rig.ripple.sample_time_s, cfg.identify)
     path = write_outputs(result, fit_data, Path(args.out))
     for name, est in result.parameters.items():
         ci = f"[{est.ci95[0]:.5g}, {est.ci95[1]:.5g}]" if est.ci95 else "-"

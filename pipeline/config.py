@@ -5,6 +5,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from identify.run import IdentifySettings
 from rig import (
     BufferGeometry,
     BufferOverride,
@@ -40,6 +41,7 @@ class LowgConfig:
     simulator: SimSettings
     sensors: SensorModel
     recording: RecordingConfig
+    identify: IdentifySettings
 
     def experiments(self) -> ExperimentSetup:
         """What simulated experiments need."""
@@ -88,11 +90,12 @@ def _override(doc: dict, item: str) -> None:
 
 def _from_document(path: Path, doc: dict) -> LowgConfig:
     known = {"rig", "buffer", "buffer_override", "motor", "friction", "ripple", "controller",
-             "scenarios", "simulator", "sensors", "recording"}
+             "scenarios", "simulator", "sensors", "recording", "identify"}
     unknown = sorted(set(doc) - known)
     if unknown:
         raise ConfigError(f"unknown table [{unknown[0]}]")
-    for table in ("rig", "buffer", "motor", "friction", "ripple", "controller", "recording"):
+    for table in ("rig", "buffer", "motor", "friction", "ripple", "controller", "recording",
+                  "identify"):
         if table not in doc:
             raise ConfigError(f"missing table [{table}]")
     parts = {name: build(cls, doc[name], name) for name, cls in RIG_TABLES.items() if name in doc}
@@ -110,4 +113,5 @@ def _from_document(path: Path, doc: dict) -> LowgConfig:
         simulator=SimSettings(**sim_table),
         sensors=build(SensorModel, doc.get("sensors", {}), "sensors"),
         recording=build(RecordingConfig, doc["recording"], "recording"),
+        identify=build(IdentifySettings, doc["identify"], "identify"),
     )

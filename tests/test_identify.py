@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from identify import IdentifySettings, identify
+from identify import identify
 from pipeline.config import load_config
 from rig.experiments import simulate_experiment
 from rig.recording import read_recording
@@ -24,7 +24,7 @@ def identify_day(tmp_path, overrides=(), seed=0, mass=50.0, day=DAY):
                             seed=1000 * seed + k)
         recs.append(read_recording(path, cfg.recording))
     result, _ = identify(recs, cfg.rig.motor, cfg.rig.friction, cfg.rig.ripple.sample_time_s,
-                         IdentifySettings())
+                         cfg.identify)
     truth = {}
     for r in recs:
         truth |= r.truth
