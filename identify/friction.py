@@ -4,10 +4,11 @@
 
 with F the measured tension, w and w' from the encoder angle by zero-lag (Savitzky-Golay)
 derivatives. Where the drum slides (|w| above ``min_speed``, away from reversals),
-``tau_friction = c_pos [w > 0] - c_neg [w < 0] + B w`` (+ the Stribeck term where the data
-reaches low speeds) is fitted by Huber-reweighted least squares with non-negative
-coefficients; the ripple is what is left, and its correlation is allowed for in the
-intervals (block standard errors).
+``tau_friction = (c_pos + s_pos g(w)) [w > 0] - (c_neg + s_neg g(w)) [w < 0] + B w`` with
+``g(w) = exp(-(w/w_s)^2)`` (the Stribeck terms only where the data slides below 2 w_s;
+w_s is the configured velocity) is fitted by Huber-reweighted least squares with
+non-negative coefficients, jointly with the ripple's harmonics; the ripple is what is
+left, and its correlation is allowed for in the intervals (block standard errors).
 """
 
 from dataclasses import dataclass
@@ -90,77 +91,77 @@ class HarmonicFit:
                 + self.coef[2 * i + 1] * np.cos(k * self.angle_rad))
 
 
+def _terms(omega: np.ndarray, prior: FrictionParams, s: FrictionSettings) -> list[tuple]:
+    """The friction model's terms: (key, unit, regressor, identifiable, configured, why)."""
+    pos, neg = omega > 0, omega < 0
+    have_pos, have_neg = pos.sum() >= s.min_samples, neg.sum() >= s.min_samples
+    spread = max(np.std(omega[pos]) if have_pos else 0.0, np.std(omega[neg]) if have_neg else 0.0)
+    ws = prior.stribeck_velocity_rad_s
+    bump = np.exp(-(omega / ws) ** 2)
+    slow = np.abs(omega) < 2 * ws  # sliding samples where the Stribeck term shows
+    return [
+        ("friction.coulomb_pos_nm", "N m", pos * 1.0, have_pos, prior.coulomb_pos_nm,
+         "too few sliding samples winding"),
+        ("friction.coulomb_neg_nm", "N m", -1.0 * neg, have_neg, prior.coulomb_neg_nm,
+         "too few sliding samples unwinding"),
+        ("friction.viscous_nm_s_per_rad", "N m s/rad", omega,
+         (have_pos or have_neg) and spread >= s.min_speed_spread_rad_s,
+         prior.viscous_nm_s_per_rad, "too little speed range"),
+        ("friction.stribeck_pos_nm", "N m", pos * bump, (pos & slow).sum() >= s.min_samples,
+         prior.stribeck_pos_nm, f"too few sliding samples winding below {2 * ws:g} rad/s"),
+        ("friction.stribeck_neg_nm", "N m", -1.0 * neg * bump, (neg & slow).sum() >= s.min_samples,
+         prior.stribeck_neg_nm, f"too few sliding samples unwinding below {2 * ws:g} rad/s"),
+    ]
+
+
 def fit_friction(data: list[FrictionData], prior: FrictionParams, s: FrictionSettings,
                  max_order: int) -> tuple[dict[str, Estimate], HarmonicFit | None]:
-    """Coulomb per direction and viscous friction with 95 % intervals, fitted jointly with
-    the ripple's harmonics of orders 1..max_order (which would bias a friction-only fit).
+    """Coulomb per direction, viscous and (where slow sliding shows it) Stribeck friction
+    with 95 % intervals, fitted jointly with the ripple's harmonics of orders
+    1..max_order (which would bias a friction-only fit). The Stribeck velocity is the
+    configured one.
 
-    A parameter the data cannot determine (too few sliding samples in a direction, too
-    little speed range for the viscous term) keeps its configured value, marked so.
+    A term the data cannot determine (too few sliding samples in a direction, too little
+    speed range for the viscous term, no slow sliding for Stribeck) keeps its configured
+    value, marked so, and that value is taken off the torque before the fit.
     """
     omega, y, angle = (_stacked(data, n) for n in ("omega_rad_s", "y_nm", "angle_rad"))
     sources = tuple(sorted({d.source for d in data if d.segments}))
-    pos, neg = omega > 0, omega < 0
     ts = data[0].sample_time_s if data else 1e-3
-    block = max(1, round(s.block_s / ts))
-    have_pos, have_neg = pos.sum() >= s.min_samples, neg.sum() >= s.min_samples
-    spread = max(np.std(omega[pos]) if have_pos else 0.0, np.std(omega[neg]) if have_neg else 0.0)
-    have_visc = (have_pos or have_neg) and spread >= s.min_speed_spread_rad_s
-    cols, names = [], []
-    if have_pos:
-        cols.append(pos.astype(float))
-        names.append("coulomb_pos")
-    if have_neg:
-        cols.append(-neg.astype(float))
-        names.append("coulomb_neg")
-    target = y.copy()
-    if have_visc:
-        cols.append(omega)
-        names.append("viscous")
-    else:
-        target = target - prior.viscous_nm_s_per_rad * omega
-    configured = {"coulomb_pos": prior.coulomb_pos_nm, "coulomb_neg": prior.coulomb_neg_nm,
-                  "viscous": prior.viscous_nm_s_per_rad}
-    if not have_pos:
-        target = target - configured["coulomb_pos"] * pos
-    if not have_neg:
-        target = target + configured["coulomb_neg"] * neg
-    fitted: dict[str, tuple[float, float]] = {}
+    terms = _terms(omega, prior, s)
+    fitted = [t for t in terms if t[3]]
+    target = y - sum((t[4] * t[2] for t in terms if not t[3]), np.zeros_like(y))
+    out: dict[str, Estimate] = {}
     harmonics = None
-    if cols:
+    if fitted:
         # Harmonics are fitted where the sliding samples span two drum revolutions or more:
         # over a shorter stretch of angle, sines of different orders are nearly dependent
         # (and the low ones look like the Coulomb terms).
         span = float(np.ptp(angle)) if len(angle) else 0.0
         orders = np.arange(1, max_order + 1) if span >= 4 * np.pi else np.arange(0)
         waves = [f(k * angle) for k in orders for f in (np.sin, np.cos)]
-        x = np.column_stack(cols + waves)
-        lower = np.concatenate([np.zeros(len(cols)), np.full(len(waves), -np.inf)])
-        fit = fit_linear(x, target, block=block, huber=s.huber_nm, lower=lower)
-        p = len(cols)
-        fitted = {n: (float(c), float(h)) for n, c, h in zip(names, fit.coef[:p],
-                                                              fit.half_width[:p], strict=True)}
-        harmonics = HarmonicFit(orders, fit.coef[p:], fit.cov[p:, p:],
-                                target - x @ fit.coef, angle)
-    units = {"coulomb_pos": "N m", "coulomb_neg": "N m", "viscous": "N m s/rad"}
-    keys = {"coulomb_pos": "friction.coulomb_pos_nm", "coulomb_neg": "friction.coulomb_neg_nm",
-            "viscous": "friction.viscous_nm_s_per_rad"}
-    why = {"coulomb_pos": "too few sliding samples winding",
-           "coulomb_neg": "too few sliding samples unwinding",
-           "viscous": "too little speed range"}
-    out = {}
-    for name, key in keys.items():
-        if name in fitted:
-            v, h = fitted[name]
-            out[key] = Estimate(v, (v - h, v + h), units[name], True, sources)
-        else:
-            out[key] = Estimate(configured[name], None, units[name], False, sources,
-                                f"not identified ({why[name]}); configured value kept")
-    return out, harmonics
+        x = np.column_stack([t[2] for t in fitted] + waves)
+        p = len(fitted)
+        lower = np.concatenate([np.zeros(p), np.full(len(waves), -np.inf)])
+        fit = fit_linear(x, target, block=max(1, round(s.block_s / ts)), huber=s.huber_nm,
+                         lower=lower)
+        for t, v, h in zip(fitted, fit.coef[:p], fit.half_width[:p], strict=True):
+            out[t[0]] = Estimate(float(v), (float(v - h), float(v + h)), t[1], True, sources)
+        harmonics = HarmonicFit(orders, fit.coef[p:], fit.cov[p:, p:], target - x @ fit.coef,
+                                angle)
+    for key, unit, _, ok, configured, why in terms:
+        if not ok:
+            out[key] = Estimate(configured, None, unit, False, sources,
+                                f"not identified ({why}); configured value kept")
+    return {t[0]: out[t[0]] for t in terms}, harmonics
 
 
-def friction_torque(omega: np.ndarray, est: dict[str, Estimate]) -> np.ndarray:
+def friction_torque(omega: np.ndarray, est: dict[str, Estimate],
+                    stribeck_velocity_rad_s: float) -> np.ndarray:
     """The fitted sliding friction torque at speeds omega, N m."""
-    return (est["friction.coulomb_pos_nm"].value * (omega > 0)
-            - est["friction.coulomb_neg_nm"].value * (omega < 0)
+    bump = np.exp(-(omega / stribeck_velocity_rad_s) ** 2)
+    return ((est["friction.coulomb_pos_nm"].value + est["friction.stribeck_pos_nm"].value * bump)
+            * (omega > 0)
+            - (est["friction.coulomb_neg_nm"].value + est["friction.stribeck_neg_nm"].value * bump)
+            * (omega < 0)
             + est["friction.viscous_nm_s_per_rad"].value * omega)

@@ -26,7 +26,8 @@ from .ripple import RippleSettings, fit_ripple
 __all__ = ["IdentifyError", "IdentifySettings", "identify", "write_outputs"]
 
 ORDER = ("friction.coulomb_pos_nm", "friction.coulomb_neg_nm", "friction.viscous_nm_s_per_rad",
-         "ripple.noise_power", "ripple.std_nm", "buffer.inertia_kg_m",
+         "friction.stribeck_pos_nm", "friction.stribeck_neg_nm", "ripple.noise_power",
+         "ripple.std_nm", "buffer.inertia_kg_m",
          "buffer.damping_n_s_per_rad", "buffer.stiffness_n_per_rad")
 
 
@@ -86,8 +87,10 @@ def identify(recs: list[Recording], motor: MotorParams, prior: FrictionParams,
     params = {**friction, **ripple, **buffer}
     n_sliding = sum(b - a for d in sliding for a, b in d.segments)
     diag = {"recordings": used, "sliding_samples": int(n_sliding), "buffer": buffer_diag,
+            "stribeck_velocity_rad_s": prior.stribeck_velocity_rad_s,
             "ripple_hold_time_s": spectrum.get("hold_time_s")}
-    fit_data = {"sliding": sliding, "spectrum": spectrum, "friction": friction}
+    fit_data = {"sliding": sliding, "spectrum": spectrum, "friction": friction,
+                "stribeck_velocity_rad_s": prior.stribeck_velocity_rad_s}
     return IdentifiedRig({k: params[k] for k in ORDER}, tuple(harmonics), load_kg, diag), fit_data
 
 
@@ -102,7 +105,9 @@ def write_outputs(result: IdentifiedRig, fit_data: dict, out: Path) -> Path:
             w = d.omega_rad_s[a:b:step]
             rows.append(pd.DataFrame({"source": d.source, "omega_rad_s": w,
                                       "torque_nm": d.y_nm[a:b:step],
-                                      "fitted_nm": friction_torque(w, fit_data["friction"])}))
+                                      "fitted_nm": friction_torque(
+                                          w, fit_data["friction"],
+                                          fit_data["stribeck_velocity_rad_s"])}))
     tables = {"friction_fit.csv": pd.concat(rows) if rows else pd.DataFrame()}
     spec = fit_data["spectrum"]
     if spec:

@@ -143,3 +143,20 @@ def test_a_recording_that_contradicts_its_experiment_is_an_error(tmp_path):
     assert run.stderr.strip() == (f"lowg: error: {wrong}: experiment is buffer_excitation but "
                                   "the drum turns (a braked drum does not)")
     assert not (tmp_path / "out" / "identified.json").exists()
+
+
+def test_stribeck_is_identified_where_the_drum_slides_slowly(tmp_path):
+    # A sweep with slow steps (0.2 to 2 rad/s) on a rig with a Stribeck excess: both
+    # directions found within 15 % (a term that trades with Coulomb and viscous friction
+    # near stick); the default sweep, never slower than 0.5 rad/s, leaves it unidentified.
+    stribeck = ["friction.stribeck_pos_nm=0.6", "friction.stribeck_neg_nm=0.4",
+                "friction.stribeck_velocity_rad_s=0.4",
+                "scenarios.sweep_speeds_m_s=[0.02, 0.04, 0.08, 0.2, -0.02, -0.04, -0.08, -0.2]"]
+    result, truth = identify_day(tmp_path, stribeck, seed=3, day={"friction_sweep": 60.0})
+    for key in ("friction.stribeck_pos_nm", "friction.stribeck_neg_nm",
+                "friction.coulomb_pos_nm", "friction.coulomb_neg_nm"):
+        assert result.parameters[key].identified, key
+        assert result.parameters[key].value == pytest.approx(truth[key], rel=0.15), key
+    result, _ = identify_day(tmp_path, seed=3, day={"friction_sweep": 60.0})
+    assert not result.parameters["friction.stribeck_pos_nm"].identified
+    assert "below 0.2 rad/s" in result.parameters["friction.stribeck_pos_nm"].note
