@@ -254,3 +254,23 @@ def run_batch(ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0,
         _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0, accel,
                  fref, ripple, fnoise, anoise, ts, n_sub, k_static, braked, div_n, slot, out,
                  diverged)
+
+
+@numba.njit(cache=True, parallel=True)
+def rbf_identification_error(c0, b0, w0, du, y, lr, mom, bmin, err):
+    """Each start net run online, as in the RBF-PID, over one trajectory: err[j] = mean
+    |y(k) - y_m(k)| of net j, N m. du[k] = U(k) - U(k-1) (V), y the sling torque (N m); the
+    input predicting y(k) is [du(k-1), y(k-1), y(k-2)]."""
+    n = y.shape[0]
+    for j in numba.prange(c0.shape[0]):
+        c, b, w = c0[j].copy(), b0[j].copy(), w0[j].copy()
+        c1, b1, w1 = c.copy(), b.copy(), w.copy()
+        h = np.empty(c.shape[0])
+        x = np.empty(3)
+        x[0], x[1], x[2] = 0.0, y[0], y[0]
+        total = 0.0
+        for k in range(1, n):
+            ym, _ = rbf_step(x, y[k], c, b, w, c1, b1, w1, lr, mom, bmin, h)
+            total += abs(y[k] - ym)
+            x[0], x[1], x[2] = du[k], y[k], y[k - 1]
+        err[j] = total / (n - 1) if math.isfinite(total) else np.inf
