@@ -135,6 +135,41 @@ def _identify(args) -> int:
     return 0
 
 
+def _tune(args) -> int:
+    from tune.export import file_sha256, write_gains
+    from tune.run import tune_loads
+
+    cfg = load_config(args.config)
+    rig = cfg.rig
+    inputs = []
+    if args.identified:
+        path = Path(args.identified)
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise LowgError(f"{path}: cannot be read as JSON ({exc})") from None
+        if not isinstance(doc, dict) or doc.get("format") != "lowg-identified/1":
+            raise LowgError(f"{path}: not a lowg-identified/1 file")
+        values = {k: v["value"] for k, v in doc["parameters"].items()
+                  if v.get("identified") and k != "ripple.std_nm"}
+        rig = rig.with_identified(values, tuple(doc.get("ripple_harmonics", ())),
+                                  doc.get("buffer", {}).get("load_mass_kg"))
+        inputs.append({"path": str(path), "sha256": file_sha256(path)})
+    schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
+                          n_jobs=args.jobs)
+    doc = write_gains(schedule, cfg.controller.sample_time_s, Path(args.out), provenance={
+        "inputs": inputs, "config": str(cfg.path), "config_sha256": file_sha256(cfg.path),
+        "seed": cfg.tune.seed})
+    for row in doc["rows"]:
+        print(f"  {row['mass_kg']:5g} kg: kp {row['kp_v_per_nm']:.3g} ki {row['ki_v_per_nm_s']:.3g}"
+              f" eta {row['eta_p']:g}/{row['eta_i']:g}/{row['eta_d']:g} score "
+              f"{row['score_n_s']:.3f} N s (PID {row['score_pid_n_s']:.3f}, PID+FF "
+              f"{row['score_pid_ff_n_s']:.3f}, default RBF-PID "
+              f"{row['score_default_rbf_pid_n_s']:.3f})")
+    print(Path(args.out) / "gains.json", doc["content_sha256"])
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="lowg", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -170,6 +205,13 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--out", required=True, metavar="DIR")
     d.add_argument("--config", help="rig config (default data/rig.toml)")
     d.set_defaults(run=_identify)
+    t = sub.add_parser("tune", help="RBF-PID gain schedule over load, exported")
+    t.add_argument("--identified", metavar="identified.json",
+                   help="identified rig (default: the configured rig)")
+    t.add_argument("--jobs", type=int, help="parallel workers (default [tune] n_jobs)")
+    t.add_argument("--out", required=True, metavar="DIR")
+    t.add_argument("--config", help="rig config (default data/rig.toml)")
+    t.set_defaults(run=_tune)
     return ap
 
 

@@ -22,6 +22,7 @@ from rig._fields import build
 from rig.errors import ConfigError, LowgError
 from rig.experiments import ExperimentSetup
 from rig.recording import RecordingConfig
+from tune.run import TuneSettings
 
 __all__ = ["DEFAULT_RIG_CONFIG", "LowgConfig", "load_config"]
 
@@ -42,6 +43,7 @@ class LowgConfig:
     sensors: SensorModel
     recording: RecordingConfig
     identify: IdentifySettings
+    tune: TuneSettings
 
     def experiments(self) -> ExperimentSetup:
         """What simulated experiments need."""
@@ -90,12 +92,12 @@ def _override(doc: dict, item: str) -> None:
 
 def _from_document(path: Path, doc: dict) -> LowgConfig:
     known = {"rig", "buffer", "buffer_override", "motor", "friction", "ripple", "controller",
-             "scenarios", "simulator", "sensors", "recording", "identify"}
+             "scenarios", "simulator", "sensors", "recording", "identify", "tune"}
     unknown = sorted(set(doc) - known)
     if unknown:
         raise ConfigError(f"unknown table [{unknown[0]}]")
     for table in ("rig", "buffer", "motor", "friction", "ripple", "controller", "recording",
-                  "identify"):
+                  "identify", "tune"):
         if table not in doc:
             raise ConfigError(f"missing table [{table}]")
     parts = {name: build(cls, doc[name], name) for name, cls in RIG_TABLES.items() if name in doc}
@@ -114,4 +116,5 @@ def _from_document(path: Path, doc: dict) -> LowgConfig:
         sensors=build(SensorModel, doc.get("sensors", {}), "sensors"),
         recording=build(RecordingConfig, doc["recording"], "recording"),
         identify=build(IdentifySettings, doc["identify"], "identify"),
+        tune=build(TuneSettings, doc["tune"], "tune"),
     )

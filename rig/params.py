@@ -241,6 +241,28 @@ class RigConfig:
             if getattr(self, name) is None:
                 raise ConfigError(f"[{name}] missing table")
 
+    def with_identified(self, values: dict[str, float], harmonics: tuple = (),
+                        buffer_load_mass_kg: float | None = None) -> "RigConfig":
+        """This rig with identified values (keys as in lowg-identified/1) put in."""
+        f = {k.split(".", 1)[1]: v for k, v in values.items() if k.startswith("friction.")}
+        ripple = self.ripple
+        if "ripple.noise_power" in values:
+            ripple = dataclasses.replace(ripple, noise_power=values["ripple.noise_power"])
+        if harmonics:
+            ripple = dataclasses.replace(ripple, harmonics=tuple(
+                Harmonic(int(h["order"]), h["amplitude_nm"], h["phase_rad"]) for h in harmonics))
+        ov = self.buffer_override
+        b = {k.split(".", 1)[1]: v for k, v in values.items() if k.startswith("buffer.")}
+        if b:
+            stiffness = b.get("stiffness_n_per_rad")
+            ov = BufferOverride(b.get("inertia_kg_m", ov.inertia_kg_m),
+                                b.get("damping_n_s_per_rad", ov.damping_n_s_per_rad),
+                                stiffness if stiffness is not None else ov.stiffness_n_per_rad,
+                                buffer_load_mass_kg if stiffness is not None
+                                else ov.stiffness_load_mass_kg)
+        return dataclasses.replace(self, friction=dataclasses.replace(self.friction, **f),
+                                   ripple=ripple, buffer_override=ov)
+
     def at_mass(self, mass_kg: float) -> RigParams:
         """The plant holding a load of ``mass_kg`` (the spring seat set so T_p = m g)."""
         if not self.mass_min_kg <= mass_kg <= self.mass_max_kg:

@@ -1,0 +1,75 @@
+"""Gain schedule over load mass: one tuned row per load, smoothed across loads.
+
+Each scheduled quantity is fitted across the loads by a small convex problem (cvxpy):
+
+    minimise  sum (z_i - v_i)^2 / s^2 + lambda sum (second difference of z)^2
+    subject to  bounds, and z non-decreasing in mass where the physics says so
+
+with ``s`` the spread of the values (so lambda is scale free). Between loads the schedule
+is linear; outside the tuned range it is an error.
+"""
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+
+from rig.errors import ConfigError
+
+__all__ = ["GainSchedule", "smooth"]
+
+
+def smooth(masses: np.ndarray, values: np.ndarray, *, smoothness: float,
+           lower: float = -np.inf, upper: float = np.inf, increasing: bool = False) -> np.ndarray:
+    """The smoothed values at the same masses (cvxpy, status checked)."""
+    v = np.asarray(values, dtype=float)
+    if len(v) < 3:
+        return np.clip(v, lower, upper)
+    scale = max(float(np.std(v)), 1e-12)
+    z = cp.Variable(len(v))
+    h = np.diff(np.asarray(masses, dtype=float))
+    slopes = cp.multiply(1 / h, z[1:] - z[:-1])
+    curvature = slopes[1:] - slopes[:-1]
+    cost = cp.sum_squares(z - v) / scale**2 + smoothness * cp.sum_squares(curvature) * (
+        np.mean(h) ** 2 / scale**2)
+    cons = []
+    if np.isfinite(lower):
+        cons.append(z >= lower)
+    if np.isfinite(upper):
+        cons.append(z <= upper)
+    if increasing:
+        cons.append(z[1:] >= z[:-1])
+    prob = cp.Problem(cp.Minimize(cost), cons)
+    prob.solve(solver=cp.CLARABEL)
+    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or z.value is None:
+        raise ConfigError(f"schedule smoothing failed: {prob.status}")
+    return np.asarray(z.value, dtype=float)
+
+
+@dataclass(frozen=True, eq=False)
+class GainSchedule:
+    """Rows by load mass; ``at(mass)`` interpolates linearly between them."""
+
+    masses_kg: np.ndarray
+    columns: dict[str, np.ndarray]  # name -> value per load
+    units: dict[str, str]
+
+    def at(self, mass_kg: float) -> dict[str, float]:
+        """The schedule at mass_kg (within the tuned loads)."""
+        lo, hi = float(self.masses_kg[0]), float(self.masses_kg[-1])
+        if not lo <= mass_kg <= hi:
+            raise ConfigError(f"{mass_kg=} is outside the scheduled {lo:g}..{hi:g} kg")
+        return {k: float(np.interp(mass_kg, self.masses_kg, v)) for k, v in self.columns.items()}
+
+    @classmethod
+    def from_rows(cls, rows: Sequence[Mapping[str, float]], units: Mapping[str, str],
+                  smoothed: Mapping[str, dict], smoothness: float) -> "GainSchedule":
+        """Rows (each with mass_kg) sorted by mass; the ``smoothed`` columns (name ->
+        {lower, upper, increasing}) are fitted across loads, the others kept as tuned."""
+        rows = sorted(rows, key=lambda r: r["mass_kg"])
+        masses = np.array([r["mass_kg"] for r in rows])
+        cols = {k: np.array([r[k] for r in rows], dtype=float) for k in rows[0] if k != "mass_kg"}
+        for name, opts in smoothed.items():
+            cols[name] = smooth(masses, cols[name], smoothness=smoothness, **opts)
+        return cls(masses, cols, dict(units))
