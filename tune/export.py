@@ -55,11 +55,16 @@ def _header(doc: dict) -> str:
              f'#define LOWG_GAINS_FORMAT "{doc["format"]}"',
              f'#define LOWG_GAINS_CONTENT_SHA256 "{doc["content_sha256"]}"',
              f"#define LOWG_SAMPLE_TIME_S {doc['sample_time_s']!r}",
-             f"#define LOWG_N_LOADS {len(rows)}", ""]
+             f"#define LOWG_N_LOADS {len(rows)}", "",
+             "/* A translation unit that reads only some arrays must not warn about the rest. */",
+             "#if defined(__GNUC__) || defined(__clang__)",
+             "#define LOWG_UNUSED __attribute__((unused))", "#else", "#define LOWG_UNUSED",
+             "#endif", ""]
     for name, unit in doc["units"].items():
         values = ", ".join(repr(float(r[name])) for r in rows)
         lines.append(f"/* {name}, {unit} */")
-        lines.append(f"static const double {_c_name(name)}[LOWG_N_LOADS] = {{{values}}};")
+        lines.append(f"static const double {_c_name(name)}[LOWG_N_LOADS] LOWG_UNUSED = "
+                     f"{{{values}}};")
     lines += ["", "#endif /* LOWG_GAINS_H */", ""]
     return "\n".join(lines)
 

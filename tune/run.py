@@ -124,7 +124,8 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
     seqs = np.random.SeedSequence(s.seed).spawn(len(loads))
     jobs = n_jobs if n_jobs is not None else s.n_jobs
     try:
-        rows = joblib.Parallel(n_jobs=jobs, timeout=s.task_timeout_s)(
+        # One job runs in this process; the time limit guards the worker processes.
+        rows = joblib.Parallel(n_jobs=jobs, timeout=s.task_timeout_s if jobs != 1 else None)(
             joblib.delayed(_tune_load)(p, controller, scenarios, simulator, s, q)
             for p, q in zip(plants, seqs, strict=True))
     except (joblib.externals.loky.process_executor.TerminatedWorkerError,

@@ -1,0 +1,87 @@
+"""The tuning stage end to end on a small case: reproducible over workers, exported."""
+
+import dataclasses
+import json
+import subprocess
+
+import numpy as np
+import pytest
+
+from rig import ConfigError
+from tune.export import write_gains
+from tune.run import tune_loads
+from tune.schedule import GainSchedule, smooth
+
+
+@pytest.fixture(scope="module")
+def small(cfg):
+    """A small tuning: two loads, a short colony and a four-point grid."""
+    return dataclasses.replace(
+        cfg.tune, loads_kg=(10.0, 50.0), aco_ants=6, aco_iterations=2, excitation_s=2.0,
+        validation_s=4.0, objective_seeds=1, grid_kp_v_per_nm=(5.0, 8.0),
+        grid_ki_v_per_nm_s=(30.0,), grid_eta_p=(0.0, 10.0), grid_eta_i=(0.0,),
+        grid_eta_d=(0.0,), grid_dead_zone_n=(0.3,))
+
+
+@pytest.fixture(scope="module")
+def exported(cfg, small, tmp_path_factory):
+    out = {}
+    for jobs in (1, 2):
+        schedule = tune_loads(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, small,
+                              n_jobs=jobs)
+        d = tmp_path_factory.mktemp(f"jobs{jobs}")
+        out[jobs] = (d, write_gains(schedule, cfg.controller.sample_time_s, d,
+                                    provenance={"seed": small.seed}))
+    return out
+
+
+def test_one_or_two_workers_give_the_same_gain_table(exported):
+    # Issue 5, item 3 (joblib part): the content hash does not depend on the worker count.
+    (_, one), (_, two) = exported[1], exported[2]
+    assert one["content_sha256"] == two["content_sha256"]
+    assert one["rows"] == two["rows"]
+    assert [r["mass_kg"] for r in one["rows"]] == [10.0, 50.0]
+
+
+def test_gains_header_compiles_and_reads_back_the_50kg_row(exported, tmp_path):
+    # Issue 5, item 4: gcc -Wall -Werror compiles gains.h, and a C program built against it
+    # prints the 50 kg row, equal to gains.json to the last bit.
+    d, doc = exported[1]
+    names = list(doc["units"])
+    body = "\n".join(f'    printf("%.17g\\n", lowg_{n}[1]);' for n in names)
+    src = tmp_path / "read.c"
+    src.write_text(f'#include <stdio.h>\n#include "gains.h"\nint main(void) {{\n{body}\n'
+                   "    return 0;\n}\n")
+    subprocess.run(["gcc", "-Wall", "-Werror", "-c", "-x", "c", str(d / "gains.h"), "-o",
+                    str(tmp_path / "gains.o")], check=True)
+    subprocess.run(["gcc", "-Wall", "-Werror", "-I", str(d), str(src), "-o",
+                    str(tmp_path / "read")], check=True)
+    printed = subprocess.run([str(tmp_path / "read")], capture_output=True, text=True,
+                             check=True).stdout.split()
+    row = doc["rows"][1]
+    assert [float(v) for v in printed] == [row[n] for n in names]
+    assert json.loads((d / "gains.json").read_text())["content_sha256"] == doc["content_sha256"]
+    assert (d / "gains.csv").read_text().splitlines()[0] == ",".join(names)
+
+
+def test_tuned_beats_the_paper_baselines_on_the_objective(exported):
+    # Even this small grid's pick scores no worse than the paper's PID (it can choose the
+    # PID's own gains with no learning); the full figures are in the closing note.
+    _, doc = exported[1]
+    for row in doc["rows"]:
+        assert row["score_n_s"] <= row["score_pid_ff_n_s"] + 1e-12
+        assert row["score_n_s"] < row["score_pid_n_s"]
+
+
+def test_schedule_smoothing_and_interpolation():
+    m = np.array([10.0, 20.0, 30.0, 40.0, 50.0])
+    v = np.array([5.0, 7.0, 6.0, 9.0, 8.0])
+    np.testing.assert_allclose(smooth(m, v, smoothness=0.0), v, atol=1e-6)
+    z = smooth(m, v, smoothness=10.0, increasing=True, lower=5.5)
+    assert np.all(np.diff(z) >= -1e-9)
+    assert z.min() >= 5.5 - 1e-9
+    assert np.abs(np.diff(z, 2)).sum() < np.abs(np.diff(v, 2)).sum()
+    s = GainSchedule(m, {"kp_v_per_nm": v}, {"kp_v_per_nm": "V/(N m)"})
+    assert s.at(25.0)["kp_v_per_nm"] == pytest.approx(6.5)
+    with pytest.raises(ConfigError, match=r"outside the scheduled 10\.\.50 kg"):
+        s.at(60.0)
