@@ -85,3 +85,15 @@ def test_schedule_smoothing_and_interpolation():
     assert s.at(25.0)["kp_v_per_nm"] == pytest.approx(6.5)
     with pytest.raises(ConfigError, match=r"outside the scheduled 10\.\.50 kg"):
         s.at(60.0)
+
+
+def test_a_task_past_its_time_limit_is_named_not_waited_for(cfg, small):
+    # Issue 5, item 5 (time-limit case): a task running past task_timeout_s ends the run
+    # with one line naming its load, instead of a hang.
+    from tune.run import TuneError
+
+    slow = dataclasses.replace(small, loads_kg=(10.0, 50.0), task_timeout_s=1.0,
+                               validation_s=60.0, grid_kp_v_per_nm=(3.0, 5.0, 8.0, 12.0))
+    with pytest.raises(TuneError, match=r"the tuning task of the load .*kg ran past "
+                                        r"task_timeout_s = 1 s"):
+        tune_loads(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, slow, n_jobs=2)

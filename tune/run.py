@@ -6,11 +6,15 @@ from the configured seed (``SeedSequence.spawn``), and its simulation seeds draw
 """
 
 import dataclasses
+import multiprocessing
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import joblib
 import numpy as np
+from joblib.externals.loky.process_executor import TerminatedWorkerError
 
 from rig import ControllerConfig, FeedForward, RBFNet, RigConfig, RigParams, ScenarioConfig
 from rig._fields import param, validate
@@ -115,21 +119,40 @@ def _tune_load(plant: RigParams, controller: ControllerConfig, scenarios: Scenar
     return row
 
 
+def _task(marks: Path, plant: RigParams, *args) -> dict:
+    """One load's task, leaving a mark when it starts and when it is done, so that a task
+    that kills its worker or runs out of time can be named."""
+    (marks / f"{plant.mass_kg:g}.started").touch()
+    row = _tune_load(plant, *args)
+    (marks / f"{plant.mass_kg:g}.done").touch()
+    return row
+
+
 def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: ScenarioConfig,
                simulator: SimSettings, s: TuneSettings, *, n_jobs: int | None = None,
                loads_kg: Sequence[float] | None = None) -> GainSchedule:
-    """Tune every load (in parallel over loads) and smooth the schedule."""
+    """Tune every load (in parallel over loads) and smooth the schedule.
+
+    A task that kills its worker or exceeds ``task_timeout_s`` ends the run with a
+    :class:`TuneError` naming the loads whose tasks had started and not finished.
+    """
     loads = sorted(loads_kg if loads_kg is not None else s.loads_kg)
     plants = [rig.at_mass(m) for m in loads]
     seqs = np.random.SeedSequence(s.seed).spawn(len(loads))
     jobs = n_jobs if n_jobs is not None else s.n_jobs
-    try:
-        # One job runs in this process; the time limit guards the worker processes.
-        rows = joblib.Parallel(n_jobs=jobs, timeout=s.task_timeout_s if jobs != 1 else None)(
-            joblib.delayed(_tune_load)(p, controller, scenarios, simulator, s, q)
-            for p, q in zip(plants, seqs, strict=True))
-    except (joblib.externals.loky.process_executor.TerminatedWorkerError,
-            TimeoutError) as exc:
-        raise TuneError(f"a tuning task for the loads {loads} kg failed: "
-                        f"{type(exc).__name__}: {str(exc).splitlines()[0]}") from None
+    with tempfile.TemporaryDirectory(prefix="lowg-tune-") as tmp:
+        marks = Path(tmp)
+        try:
+            # One job runs in this process; the time limit guards the worker processes.
+            rows = joblib.Parallel(n_jobs=jobs,
+                                   timeout=s.task_timeout_s if jobs != 1 else None)(
+                joblib.delayed(_task)(marks, p, controller, scenarios, simulator, s, q)
+                for p, q in zip(plants, seqs, strict=True))
+        except (TerminatedWorkerError, TimeoutError, multiprocessing.TimeoutError) as exc:
+            stuck = [f"{m:g} kg" for m in loads if (marks / f"{m:g}.started").exists()
+                     and not (marks / f"{m:g}.done").exists()]
+            what = ("killed its worker" if isinstance(exc, TerminatedWorkerError)
+                    else f"ran past task_timeout_s = {s.task_timeout_s:g} s")
+            raise TuneError(f"the tuning task of the load {', '.join(stuck) or '(unknown)'} "
+                            f"{what}") from None
     return GainSchedule.from_rows(rows, UNITS, SMOOTHED, s.smoothness)
