@@ -134,7 +134,8 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
     """Tune every load (in parallel over loads) and smooth the schedule.
 
     A task that kills its worker or exceeds ``task_timeout_s`` ends the run with a
-    :class:`TuneError` naming the loads whose tasks had started and not finished.
+    :class:`TuneError` naming the loads whose tasks had started and not finished (or, if
+    none had started, all the unfinished ones).
     """
     loads = sorted(loads_kg if loads_kg is not None else s.loads_kg)
     plants = [rig.at_mass(m) for m in loads]
@@ -149,10 +150,11 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
                 joblib.delayed(_task)(marks, p, controller, scenarios, simulator, s, q)
                 for p, q in zip(plants, seqs, strict=True))
         except (TerminatedWorkerError, TimeoutError, multiprocessing.TimeoutError) as exc:
-            stuck = [f"{m:g} kg" for m in loads if (marks / f"{m:g}.started").exists()
-                     and not (marks / f"{m:g}.done").exists()]
+            unfinished = [m for m in loads if not (marks / f"{m:g}.done").exists()]
+            started = [m for m in unfinished if (marks / f"{m:g}.started").exists()]
+            named = ", ".join(f"{m:g} kg" for m in (started or unfinished))
             what = ("killed its worker" if isinstance(exc, TerminatedWorkerError)
                     else f"ran past task_timeout_s = {s.task_timeout_s:g} s")
-            raise TuneError(f"the tuning task of the load {', '.join(stuck) or '(unknown)'} "
-                            f"{what}") from None
+            waiting = "" if started else " (before any task had started)"
+            raise TuneError(f"the tuning task of the load {named} {what}{waiting}") from None
     return GainSchedule.from_rows(rows, UNITS, SMOOTHED, s.smoothness)
