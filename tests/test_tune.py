@@ -92,8 +92,9 @@ def test_a_task_past_its_time_limit_is_named_not_waited_for(cfg, small):
     # with one line naming its load, instead of a hang.
     from tune.run import TuneError
 
+    # Each task simulates 8 grid points x 2 nets x 3000 s: tens of seconds, against 1 s.
     slow = dataclasses.replace(small, loads_kg=(10.0, 50.0), task_timeout_s=1.0,
-                               validation_s=60.0, grid_kp_v_per_nm=(3.0, 5.0, 8.0, 12.0))
+                               validation_s=3000.0, grid_kp_v_per_nm=(3.0, 5.0, 8.0, 12.0))
     with pytest.raises(TuneError, match=r"the tuning task of the load .*kg ran past "
                                         r"task_timeout_s = 1 s"):
         tune_loads(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, slow, n_jobs=2)
