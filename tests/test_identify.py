@@ -131,7 +131,7 @@ def test_a_recording_that_contradicts_its_experiment_is_an_error(tmp_path):
     cfg = load_config()
     src = simulate_experiment(cfg.experiments(), "friction_sweep", 30.0,
                               tmp_path / "sweep.mcap", duration_s=30.0)
-    raw = read_topics(src, {t: (r, o) for t, (r, o) in cfg.recording.fields().items()})
+    raw = read_topics(src, cfg.recording.fields())
     topics = {t: (d.log_time_ns, {f: v for f, v in d.values.items() if not np.all(np.isnan(v))})
               for t, d in raw.topics.items()}
     wrong = write_recording(tmp_path / "wrong.mcap", topics,

@@ -5,7 +5,6 @@ Reproducible whatever the number of workers: every load gets its own generator, 
 from the configured seed (``SeedSequence.spawn``), and its simulation seeds drawn from it.
 """
 
-import dataclasses
 import multiprocessing
 import tempfile
 from collections.abc import Sequence
@@ -22,7 +21,7 @@ from rig.controllers import HIDDEN, INPUTS
 from rig.errors import LowgError
 from rig.simulator import SimSettings
 
-from .grid import grid_search
+from .grid import grid_candidates, grid_search
 from .objective import Objective
 from .rbf_init import excitation, search_rbf_start
 from .schedule import GainSchedule
@@ -100,10 +99,8 @@ def _tune_load(plant: RigParams, controller: ControllerConfig, scenarios: Scenar
     score, point, net = best
     base = objective.evaluate(plant, [controller.pid_controller(), controller.pid_controller(ff),
                                       controller.rbf_pid_controller(model_net, ff)], simulator)
-    gains = dataclasses.replace(controller.pid, **{k: v for k, v in point.items()
-                                                   if k in ("kp_v_per_nm", "ki_v_per_nm_s")})
-    learning = dataclasses.replace(controller.rbf_pid, **{
-        k: v for k, v in point.items() if k in ("eta_p", "eta_i", "eta_d", "dead_zone_n")})
+    _, (chosen,) = grid_candidates(controller, net, ff, {k: [v] for k, v in point.items()})
+    gains, learning = chosen.gains, chosen.learning
     row = {"mass_kg": plant.mass_kg, "kp_v_per_nm": gains.kp_v_per_nm,
            "ki_v_per_nm_s": gains.ki_v_per_nm_s, "kd_v_s_per_nm": gains.kd_v_s_per_nm,
            "derivative_filter_s": gains.derivative_filter_s, "eta_p": learning.eta_p,
