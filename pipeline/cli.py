@@ -10,6 +10,7 @@ from rig.errors import LowgError
 from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS
 
 from .config import load_config
+from .progress import Bar
 
 __all__ = ["main"]
 
@@ -155,8 +156,9 @@ def _tune(args) -> int:
         rig = rig.with_identified(values, tuple(doc.get("ripple_harmonics", ())),
                                   doc.get("buffer", {}).get("load_mass_kg"))
         inputs.append({"path": str(path), "sha256": file_sha256(path)})
-    schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
-                          n_jobs=args.jobs)
+    with Bar("tune", quiet=args.quiet) as bar:
+        schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
+                              n_jobs=args.jobs, scheduler=args.scheduler, progress=bar)
     doc = write_gains(schedule, cfg.controller.sample_time_s, Path(args.out), provenance={
         "inputs": inputs, "config": str(cfg.path), "config_sha256": file_sha256(cfg.path),
         "seed": cfg.tune.seed})
@@ -170,8 +172,22 @@ def _tune(args) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of at least 1")
+    return int(text)
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage mistakes as one line, like every other user mistake."""
+
+    def error(self, message: str):
+        print(f"lowg: error: {message}", file=sys.stderr)
+        sys.exit(2)
+
+
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="lowg", description=__doc__)
+    ap = _Parser(prog="lowg", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
     m = sub.add_parser("model", help="derived parameters and transfer functions for one load")
     m.add_argument("--mass", type=float, required=True, help="load mass, kg")
@@ -208,7 +224,11 @@ def _parser() -> argparse.ArgumentParser:
     t = sub.add_parser("tune", help="RBF-PID gain schedule over load, exported")
     t.add_argument("--identified", metavar="identified.json",
                    help="identified rig (default: the configured rig)")
-    t.add_argument("--jobs", type=int, help="parallel workers (default [tune] n_jobs)")
+    t.add_argument("--jobs", type=_positive_int,
+                   help="parallel workers (default [tune] n_jobs)")
+    t.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the tasks on this Dask cluster, e.g. tcp://10.0.0.5:8786")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--out", required=True, metavar="DIR")
     t.add_argument("--config", help="rig config (default data/rig.toml)")
     t.set_defaults(run=_tune)

@@ -38,6 +38,8 @@ def test_model_text_mentions_the_load():
     (("model", "--mass", "500"), "mass_kg=500.0 is outside 10..100 kg"),
     (("model", "--mass", "50", "--config", "/nonexistent/rig.toml"),
      "/nonexistent/rig.toml: no such config file"),
+    (("tune", "--jobs", "0", "--out", "/tmp/never"),
+     "argument --jobs: '0' is not a whole number of at least 1"),
 ])
 def test_user_mistakes_are_one_line_exit_2(args, message):
     run = lowg(*args)

@@ -15,31 +15,34 @@ from tune.schedule import GainSchedule, smooth
 
 @pytest.fixture(scope="module")
 def small(cfg):
-    """A small tuning: two loads, a short colony and a four-point grid."""
+    """A small tuning: two loads, a short colony and an eight-point grid."""
     return dataclasses.replace(
         cfg.tune, loads_kg=(10.0, 50.0), aco_ants=6, aco_iterations=2, excitation_s=2.0,
-        validation_s=4.0, objective_seeds=1, grid_kp_v_per_nm=(5.0, 8.0),
-        grid_ki_v_per_nm_s=(30.0,), grid_eta_p=(0.0, 10.0), grid_eta_i=(0.0,),
-        grid_eta_d=(0.0,), grid_dead_zone_n=(0.3,))
+        validation_s=4.0, objective_seeds=1, grid_kp_v_per_nm=(3.5, 5.0),
+        grid_ki_v_per_nm_s=(30.0, 300.0), grid_kd_v_s_per_nm=(0.0,), grid_eta_p=(0.0, 10.0),
+        grid_eta_i=(0.0,), grid_eta_d=(0.0,), grid_dead_zone_n=(0.3,))
 
 
 @pytest.fixture(scope="module")
-def exported(cfg, small, tmp_path_factory):
+def exported(cfg, small, dask_cluster, tmp_path_factory):
+    """The small tuning exported from one job, two jobs and the Dask LocalCluster."""
     out = {}
-    for jobs in (1, 2):
-        schedule = tune_loads(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, small,
-                              n_jobs=jobs)
-        d = tmp_path_factory.mktemp(f"jobs{jobs}")
-        out[jobs] = (d, write_gains(schedule, cfg.controller.sample_time_s, d,
-                                    provenance={"seed": small.seed}))
+    for where in (1, 2, "dask"):
+        schedule = tune_loads(
+            cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, small,
+            n_jobs=where if where != "dask" else None,
+            scheduler=dask_cluster.scheduler_address if where == "dask" else None)
+        d = tmp_path_factory.mktemp(f"jobs-{where}")
+        out[where] = (d, write_gains(schedule, cfg.controller.sample_time_s, d,
+                                     provenance={"seed": small.seed}))
     return out
 
 
-def test_one_or_two_workers_give_the_same_gain_table(exported):
-    # Issue 5, item 3 (joblib part): the content hash does not depend on the worker count.
-    (_, one), (_, two) = exported[1], exported[2]
-    assert one["content_sha256"] == two["content_sha256"]
-    assert one["rows"] == two["rows"]
+def test_one_job_two_jobs_and_dask_give_the_same_gain_table(exported):
+    # Issue 5, item 3: the content hash does not depend on where the tasks ran.
+    (_, one), (_, two), (_, dask) = exported[1], exported[2], exported["dask"]
+    assert one["content_sha256"] == two["content_sha256"] == dask["content_sha256"]
+    assert one["rows"] == two["rows"] == dask["rows"]
     assert [r["mass_kg"] for r in one["rows"]] == [10.0, 50.0]
 
 
@@ -65,12 +68,12 @@ def test_gains_header_compiles_and_reads_back_the_50kg_row(exported, tmp_path):
 
 
 def test_tuned_beats_the_paper_baselines_on_the_objective(exported):
-    # Even this small grid's pick scores no worse than the paper's PID (it can choose the
-    # PID's own gains with no learning); the full figures are in the closing note.
+    # Issue 5, item 2, on this small grid: the pick beats the paper's PID and its default
+    # RBF-PID at 10 and 50 kg; the default tuning's figures are in docs/tune.md.
     _, doc = exported[1]
     for row in doc["rows"]:
-        assert row["score_n_s"] <= row["score_pid_ff_n_s"] + 1e-12
         assert row["score_n_s"] < row["score_pid_n_s"]
+        assert row["score_n_s"] < row["score_default_rbf_pid_n_s"]
 
 
 def test_schedule_smoothing_and_interpolation():
@@ -89,12 +92,13 @@ def test_schedule_smoothing_and_interpolation():
 
 def test_a_task_past_its_time_limit_is_named_not_waited_for(cfg, small):
     # Issue 5, item 5 (time-limit case): a task running past task_timeout_s ends the run
-    # with one line naming its load, instead of a hang.
+    # with one line naming its load and part, instead of a hang.
     from tune.run import TuneError
 
-    # Each task simulates 8 grid points x 2 nets x 3000 s: tens of seconds, against 1 s.
+    # Each grid task simulates 8 points x 3000 s: tens of seconds, against 1 s.
     slow = dataclasses.replace(small, loads_kg=(10.0, 50.0), task_timeout_s=1.0,
                                validation_s=3000.0, grid_kp_v_per_nm=(3.0, 5.0, 8.0, 12.0))
-    with pytest.raises(TuneError, match=r"the tuning task of the load .*kg ran past "
+    with pytest.raises(TuneError, match=r"the task load [15]0 kg: .*grid part 1/1, "
+                                        r"model-based start net.* ran past "
                                         r"task_timeout_s = 1 s"):
         tune_loads(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, slow, n_jobs=2)

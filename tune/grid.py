@@ -5,42 +5,36 @@ Each axis names a field of the PID gains (``kp_v_per_nm``, ``ki_v_per_nm_s``,
 ``eta_i``, ``eta_d``, ``dead_zone_n``, ...); the grid is their product, scored by an
 :class:`~tune.objective.Objective` in batches of the compiled simulator. Learning rates may
 be 0: a candidate that learns nothing is the PID it starts from, and may well win.
+
+Points whose starting PID leaves too little stability margin (sensitivity peak of the
+linear loop over a limit) are not simulated. The search has two rounds (docs/tune.md):
+every other point is screened on one noise seed, and the best few (``finalists``) are
+scored again on all the objective's seeds.
 """
 
 import dataclasses
 import itertools
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
 from rig import Controller, ControllerConfig, FeedForward, PIDGains, RBFNet, RigParams
 from rig.errors import ConfigError
+from rig.linear import sensitivity_peak
 from rig.simulator import SimSettings
 
 from .objective import Objective
 
-__all__ = ["GridResult", "grid_candidates", "grid_search"]
+__all__ = ["finalists", "grid_candidates", "score_candidates", "stable_points"]
 
 _GAINS = {f.name for f in dataclasses.fields(PIDGains)}
 
 
-@dataclass(frozen=True, eq=False)
-class GridResult:
-    """Every grid point with its scores; the best one."""
-
-    points: list[dict[str, float]]
-    scores: dict[str, np.ndarray]
-    best: int
-
-    @property
-    def best_point(self) -> dict[str, float]:
-        return self.points[self.best]
-
-
 def grid_candidates(config: ControllerConfig, net: RBFNet, ff: FeedForward | None,
-                    axes: Mapping[str, Sequence[float]]) -> tuple[list[dict], list[Controller]]:
-    """The grid's points and their RBF-PID controllers."""
+                    axes: Mapping[str, Sequence[float]], indices: Sequence[int] | None = None
+                    ) -> tuple[list[dict], list[Controller]]:
+    """The grid's points (those at ``indices`` of the product order, or all) and their
+    RBF-PID controllers."""
     learning_fields = {f.name for f in dataclasses.fields(type(config.rbf_pid))}
     unknown = [a for a in axes if a not in _GAINS | learning_fields]
     if unknown:
@@ -48,7 +42,8 @@ def grid_candidates(config: ControllerConfig, net: RBFNet, ff: FeedForward | Non
                           "setting")
     names = list(axes)
     points, controllers = [], []
-    for values in itertools.product(*(axes[n] for n in names)):
+    grid = list(itertools.product(*(axes[n] for n in names)))
+    for values in (grid if indices is None else (grid[i] for i in indices)):
         point = dict(zip(names, map(float, values), strict=True))
         gains = dataclasses.replace(config.pid, **{k: v for k, v in point.items() if k in _GAINS})
         learning = dataclasses.replace(config.rbf_pid, **{k: v for k, v in point.items()
@@ -59,13 +54,31 @@ def grid_candidates(config: ControllerConfig, net: RBFNet, ff: FeedForward | Non
     return points, controllers
 
 
-def grid_search(plant: RigParams, config: ControllerConfig, net: RBFNet,
-                ff: FeedForward | None, axes: Mapping[str, Sequence[float]],
-                objective: Objective, settings: SimSettings, *,
-                batch: int = 256) -> GridResult:
-    """Score every grid point (in batches of ``batch`` candidates) and pick the best."""
-    points, controllers = grid_candidates(config, net, ff, axes)
+def stable_points(plant: RigParams, config: ControllerConfig,
+                  axes: Mapping[str, Sequence[float]], max_sensitivity_peak: float) -> list[int]:
+    """Indices of the grid points whose starting PID gains keep the sensitivity peak M_s
+    of the linear loop (:func:`rig.linear.sensitivity_peak`) at or below the limit."""
+    names = [n for n in axes if n in _GAINS]
+    peaks = {}
+    keep = []
+    for i, values in enumerate(itertools.product(*axes.values())):
+        key = tuple(float(v) for n, v in zip(axes, values, strict=True) if n in _GAINS)
+        if key not in peaks:
+            gains = dataclasses.replace(config.pid, **dict(zip(names, key, strict=True)))
+            peaks[key] = sensitivity_peak(plant, gains, config.sample_time_s)
+        if peaks[key] <= max_sensitivity_peak:
+            keep.append(i)
+    return keep
+
+
+def score_candidates(plant: RigParams, controllers: Sequence[Controller], objective: Objective,
+                     settings: SimSettings, *, batch: int = 256) -> dict[str, np.ndarray]:
+    """The objective's scores of every candidate, simulated in batches of ``batch``."""
     parts = [objective.evaluate(plant, controllers[i:i + batch], settings)
              for i in range(0, len(controllers), batch)]
-    scores = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    return GridResult(points, scores, int(np.argmin(scores["score"])))
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def finalists(scores: np.ndarray, keep: int) -> np.ndarray:
+    """Indices of the ``keep`` lowest scores, lowest first (ties in index order)."""
+    return np.argsort(scores, kind="stable")[:keep]

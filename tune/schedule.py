@@ -12,7 +12,6 @@ is linear; outside the tuned range it is an error.
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-import cvxpy as cp
 import numpy as np
 
 from rig.errors import ConfigError
@@ -23,6 +22,8 @@ __all__ = ["GainSchedule", "smooth"]
 def smooth(masses: np.ndarray, values: np.ndarray, *, smoothness: float,
            lower: float = -np.inf, upper: float = np.inf, increasing: bool = False) -> np.ndarray:
     """The smoothed values at the same masses (cvxpy, status checked)."""
+    import cvxpy as cp  # here, not at the top: tuning workers need no second of import
+
     v = np.asarray(values, dtype=float)
     if len(v) < 3:
         return np.clip(v, lower, upper)

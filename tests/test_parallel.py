@@ -1,0 +1,68 @@
+"""Parallel tasks: results in order, a task that kills its worker named, a progress bar
+only on a terminal."""
+
+import io
+import os
+
+import pytest
+
+from pipeline.progress import Bar
+from tune.parallel import Task, TaskError, Workers
+
+
+def _tasks(crash_at: int | None = None) -> list[Task]:
+    # os._exit is a real crash: the worker process ends with no result and no traceback.
+    return [Task(f"load {10 * (k + 1)} kg: part {k + 1}/6", os._exit, (3,)) if k == crash_at
+            else Task(f"load {10 * (k + 1)} kg: part {k + 1}/6", pow, (k, 2))
+            for k in range(6)]
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_results_come_back_in_task_order(jobs):
+    assert Workers(jobs, 60.0).run(_tasks()) == [k * k for k in range(6)]
+
+
+def test_a_task_that_kills_its_worker_is_named():
+    # Issue 5, item 5: the run ends at once with the task's name, not a hang.
+    with pytest.raises(TaskError, match=r"the task .*load 40 kg: part 4/6.* killed its worker"):
+        Workers(2, 60.0).run(_tasks(crash_at=3))
+
+
+def test_on_dask_a_task_that_kills_its_worker_is_named_by_the_time_limit(dask_cluster):
+    # Dask retries the task on other workers until it gives up, and joblib's dask backend
+    # then waits forever: the time limit ends it, with the task named.
+    with Workers(1, 3.0, scheduler=dask_cluster.scheduler_address) as workers:
+        assert workers.n_jobs == 2
+        assert workers.run(_tasks()) == [k * k for k in range(6)]
+        with pytest.raises(TaskError, match=r"load 20 kg: part 2/6.* killed its worker or ran "
+                                            r"past task_timeout_s = 3 s"):
+            workers.run(_tasks(crash_at=1))
+
+
+def test_an_unreachable_scheduler_is_one_clear_error():
+    with pytest.raises(Exception, match=r"cannot reach the Dask scheduler at "
+                                        r"'tcp://127.0.0.1:9'") as info, \
+            Workers(1, 3.0, scheduler="tcp://127.0.0.1:9"):
+        pass
+    assert info.type.__name__ == "LowgError"
+
+
+def _draw(quiet: bool, stream) -> None:
+    with Bar("tune", quiet=quiet, stream=stream) as bar:
+        bar.add(4)
+        bar.done("load 10 kg: part 1/6")
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_the_progress_bar_draws_on_a_terminal_unless_quiet(quiet):
+    master, slave = os.openpty()
+    with os.fdopen(slave, "w") as tty:
+        _draw(quiet, tty)
+        tty.write("end")
+    drawn = os.read(master, 4096).decode()
+    os.close(master)
+    bar = "tune [######" in drawn and "1/4" in drawn and "load 10 kg: part 1/6" in drawn
+    assert bar is not quiet
+    pipe = io.StringIO()
+    _draw(quiet, pipe)
+    assert pipe.getvalue() == ""
