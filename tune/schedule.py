@@ -25,7 +25,7 @@ def smooth(masses: np.ndarray, values: np.ndarray, *, smoothness: float,
     import cvxpy as cp  # here, not at the top: tuning workers need no second of import
 
     v = np.asarray(values, dtype=float)
-    if len(v) < 3:
+    if len(v) < 3 or np.ptp(v) == 0.0:  # nothing to smooth (and no solver round-off)
         return np.clip(v, lower, upper)
     scale = max(float(np.std(v)), 1e-12)
     z = cp.Variable(len(v))
