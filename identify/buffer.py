@@ -38,9 +38,10 @@ class BufferSettings:
         validate(self, "identify.buffer")
 
 
-def fit_buffer(recs: list[Recording], s: BufferSettings) -> tuple[dict[str, Estimate],
-                                                                 float | None, dict]:
-    """J_h, eta_h, K_h (and T_p) with 95 % intervals, and the load they hold at."""
+def fit_buffer(recs: list[Recording], s: BufferSettings
+               ) -> tuple[dict[str, Estimate], float | None, dict, dict]:
+    """J_h, eta_h, K_h (and T_p) with 95 % intervals, the load they hold at, diagnostics,
+    and the fit over the first recording (time_s; measured_n and fitted_n, filtered, N)."""
     keys = {"buffer.inertia_kg_m": "kg m", "buffer.damping_n_s_per_rad": "N s/rad",
             "buffer.stiffness_n_per_rad": "N/rad"}
     masses = {r.load_mass_kg for r in recs}
@@ -50,8 +51,8 @@ def fit_buffer(recs: list[Recording], s: BufferSettings) -> tuple[dict[str, Esti
         why = ("no braked-drum buffer excitation" if not usable or n < s.min_samples
                else "buffer excitations at several loads; give one load's")
         return ({k: Estimate(float("nan"), None, u, False, (), why) for k, u in keys.items()},
-                None, {})
-    rows, f_all = [], []
+                None, {}, {})
+    rows, f_all, t_all = [], [], []
     for r in usable:
         ts = r.sample_time_s
         sos = scipy.signal.butter(4, s.filter_hz, fs=1 / ts, output="sos")
@@ -61,6 +62,7 @@ def fit_buffer(recs: list[Recording], s: BufferSettings) -> tuple[dict[str, Esti
         cut = round(2.0 / s.filter_hz / ts)  # the filter's start-up at both ends
         rows.append(np.column_stack([np.ones(len(th)), d2, d1, th])[cut:-cut])
         f_all.append(scipy.signal.sosfiltfilt(sos, r.data["tension_n"].to_numpy())[cut:-cut])
+        t_all.append(r.data["time_s"].to_numpy()[cut:-cut])
     x, f = np.vstack(rows), np.concatenate(f_all)
     fit = fit_linear(x, f, block=max(1, round(s.block_s / usable[0].sample_time_s)))
     sources = tuple(sorted(r.path.name for r in usable))
@@ -70,4 +72,6 @@ def fit_buffer(recs: list[Recording], s: BufferSettings) -> tuple[dict[str, Esti
         out[k] = Estimate(v, (v - h, v + h), unit, True, sources)
     diag = {"preload_n": float(fit.coef[0]), "preload_ci95_half_n": float(fit.half_width[0]),
             "residual_rms_n": float(np.sqrt(np.mean(fit.residual**2)))}
-    return out, masses.pop(), diag
+    n0 = len(f_all[0])
+    trace = {"time_s": t_all[0], "measured_n": f_all[0], "fitted_n": x[:n0] @ fit.coef}
+    return out, masses.pop(), diag, trace

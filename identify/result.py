@@ -4,9 +4,10 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from rig import LowgError, RigConfig
 from rig.atomic import atomic_write
 
-__all__ = ["FORMAT", "Estimate", "IdentifiedRig"]
+__all__ = ["FORMAT", "Estimate", "IdentifiedRig", "read_identified", "rig_with"]
 
 FORMAT = "lowg-identified/1"
 
@@ -55,3 +56,27 @@ class IdentifiedRig:
         with atomic_write(path) as fh:
             fh.write(json.dumps(self.as_dict(), indent=2).encode())
         return path
+
+
+def read_identified(path: Path) -> dict:
+    """A lowg-identified/1 document; a LowgError naming the file if it is not one."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LowgError(f"{path}: cannot be read as JSON ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT \
+            or not isinstance(doc.get("parameters"), dict):
+        raise LowgError(f"{path}: not a {FORMAT} file")
+    return doc
+
+
+def rig_with(rig: RigConfig, doc: dict, values: dict[str, float] | None = None) -> RigConfig:
+    """The rig with a lowg-identified/1 document's identified values put in (or ``values``
+    for them: a draw within the intervals). The ripple's std is a measurement, not a
+    parameter of the model, and stays out."""
+    identified = {k: v["value"] for k, v in doc["parameters"].items()
+                  if v.get("identified") and k != "ripple.std_nm"}
+    return rig.with_identified(identified | (values or {}),
+                               tuple(doc.get("ripple_harmonics", ())),
+                               doc.get("buffer", {}).get("load_mass_kg"))

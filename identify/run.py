@@ -83,20 +83,21 @@ def identify(recs: list[Recording], motor: MotorParams, prior: FrictionParams,
     friction, harmonic_fit = fit_friction(sliding, prior, s.friction, s.ripple.max_order)
     ripple, harmonics, spectrum = fit_ripple(sliding, harmonic_fit, s.ripple,
                                              ripple_sample_time_s)
-    buffer, load_kg, buffer_diag = fit_buffer(braked, s.buffer)
+    buffer, load_kg, buffer_diag, buffer_trace = fit_buffer(braked, s.buffer)
     params = {**friction, **ripple, **buffer}
     n_sliding = sum(b - a for d in sliding for a, b in d.segments)
     diag = {"recordings": used, "sliding_samples": int(n_sliding), "buffer": buffer_diag,
             "stribeck_velocity_rad_s": prior.stribeck_velocity_rad_s,
             "ripple_hold_time_s": spectrum.get("hold_time_s")}
     fit_data = {"sliding": sliding, "spectrum": spectrum, "friction": friction,
+                "buffer": buffer_trace,
                 "stribeck_velocity_rad_s": prior.stribeck_velocity_rad_s}
     return IdentifiedRig({k: params[k] for k in ORDER}, tuple(harmonics), load_kg, diag), fit_data
 
 
 def write_outputs(result: IdentifiedRig, fit_data: dict, out: Path) -> Path:
     """DIR/identified.json and the fit data beside it (friction_fit.csv,
-    ripple_spectrum.csv), each written atomically."""
+    ripple_spectrum.csv, buffer_fit.csv), each written atomically."""
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for d in fit_data["sliding"]:
@@ -113,6 +114,10 @@ def write_outputs(result: IdentifiedRig, fit_data: dict, out: Path) -> Path:
     if spec:
         tables["ripple_spectrum.csv"] = pd.DataFrame({"frequency_hz": spec["welch_hz"],
                                                       "psd_nm2_per_hz": spec["welch_nm2_per_hz"]})
+    if fit_data["buffer"]:
+        step = max(1, len(fit_data["buffer"]["time_s"]) // 5000)
+        tables["buffer_fit.csv"] = pd.DataFrame({k: v[::step]
+                                                 for k, v in fit_data["buffer"].items()})
     for name, table in tables.items():
         with atomic_write(out / name) as fh:
             fh.write(table.to_csv(index=False).encode())

@@ -137,6 +137,7 @@ def _identify(args) -> int:
 
 
 def _tune(args) -> int:
+    from identify.result import read_identified, rig_with
     from tune.export import file_sha256, write_gains
     from tune.run import tune_loads
 
@@ -145,16 +146,7 @@ def _tune(args) -> int:
     inputs = []
     if args.identified:
         path = Path(args.identified)
-        try:
-            doc = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise LowgError(f"{path}: cannot be read as JSON ({exc})") from None
-        if not isinstance(doc, dict) or doc.get("format") != "lowg-identified/1":
-            raise LowgError(f"{path}: not a lowg-identified/1 file")
-        values = {k: v["value"] for k, v in doc["parameters"].items()
-                  if v.get("identified") and k != "ripple.std_nm"}
-        rig = rig.with_identified(values, tuple(doc.get("ripple_harmonics", ())),
-                                  doc.get("buffer", {}).get("load_mass_kg"))
+        rig = rig_with(rig, read_identified(path))
         inputs.append({"path": str(path), "sha256": file_sha256(path)})
     with Bar("tune", quiet=args.quiet) as bar:
         schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from identify.run import IdentifySettings
+from reports.validate import ValidateSettings
 from rig import (
     BufferGeometry,
     BufferOverride,
@@ -18,7 +19,7 @@ from rig import (
     SensorModel,
     SimSettings,
 )
-from rig._fields import build
+from rig._fields import build, param, validate
 from rig.errors import ConfigError, LowgError
 from rig.experiments import ExperimentSetup
 from rig.recording import RecordingConfig
@@ -29,6 +30,19 @@ __all__ = ["DEFAULT_RIG_CONFIG", "LowgConfig", "load_config"]
 DEFAULT_RIG_CONFIG = Path(__file__).resolve().parents[1] / "data" / "rig.toml"
 RIG_TABLES = {"buffer": BufferGeometry, "buffer_override": BufferOverride, "motor": MotorParams,
               "friction": FrictionParams, "ripple": RippleParams}
+
+
+@dataclass(frozen=True)
+class NightlySettings:
+    """The [nightly] table: the demo day and the drift flags."""
+
+    simulated_masses_kg: tuple[float, ...] = param(lo=0.0, lo_open=True, hi=100.0, unit="kg")
+    simulated_seed: int = param(lo=0, hi=2**31)
+    drift_fraction: float = param(lo=0.0, lo_open=True, hi=100.0)
+    drift_runs: int = param(lo=1, hi=10**4)
+
+    def __post_init__(self) -> None:
+        validate(self, "nightly")
 
 
 @dataclass(frozen=True)
@@ -44,6 +58,8 @@ class LowgConfig:
     recording: RecordingConfig
     identify: IdentifySettings
     tune: TuneSettings
+    validate: ValidateSettings
+    nightly: NightlySettings
 
     def experiments(self) -> ExperimentSetup:
         """What simulated experiments need."""
@@ -92,12 +108,13 @@ def _override(doc: dict, item: str) -> None:
 
 def _from_document(path: Path, doc: dict) -> LowgConfig:
     known = {"rig", "buffer", "buffer_override", "motor", "friction", "ripple", "controller",
-             "scenarios", "simulator", "sensors", "recording", "identify", "tune"}
+             "scenarios", "simulator", "sensors", "recording", "identify", "tune", "validate",
+             "nightly"}
     unknown = sorted(set(doc) - known)
     if unknown:
         raise ConfigError(f"unknown table [{unknown[0]}]")
     for table in ("rig", "buffer", "motor", "friction", "ripple", "controller", "recording",
-                  "identify", "tune"):
+                  "identify", "tune", "validate", "nightly"):
         if table not in doc:
             raise ConfigError(f"missing table [{table}]")
     parts = {name: build(cls, doc[name], name) for name, cls in RIG_TABLES.items() if name in doc}
@@ -117,4 +134,6 @@ def _from_document(path: Path, doc: dict) -> LowgConfig:
         recording=build(RecordingConfig, doc["recording"], "recording"),
         identify=build(IdentifySettings, doc["identify"], "identify"),
         tune=build(TuneSettings, doc["tune"], "tune"),
+        validate=build(ValidateSettings, doc["validate"], "validate"),
+        nightly=build(NightlySettings, doc["nightly"], "nightly"),
     )

@@ -5,18 +5,24 @@ controller loads (format, sample time, units, rows), not the provenance, so the 
 and seed give the same hash on any machine and with any number of workers.
 """
 
+import dataclasses
 import hashlib
 import json
 import re
+from collections.abc import Mapping
 from datetime import UTC, datetime
 from importlib.metadata import version
 from pathlib import Path
 
+import numpy as np
+
+from rig import Controller, ControllerConfig, FeedForward, PIDGains, RBFNet
 from rig.atomic import atomic_write
+from rig.controllers import HIDDEN, INPUTS
 
 from .schedule import GainSchedule
 
-__all__ = ["FORMAT", "content_sha256", "file_sha256", "write_gains"]
+__all__ = ["FORMAT", "content_sha256", "controller_of_row", "file_sha256", "write_gains"]
 
 FORMAT = "lowg-gains/1"
 
@@ -85,3 +91,20 @@ def write_gains(schedule: GainSchedule, sample_time_s: float, out: Path, *,
         with atomic_write(out / name) as fh:
             fh.write(text.encode())
     return doc
+
+
+def controller_of_row(config: ControllerConfig, row: Mapping[str, float]) -> Controller:
+    """The RBF-PID with feed-forward that one row of gains.json describes: what the
+    controller runs at that load (learning settings not in the row from ``config``)."""
+    gains = PIDGains(row["kp_v_per_nm"], row["ki_v_per_nm_s"], row["kd_v_s_per_nm"],
+                     row["derivative_filter_s"])
+    learning = dataclasses.replace(
+        config.rbf_pid, eta_p=row["eta_p"], eta_i=row["eta_i"], eta_d=row["eta_d"],
+        dead_zone_n=row["dead_zone_n"], kp_max=row["kp_max_v_per_nm"],
+        kd_max=row["kd_max_v_s_per_nm"] / config.sample_time_s)
+    net = RBFNet(np.array([[row[f"rbf_centre_{j}_{i}"] for i in range(INPUTS)]
+                           for j in range(HIDDEN)]),
+                 np.array([row[f"rbf_width_{j}"] for j in range(HIDDEN)]),
+                 np.array([row[f"rbf_weight_{j}"] for j in range(HIDDEN)]))
+    ff = FeedForward(row["ff_accel_v_s2_per_m"], row["ff_velocity_v_s_per_m"])
+    return dataclasses.replace(config, pid=gains).rbf_pid_controller(net, ff, learning)

@@ -25,7 +25,8 @@ from rig.simulator import SimSettings
 
 from .objective import Objective
 
-__all__ = ["finalists", "grid_candidates", "score_candidates", "stable_points"]
+__all__ = ["finalists", "grid_candidates", "margin_kp_bound", "score_candidates",
+           "stable_points"]
 
 _GAINS = {f.name for f in dataclasses.fields(PIDGains)}
 
@@ -69,6 +70,19 @@ def stable_points(plant: RigParams, config: ControllerConfig,
         if peaks[key] <= max_sensitivity_peak:
             keep.append(i)
     return keep
+
+
+def margin_kp_bound(plant: RigParams, gains: PIDGains, sample_time_s: float,
+                    max_sensitivity_peak: float, hi: float = 1e3) -> float:
+    """The largest k_p, V/(N m), that keeps M_s within the limit at these k_i and k_d (from
+    ``gains.kp_v_per_nm``, which must keep it, up to ``hi``): the learned k_p's bound."""
+    lo = gains.kp_v_per_nm
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        ok = sensitivity_peak(plant, dataclasses.replace(gains, kp_v_per_nm=mid),
+                              sample_time_s) <= max_sensitivity_peak
+        lo, hi = (mid, hi) if ok else (lo, mid)
+    return lo
 
 
 def score_candidates(plant: RigParams, controllers: Sequence[Controller], objective: Objective,

@@ -26,7 +26,13 @@ from rig.controllers import HIDDEN, INPUTS
 from rig.linear import sensitivity_peak
 from rig.simulator import SimSettings
 
-from .grid import finalists, grid_candidates, score_candidates, stable_points
+from .grid import (
+    finalists,
+    grid_candidates,
+    margin_kp_bound,
+    score_candidates,
+    stable_points,
+)
 from .objective import Objective
 from .parallel import Progress, Task, TaskError, Workers
 from .rbf_init import excitation, search_rbf_start
@@ -76,7 +82,8 @@ class TuneSettings:
 
 UNITS = {"kp_v_per_nm": "V/(N m)", "ki_v_per_nm_s": "V/(N m s)", "kd_v_s_per_nm": "V s/(N m)",
          "derivative_filter_s": "s", "eta_p": "1", "eta_i": "1", "eta_d": "1",
-         "dead_zone_n": "N", "ff_accel_v_s2_per_m": "V s^2/m", "ff_velocity_v_s_per_m": "V s/m",
+         "dead_zone_n": "N", "kp_max_v_per_nm": "V/(N m)", "kd_max_v_s_per_nm": "V s/(N m)",
+         "ff_accel_v_s2_per_m": "V s^2/m", "ff_velocity_v_s_per_m": "V s/m",
          **{f"rbf_centre_{j}_{i}": ("V" if i == 0 else "N m") for j in range(HIDDEN)
             for i in range(INPUTS)},
          **{f"rbf_width_{j}": "1" for j in range(HIDDEN)},
@@ -98,6 +105,7 @@ class _Load:
     s: TuneSettings
     seq: np.random.SeedSequence
     points: tuple[int, ...]  # the grid points with stability margin (product order)
+    kp_bounds: dict[tuple[float, float], float]  # (k_i, k_d) -> the learned k_p's bound
 
     @property
     def name(self) -> str:
@@ -113,12 +121,43 @@ class _Load:
         return FeedForward.from_motor(self.plant.motor)
 
     def candidates(self, net: RBFNet, lo: int, hi: int) -> list:
-        """RBF-PID controllers of the load's grid points lo..hi-1 with this start net."""
-        return grid_candidates(self.controller, net, self.ff, self.s.axes(),
-                               self.points[lo:hi])[1]
+        """RBF-PID controllers of the load's grid points lo..hi-1 with this start net, the
+        learned gains bounded to the margin: k_p up to its bound, k_d up to its start."""
+        ts = self.controller.sample_time_s
+        return [dataclasses.replace(c, learning=dataclasses.replace(
+                    c.learning, kp_max=self.kp_bounds[_gain_key(c.gains)],
+                    kd_max=c.gains.kd_v_s_per_nm / ts))
+                for c in grid_candidates(self.controller, net, self.ff, self.s.axes(),
+                                         self.points[lo:hi])[1]]
 
     def objective(self, seeds: Sequence[int]) -> Objective:
+        """The screen's objective: the paper's validation case."""
         return Objective(self.scenarios.paper_validation(self.s.validation_s), tuple(seeds))
+
+    def final_score(self, controllers: Sequence, seeds: Sequence[int]) -> np.ndarray:
+        """The finalists' score, N s: the paper's case plus the 0-3 Hz sweep (learning tuned
+        on the first alone can run away in the second)."""
+        sweep = Objective(self.scenarios.sweep(), tuple(seeds))
+        return sum(score_candidates(self.plant, controllers, o, self.simulator)["score"]
+                   for o in (self.objective(seeds), sweep))
+
+
+def _gain_key(g: PIDGains) -> tuple[float, float]:
+    return (g.ki_v_per_nm_s, g.kd_v_s_per_nm)
+
+
+def _kp_bounds(plant: RigParams, controller: ControllerConfig, s: TuneSettings,
+               points: Sequence[int]) -> dict[tuple[float, float], float]:
+    """The learned k_p's bound of each (k_i, k_d) among the points, from the smallest k_p
+    of the stable points that have it."""
+    start = {}
+    for c in grid_candidates(controller, RBFNet.for_plant(plant, controller.sample_time_s),
+                             None, s.axes(), points)[1]:
+        key = _gain_key(c.gains)
+        if key not in start or c.gains.kp_v_per_nm < start[key].kp_v_per_nm:
+            start[key] = c.gains
+    return {k: margin_kp_bound(plant, g, controller.sample_time_s, s.max_sensitivity_peak)
+            for k, g in start.items()}
 
 
 def _colony_net(load: _Load) -> RBFNet:
@@ -141,27 +180,27 @@ def _screen(load: _Load, net: RBFNet, lo: int, hi: int) -> np.ndarray:
 
 
 def _finish(load: _Load, nets: Sequence[RBFNet], screened: np.ndarray) -> dict:
-    """The finalists of the screen (nets x points) rescored on every objective seed, the
-    best one as the load's row, with the baselines' scores beside it."""
+    """The finalists of the screen (nets x points) rescored on every objective seed and on
+    the sweep, the best one as the load's row, with the baselines' scores beside it."""
     _, seeds = load.draws()
-    objective = load.objective(seeds[1:])
     n_points = screened.shape[1]
     chosen = finalists(screened.ravel(), load.s.screen_keep)
     final = [load.candidates(nets[k // n_points], k % n_points, k % n_points + 1)[0]
              for k in chosen]
-    score = score_candidates(load.plant, final, objective, load.simulator)["score"]
+    score = load.final_score(final, seeds[1:])
     best = int(np.argmin(score))
     net = nets[chosen[best] // n_points]
     ctrl = final[best]
     ff, cfg = load.ff, load.controller
-    base = objective.evaluate(load.plant, [cfg.pid_controller(), cfg.pid_controller(ff),
-                                           cfg.rbf_pid_controller(nets[-1], ff)],
-                              load.simulator)
+    base = {"score": load.final_score([cfg.pid_controller(), cfg.pid_controller(ff),
+                                       cfg.rbf_pid_controller(nets[-1], ff)], seeds[1:])}
     gains, learning = ctrl.gains, ctrl.learning
     row = {"mass_kg": load.plant.mass_kg, "kp_v_per_nm": gains.kp_v_per_nm,
            "ki_v_per_nm_s": gains.ki_v_per_nm_s, "kd_v_s_per_nm": gains.kd_v_s_per_nm,
            "derivative_filter_s": gains.derivative_filter_s, "eta_p": learning.eta_p,
            "eta_i": learning.eta_i, "eta_d": learning.eta_d, "dead_zone_n": learning.dead_zone_n,
+           "kp_max_v_per_nm": learning.kp_max,
+           "kd_max_v_s_per_nm": learning.kd_max * cfg.sample_time_s,
            "ff_accel_v_s2_per_m": ff.accel_gain_v_s2_per_m,
            "ff_velocity_v_s_per_m": ff.velocity_gain_v_s_per_m,
            "score_n_s": float(score[best]), "score_pid_n_s": float(base["score"][0]),
@@ -201,7 +240,8 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
             raise ConfigError(f"[tune] grid: no point keeps the sensitivity peak at "
                               f"{m:g} kg within max_sensitivity_peak = "
                               f"{s.max_sensitivity_peak:g}")
-        loads.append(_Load(plant, controller, scenarios, simulator, s, seq, tuple(points)))
+        loads.append(_Load(plant, controller, scenarios, simulator, s, seq, tuple(points),
+                           _kp_bounds(plant, controller, s, points)))
     model_nets = [RBFNet.for_plant(d.plant, controller.sample_time_s) for d in loads]
     first = [Task(f"{d.name}: RBF start by the ant colony", _colony_net, (d,)) for d in loads]
     model_screen = [_screen_tasks(d, net, "model-based") for d, net in zip(loads, model_nets,
