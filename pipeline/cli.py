@@ -164,6 +164,56 @@ def _tune(args) -> int:
     return 0
 
 
+def _nightly(args) -> int:
+    from .nightly import run_nightly
+
+    code, run = run_nightly(Path(args.runs), logs=Path(args.logs) if args.logs else None,
+                            config=args.config, overrides=args.set, quiet=args.quiet)
+    doc = json.loads((run / "run.json").read_text())
+    for failure in doc["verdict"]["failures"]:
+        print(f"  FAILED {failure}")
+    for name in doc["verdict"]["unidentified"]:
+        print(f"  not identified: {name}")
+    for drift in doc["verdict"]["drift"]:
+        print(f"  drift: {drift}")
+    print(f"{run / 'report.html'}")
+    print("passed, deployed" if code == 0 else "validation failed, nothing deployed")
+    return code
+
+
+def _validate(args) -> int:
+    from identify.result import read_identified, rig_with
+    from reports.validate import validate_gains
+
+    from .nightly import write_validation
+
+    cfg = load_config(args.config)
+    identified = read_identified(Path(args.identified))
+    try:
+        gains = json.loads(Path(args.gains).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise LowgError(f"{args.gains}: cannot be read as JSON ({exc})") from None
+    if not isinstance(gains, dict) or gains.get("format") != "lowg-gains/1":
+        raise LowgError(f"{args.gains}: not a lowg-gains/1 file")
+    doc, traces = validate_gains(gains, rig_with(cfg.rig, identified), identified,
+                                 cfg.controller, cfg.scenarios, cfg.simulator, cfg.validate)
+    write_validation(Path(args.out), doc, traces)
+    for failure in doc["failures"]:
+        print(f"  FAILED {failure}")
+    print(Path(args.out) / "validation.json", "passed" if doc["passed"] else "failed")
+    return 0 if doc["passed"] else 1
+
+
+def _report(args) -> int:
+    from reports.html import render_report
+
+    run = Path(args.run)
+    if not (run / "run.json").is_file():
+        raise LowgError(f"{run}: not a run folder (no run.json)")
+    print(render_report(run))
+    return 0
+
+
 def _positive_int(text: str) -> int:
     if not text.isdigit() or int(text) < 1:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of at least 1")
@@ -224,6 +274,23 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--out", required=True, metavar="DIR")
     t.add_argument("--config", help="rig config (default data/rig.toml)")
     t.set_defaults(run=_tune)
+    n = sub.add_parser("nightly", help="identify, tune, validate, report, deploy")
+    n.add_argument("--logs", metavar="DIR", help="the day's recordings (default: simulate one)")
+    n.add_argument("--runs", default="runs", metavar="RUNS", help="run folders (default runs)")
+    n.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="override a config value")
+    n.add_argument("--quiet", action="store_true", help="no progress on the terminal")
+    n.add_argument("--config", help="rig config (default data/rig.toml)")
+    n.set_defaults(run=_nightly)
+    v = sub.add_parser("validate", help="validate a gain table on the identified plant")
+    v.add_argument("--gains", required=True, metavar="gains.json")
+    v.add_argument("--identified", required=True, metavar="identified.json")
+    v.add_argument("--out", required=True, metavar="DIR")
+    v.add_argument("--config", help="rig config (default data/rig.toml)")
+    v.set_defaults(run=_validate)
+    p = sub.add_parser("report", help="re-render a run folder's report, computing nothing")
+    p.add_argument("run", metavar="RUN")
+    p.set_defaults(run=_report)
     return ap
 
 
