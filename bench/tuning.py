@@ -22,17 +22,22 @@ CONFIGS = [("1 worker, 1 core", 1, "1"), ("1 worker, kernel threaded", 1, None),
 
 def closed_loop_runs(cfg) -> tuple[int, int]:
     """(closed-loop simulations, simulated seconds) of the default tuning: per load one
-    excitation, two start nets over the stable grid points on one seed, the finalists and
-    three baselines on every objective seed."""
+    excitation, two start nets over the stable grid points on one seed in the paper's
+    case, the finalists and three baselines on every objective seed in the paper's case
+    and the sweep."""
     from tune.grid import stable_points
 
     s = cfg.tune
-    runs = 0
+    sweep_s = cfg.scenarios.sweep().duration_s
+    runs, sim_s = 0, 0.0
     for m in s.loads_kg:
         points = stable_points(cfg.rig.at_mass(m), cfg.controller, s.axes(),
                                s.max_sensitivity_peak)
-        runs += 2 * len(points) + (s.screen_keep + 3) * s.objective_seeds
-    return runs, runs * s.validation_s + len(s.loads_kg) * s.excitation_s
+        final = (s.screen_keep + 3) * s.objective_seeds
+        runs += 1 + 2 * len(points) + 2 * final
+        sim_s += (s.excitation_s + 2 * len(points) * s.validation_s
+                  + final * (s.validation_s + sweep_s))
+    return runs, sim_s
 
 
 def child(jobs: int) -> dict:
