@@ -207,7 +207,7 @@ def _validate(args) -> int:
 def _report(args) -> int:
     from reports.html import render_report
 
-    run = Path(args.run)
+    run = Path(args.run_dir)
     if not (run / "run.json").is_file():
         raise LowgError(f"{run}: not a run folder (no run.json)")
     print(render_report(run))
@@ -289,7 +289,7 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--config", help="rig config (default data/rig.toml)")
     v.set_defaults(run=_validate)
     p = sub.add_parser("report", help="re-render a run folder's report, computing nothing")
-    p.add_argument("run", metavar="RUN")
+    p.add_argument("run_dir", metavar="RUN")
     p.set_defaults(run=_report)
     return ap
 

@@ -115,8 +115,10 @@ class _Report:
                             ("Parameters the day could not identify", v.get("unidentified")),
                             ("Drift", v.get("drift")), ("Unreadable recordings", unreadable)):
             parts.append(_bullets(name, items))
+        # The report cannot show its own rendering time (run.json has it): leaving it out
+        # keeps a re-render (lowg report RUN) byte-identical.
         stages = ", ".join(f"{k} {s.get('seconds', 0):.1f} s"
-                           for k, s in self.run.get("stages", {}).items())
+                           for k, s in self.run.get("stages", {}).items() if k != "report")
         facts = {"created": self.run.get("created_at"),
                  "recordings": self.run.get("logs") or "simulated day",
                  "config": self.run.get("config"), "seed": self.run.get("seed"),

@@ -54,6 +54,17 @@ def test_a_passing_night_deploys_its_table_and_records_the_run(first):
     assert not list(runs.glob("*.partial"))
 
 
+def test_lowg_report_re_renders_a_run_without_recomputing(first, tmp_path):
+    _, _, run = first
+    before = (run / "report.html").read_bytes()
+    done = subprocess.run(_lowg("report", str(run)), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert (run / "report.html").read_bytes() == before
+    bad = subprocess.run(_lowg("report", str(tmp_path)), capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert bad.stderr.strip() == f"lowg: error: {tmp_path}: not a run folder (no run.json)"
+
+
 def test_a_failing_night_deploys_nothing_and_names_the_case(first):
     # Issue 6, item 2: criteria set impossibly tight: exit 1, deployed table byte-identical,
     # the report naming the failing case.
