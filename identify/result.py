@@ -7,7 +7,8 @@ from pathlib import Path
 from rig import LowgError, RigConfig
 from rig.atomic import atomic_write
 
-__all__ = ["FORMAT", "Estimate", "IdentifiedRig", "read_identified", "rig_with"]
+__all__ = ["FORMAT", "Estimate", "IdentifiedRig", "model_parameters", "read_identified",
+           "rig_with"]
 
 FORMAT = "lowg-identified/1"
 
@@ -71,12 +72,17 @@ def read_identified(path: Path) -> dict:
     return doc
 
 
+def model_parameters(doc: dict) -> dict[str, dict]:
+    """The entries of a lowg-identified/1 document that were identified and are parameters
+    of the rig model. The ripple's std is a measurement, not a parameter, and stays out."""
+    return {k: v for k, v in doc["parameters"].items()
+            if v.get("identified") and k != "ripple.std_nm"}
+
+
 def rig_with(rig: RigConfig, doc: dict, values: dict[str, float] | None = None) -> RigConfig:
-    """The rig with a lowg-identified/1 document's identified values put in (or ``values``
-    for them: a draw within the intervals). The ripple's std is a measurement, not a
-    parameter of the model, and stays out."""
-    identified = {k: v["value"] for k, v in doc["parameters"].items()
-                  if v.get("identified") and k != "ripple.std_nm"}
+    """The rig with a lowg-identified/1 document's model parameters put in (or ``values``
+    for them: a draw within the intervals)."""
+    identified = {k: v["value"] for k, v in model_parameters(doc).items()}
     return rig.with_identified(identified | (values or {}),
                                tuple(doc.get("ripple_harmonics", ())),
                                doc.get("buffer", {}).get("load_mass_kg"))

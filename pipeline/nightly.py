@@ -15,7 +15,7 @@ import platform
 import shutil
 import sqlite3
 import time
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
 from datetime import UTC, datetime
 from importlib.metadata import version
 from pathlib import Path
@@ -63,7 +63,7 @@ def load_history(runs_dir: Path) -> list[dict]:
     db = Path(runs_dir) / "history.sqlite"
     if not db.exists():
         return []
-    with sqlite3.connect(db) as con:
+    with closing(sqlite3.connect(db)) as con:
         con.execute(_SCHEMA)
         rows = con.execute("SELECT run_id, created_at, passed, deployed, folder, parameters, "
                            "metrics FROM runs ORDER BY created_at, run_id").fetchall()
@@ -73,13 +73,12 @@ def load_history(runs_dir: Path) -> list[dict]:
 
 
 def _record(runs_dir: Path, run: dict, parameters: dict, metrics: dict) -> None:
-    with sqlite3.connect(runs_dir / "history.sqlite") as con:  # one transaction
+    with closing(sqlite3.connect(runs_dir / "history.sqlite")) as con, con:  # one transaction
         con.execute(_SCHEMA)
         con.execute("INSERT INTO runs VALUES (?, ?, ?, ?, ?, ?, ?)",
                     (run["run_id"], run["created_at"], int(run["verdict"]["passed"]),
                      int(run["verdict"]["deployed"]), run["run_id"], json.dumps(parameters),
                      json.dumps(metrics)))
-    con.close()
 
 
 def _deploy(runs_dir: Path, tune_dir: Path, run_id: str) -> None:
@@ -211,18 +210,18 @@ def run_nightly(runs_dir: Path, *, logs: Path | None = None, config: Path | None
         digest = hashlib.sha256(json.dumps([config_sha, overrides, cfg.tune.seed,
                                             [i.get("sha256") for i in inputs]]).encode())
         run_id = f"{stamp}-{digest.hexdigest()[:8]}"
+        rig = rig_with(cfg.rig, identified)
         with stages.stage("tune"), Bar("tune", quiet=quiet) as bar:
-            schedule = tune_loads(rig_with(cfg.rig, identified), cfg.controller,
-                                  cfg.scenarios, cfg.simulator, cfg.tune, progress=bar)
+            schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
+                                  progress=bar)
             gains = write_gains(schedule, cfg.controller.sample_time_s, work / "tune",
                                 provenance={"inputs": [i for i in inputs if i["read"]],
                                             "config": str(cfg.path),
                                             "config_sha256": config_sha,
                                             "seed": cfg.tune.seed})
         with stages.stage("validate"):
-            validation, traces = validate_gains(gains, rig_with(cfg.rig, identified),
-                                                identified, cfg.controller, cfg.scenarios,
-                                                cfg.simulator, cfg.validate)
+            validation, traces = validate_gains(gains, rig, identified, cfg.controller,
+                                                cfg.scenarios, cfg.simulator, cfg.validate)
             write_validation(work / "validate", validation, traces)
         history = load_history(runs_dir)
         params = {k: v["value"] for k, v in identified["parameters"].items()

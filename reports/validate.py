@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from identify.result import rig_with
+from identify.result import model_parameters, rig_with
 from rig import Controller, ControllerConfig, FeedForward, RigConfig, Scenario, ScenarioConfig
 from rig import simulate as simulate_batch
 from rig._fields import param, validate
@@ -119,8 +119,7 @@ def _scenarios(sc: ScenarioConfig, s: ValidateSettings) -> dict[str, tuple[Scena
 def _draws(doc: dict, n: int, seed: int) -> list[dict[str, float]]:
     """n sets of identified values, each drawn uniformly within its 95 % interval."""
     rng = np.random.default_rng(seed)
-    names = sorted(k for k, v in doc["parameters"].items()
-                   if v.get("identified") and v.get("ci95") and k != "ripple.std_nm")
+    names = sorted(k for k, v in model_parameters(doc).items() if v.get("ci95"))
     lo = np.array([doc["parameters"][k]["ci95"][0] for k in names])
     hi = np.array([doc["parameters"][k]["ci95"][1] for k in names])
     u = rng.random((n, len(names)))
