@@ -50,7 +50,8 @@ def fit_buffer(recs: list[Recording], s: BufferSettings
     if not usable or n < s.min_samples or len(masses) != 1:
         why = ("no braked-drum buffer excitation" if not usable or n < s.min_samples
                else "buffer excitations at several loads; give one load's")
-        return ({k: Estimate(float("nan"), None, u, False, (), why) for k, u in keys.items()},
+        return ({k: Estimate(None, None, u, False, (), f"not identified ({why}); the "
+                             "configured buffer kept") for k, u in keys.items()},
                 None, {}, {})
     rows, f_all, t_all = [], [], []
     for r in usable:

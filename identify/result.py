@@ -1,11 +1,11 @@
 """The result of identification: every value with its 95 % interval and where it came from."""
 
-import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from rig import LowgError, RigConfig
-from rig.atomic import atomic_write
+from rig.jsonio import read_json, write_json
 
 __all__ = ["FORMAT", "Estimate", "IdentifiedRig", "model_parameters", "read_identified",
            "rig_with"]
@@ -15,9 +15,11 @@ FORMAT = "lowg-identified/1"
 
 @dataclass(frozen=True)
 class Estimate:
-    """One identified parameter; ``identified`` False: the configured value, kept."""
+    """One identified parameter. ``identified`` False: not identified, ``note`` says why;
+    ``value`` is then the configured value kept, or None where the configuration has no
+    single value for it (the buffer's, derived per load)."""
 
-    value: float
+    value: float | None
     ci95: tuple[float, float] | None
     unit: str
     identified: bool
@@ -53,23 +55,63 @@ class IdentifiedRig:
                 "diagnostics": self.diagnostics}
 
     def write(self, path: Path) -> Path:
-        """Write identified.json atomically."""
-        with atomic_write(path) as fh:
-            fh.write(json.dumps(self.as_dict(), indent=2).encode())
-        return path
+        """Write identified.json atomically (strict JSON)."""
+        return write_json(path, self.as_dict())
 
 
-def read_identified(path: Path) -> dict:
-    """A lowg-identified/1 document; a LowgError naming the file if it is not one."""
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise LowgError(f"{path}: cannot be read as JSON ({exc})") from None
+def _number(x) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _parameter_problem(entry) -> str | None:
+    """What is wrong with one entry of ``parameters``, or None."""
+    if not isinstance(entry, dict):
+        return "is not an object"
+    if not isinstance(entry.get("identified"), bool):
+        return "has no true/false 'identified'"
+    value, ci = entry.get("value"), entry.get("ci95")
+    if not (value is None or _number(value)):
+        return f"value {value!r} is not a number or null"
+    if entry["identified"] and value is None:
+        return "is identified but has no value"
+    if ci is not None and not (isinstance(ci, list) and len(ci) == 2 and all(map(_number, ci))
+                               and ci[0] <= ci[1]):
+        return f"ci95 {ci!r} is not [low, high]"
+    if not isinstance(entry.get("unit", ""), str):
+        return "unit is not a string"
+    return None
+
+
+def check_identified(doc, path: Path) -> dict:
+    """``doc`` if it is a valid lowg-identified/1 document; a LowgError naming the file and
+    the key otherwise."""
     if not isinstance(doc, dict) or doc.get("format") != FORMAT \
             or not isinstance(doc.get("parameters"), dict):
         raise LowgError(f"{path}: not a {FORMAT} file")
+    for name, entry in doc["parameters"].items():
+        problem = _parameter_problem(entry)
+        if problem:
+            raise LowgError(f"{path}: parameters.{name} {problem}")
+    harmonics = doc.get("ripple_harmonics", [])
+    if not isinstance(harmonics, list):
+        raise LowgError(f"{path}: ripple_harmonics is not a list")
+    for k, h in enumerate(harmonics):
+        if not (isinstance(h, dict) and isinstance(h.get("order"), int) and h["order"] >= 1
+                and _number(h.get("amplitude_nm")) and _number(h.get("phase_rad"))):
+            raise LowgError(f"{path}: ripple_harmonics[{k}] is not {{order, amplitude_nm, "
+                            "phase_rad}")
+    buffer = doc.get("buffer", {})
+    mass = buffer.get("load_mass_kg") if isinstance(buffer, dict) else "?"
+    if not (mass is None or _number(mass)):
+        raise LowgError(f"{path}: buffer.load_mass_kg {mass!r} is not a number or null")
     return doc
+
+
+def read_identified(path: Path) -> dict:
+    """A lowg-identified/1 document, checked; a LowgError naming the file and key if it is
+    not one."""
+    path = Path(path)
+    return check_identified(read_json(path), path)
 
 
 def model_parameters(doc: dict) -> dict[str, dict]:

@@ -41,6 +41,12 @@ class RippleSettings:
                               "[low, high] with low < high")
 
 
+def _unidentified(why: str, sources: tuple[str, ...]) -> dict[str, Estimate]:
+    note = f"not identified ({why}); the configured ripple kept"
+    return {"ripple.noise_power": Estimate(None, None, "(N m)^2 s", False, sources, note),
+            "ripple.std_nm": Estimate(None, None, "N m", False, sources, note)}
+
+
 def fit_ripple(data: list[FrictionData], harmonic_fit: HarmonicFit | None, s: RippleSettings,
                sample_time_s: float) -> tuple[dict[str, Estimate], list[dict], dict]:
     """Noise power and standard deviation, the significant harmonics, and the spectrum.
@@ -52,9 +58,7 @@ def fit_ripple(data: list[FrictionData], harmonic_fit: HarmonicFit | None, s: Ri
     sources = tuple(sorted({d.source for d in data if d.segments}))
     pieces = [(d, a, b) for d in data for a, b in d.segments]
     if not pieces or harmonic_fit is None:
-        why = "no recording where the drum turns"
-        return ({"ripple.noise_power": Estimate(float("nan"), None, "(N m)^2 s", False, (), why),
-                 "ripple.std_nm": Estimate(float("nan"), None, "N m", False, (), why)}, [], {})
+        return _unidentified("no recording where the drum turns", ()), [], {}
     ts = data[0].sample_time_s
     harmonics = []
     for i, k in enumerate(harmonic_fit.orders):
@@ -89,10 +93,7 @@ def fit_ripple(data: list[FrictionData], harmonic_fit: HarmonicFit | None, s: Ri
             weights.append(n)
     if not spectra:
         why = f"no sliding stretch of {s.welch_segment_s:g} s for the spectrum"
-        return ({"ripple.noise_power": Estimate(float("nan"), None, "(N m)^2 s", False,
-                                                sources, why),
-                 "ripple.std_nm": Estimate(float("nan"), None, "N m", False, sources, why)},
-                harmonics, {})
+        return _unidentified(why, sources), harmonics, {}
     spec = np.average(np.array(spectra), axis=0, weights=weights)
     band = (f >= s.band_hz[0]) & (f <= s.band_hz[1])
     power = float(np.mean(spec[band]) / 2)

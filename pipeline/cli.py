@@ -8,6 +8,7 @@ from pathlib import Path
 from rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
 from rig.errors import LowgError
 from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS
+from rig.jsonio import dumps
 
 from .config import load_config
 from .progress import Bar
@@ -32,7 +33,7 @@ def _model(args) -> int:
         "tf_buffer": tf_buffer(p).as_dict(),
     }
     if args.json:
-        print(json.dumps(doc, indent=2))
+        print(dumps(doc), end="")
         return 0
     b = doc["buffer"]
     print(f"load {p.mass_kg:g} kg, weight {p.weight_n:g} N ({cfg.path})")
@@ -57,7 +58,7 @@ def _reproduce(args) -> int:
     cfg = load_config(args.config)
     rows = figures(PaperSetup(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator))
     if args.json:
-        print(json.dumps([r.__dict__ for r in rows], indent=2))
+        print(dumps([r.__dict__ for r in rows]), end="")
         return 0
     print(f"The paper's figures and ours ({cfg.path}):")
     for r in rows:
@@ -100,7 +101,7 @@ def _inspect(args) -> int:
         "signals": [c for c in rec.data.columns if c != "time_s"],
     }
     if args.json:
-        print(json.dumps(doc, indent=2))
+        print(dumps(doc), end="")
         return 0
     print(f"{rec.path}: valid {rec.rig['format']} recording, {rec.duration_s:.3f} s")
     print(f"  rig {rec.rig['rig_id']}, load {rec.load_mass_kg:g} kg, experiment "
@@ -128,7 +129,8 @@ def _identify(args) -> int:
     for name, est in result.parameters.items():
         ci = f"[{est.ci95[0]:.5g}, {est.ci95[1]:.5g}]" if est.ci95 else "-"
         flag = "" if est.identified else f"  NOT IDENTIFIED: {est.note}"
-        print(f"  {name:32s} {est.value:12.5g} {est.unit:10s} 95 % {ci}{flag}")
+        value = "-" if est.value is None else f"{est.value:.5g}"
+        print(f"  {name:32s} {value:>12s} {est.unit:10s} 95 % {ci}{flag}")
     for h in result.ripple_harmonics:
         print(f"  ripple harmonic order {h['order']}: {h['amplitude_nm']:.4g} N m, phase "
               f"{h['phase_rad']:.3f} rad")

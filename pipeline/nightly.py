@@ -28,6 +28,7 @@ from reports.validate import validate_gains
 from rig.atomic import atomic_write
 from rig.errors import LowgError
 from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
+from rig.jsonio import read_json, write_json
 from rig.recording import read_recording
 from tune.export import file_sha256, write_gains
 from tune.run import tune_loads
@@ -45,14 +46,9 @@ _SCHEMA = ("CREATE TABLE IF NOT EXISTS runs (run_id TEXT PRIMARY KEY, created_at
            "parameters TEXT NOT NULL, metrics TEXT NOT NULL)")
 
 
-def _write_json(path: Path, doc: dict) -> None:
-    with atomic_write(path) as fh:
-        fh.write((json.dumps(doc, indent=2, allow_nan=False) + "\n").encode())
-
-
 def write_validation(out: Path, doc: dict, traces: dict) -> None:
     """DIR/validation.json and DIR/traces.npz, each atomic."""
-    _write_json(out / "validation.json", doc)
+    write_json(out / "validation.json", doc)
     with atomic_write(out / "traces.npz") as fh:
         np.savez_compressed(fh, **traces)
 
@@ -77,8 +73,8 @@ def _record(runs_dir: Path, run: dict, parameters: dict, metrics: dict) -> None:
         con.execute(_SCHEMA)
         con.execute("INSERT INTO runs VALUES (?, ?, ?, ?, ?, ?, ?)",
                     (run["run_id"], run["created_at"], int(run["verdict"]["passed"]),
-                     int(run["verdict"]["deployed"]), run["run_id"], json.dumps(parameters),
-                     json.dumps(metrics)))
+                     int(run["verdict"]["deployed"]), run["run_id"],
+                     json.dumps(parameters, allow_nan=False), json.dumps(metrics, allow_nan=False)))
 
 
 def _deploy(runs_dir: Path, tune_dir: Path, run_id: str) -> None:
@@ -121,6 +117,18 @@ def _drift(params: dict, history: list[dict], fraction: float, n_runs: int) -> l
             out.append({"parameter": name, "value": value, "reference": ref,
                         "change_fraction": change, "threshold": fraction})
     return out
+
+
+def _earlier(path: Path | None, read, log: logging.Logger):
+    """An earlier run's document for the report's comparisons, or None: a missing or damaged
+    one is logged and left out, never a reason for tonight's run to fail."""
+    if path is None or not path.exists():
+        return None
+    try:
+        return read(path)
+    except LowgError as exc:
+        log.warning("left out of the comparison: %s", exc)
+        return None
 
 
 class _Stages:
@@ -230,15 +238,13 @@ def run_nightly(runs_dir: Path, *, logs: Path | None = None, config: Path | None
         last_passed = next((h for h in reversed(history) if h["passed"]), None)
         previous = (runs_dir / last_passed["folder"] / "identify" / "identified.json"
                     if last_passed else None)
-        deployed = runs_dir / "deployed" / "gains.json"
         now = {"run_id": run_id, "created_at": created.isoformat(), "passed":
                validation["passed"], "parameters": params}
-        _write_json(work / "context.json", {
+        write_json(work / "context.json", {
             "history": [{k: h[k] for k in ("run_id", "created_at", "passed", "parameters")}
                         for h in history] + [now],
-            "previous_identified": (json.loads(previous.read_text())
-                                    if previous and previous.exists() else None),
-            "deployed_before": json.loads(deployed.read_text()) if deployed.exists() else None,
+            "previous_identified": _earlier(previous, read_identified, log),
+            "deployed_before": _earlier(runs_dir / "deployed" / "gains.json", read_json, log),
             "drift": drift})
         passed = bool(validation["passed"])
         run = {"format": RUN_FORMAT, "run_id": run_id, "created_at": created.isoformat(),
@@ -256,11 +262,11 @@ def run_nightly(runs_dir: Path, *, logs: Path | None = None, config: Path | None
                            "drift": [f"{d['parameter']} {d['value']:.4g} is "
                                      f"{d['change_fraction']:.0%} off the median "
                                      f"{d['reference']:.4g} of past runs" for d in drift]}}
-        _write_json(work / "run.json", run)
+        write_json(work / "run.json", run)
         with stages.stage("report"):
             render_report(work)
         run["stages"] = stages.seconds
-        _write_json(work / "run.json", run)
+        write_json(work / "run.json", run)
         log.info("verdict: %s", "passed" if passed else "failed: " + "; ".join(
             validation["failures"]))
         final = runs_dir / run_id

@@ -134,3 +134,36 @@ def test_kill_9_leaves_the_deployed_table_and_history_intact(first, tmp_path, af
     latest = load_history(runs)[-1]["run_id"]
     assert (runs / "deployed" / "gains.json").read_bytes() == \
         (runs / latest / "tune" / "gains.json").read_bytes()
+
+
+def test_a_night_without_a_buffer_excitation_does_not_break_the_next_night(first, tmp_path):
+    # Issue 15, item 1: a day with only a friction sweep identifies no buffer and no
+    # trouble; its identified.json is strict JSON (null, not NaN), and the complete day
+    # after it succeeds on the same runs folder.
+    _, _, run = first
+    sweep_only = tmp_path / "sweep_only"
+    sweep_only.mkdir()
+    shutil.copy(run / "day" / "friction_sweep_30kg.mcap", sweep_only)
+    runs = tmp_path / "runs"
+    code, night = run_nightly(runs, logs=sweep_only, overrides=SMALL)
+    assert code == 0
+    text = (night / "identify" / "identified.json").read_text()
+    assert "NaN" not in text
+    buffer = json.loads(text)["parameters"]["buffer.damping_n_s_per_rad"]
+    assert buffer["value"] is None
+    assert not buffer["identified"]
+    assert "no braked-drum buffer excitation" in buffer["note"]
+    code, second = run_nightly(runs, logs=run / "day", overrides=SMALL)
+    assert code == 0
+    context = json.loads((second / "context.json").read_text())
+    assert context["previous_identified"]["parameters"]["buffer.damping_n_s_per_rad"][
+        "value"] is None
+    # A runs folder written by the version before the fix (bare NaN in identified.json):
+    # the damaged comparison is left out and logged, the night goes on.
+    old = second / "identify" / "identified.json"
+    old.write_text(old.read_text().replace('"value": 0.', '"value": NaN, "was": 0.', 1))
+    code, third = run_nightly(runs, logs=run / "day", overrides=SMALL)
+    assert code == 0
+    assert json.loads((third / "context.json").read_text())["previous_identified"] is None
+    assert "cannot be read as JSON" in (third / "log.txt").read_text()
+    assert not list(runs.glob("*.partial"))

@@ -19,6 +19,7 @@ import numpy as np
 from rig import Controller, ControllerConfig, FeedForward, PIDGains, RBFNet
 from rig.atomic import atomic_write
 from rig.controllers import HIDDEN, INPUTS
+from rig.jsonio import dumps
 
 from .schedule import GainSchedule
 
@@ -87,7 +88,7 @@ def write_gains(schedule: GainSchedule, sample_time_s: float, out: Path, *,
         ",".join(repr(float(r[n])) for n in names) + "\n" for r in doc["rows"])
     out.mkdir(parents=True, exist_ok=True)
     for name, text in (("gains.csv", csv), ("gains.h", _header(doc)),
-                       ("gains.json", json.dumps(doc, indent=2) + "\n")):
+                       ("gains.json", dumps(doc))):
         with atomic_write(out / name) as fh:
             fh.write(text.encode())
     return doc

@@ -1,0 +1,42 @@
+"""Strict JSON: what lowg writes is standard JSON (no NaN or Infinity), what it reads must be.
+
+Python's ``json`` writes ``NaN`` and reads it back by default; other readers (a browser, a
+controller's parser) reject it, so one NaN in a run folder can break every later reader.
+Writers here refuse non-finite numbers; the reader refuses them with a one-line error
+naming the file.
+"""
+
+import json
+from pathlib import Path
+from typing import Any
+
+from .atomic import atomic_write
+from .errors import LowgError
+
+__all__ = ["dumps", "read_json", "write_json"]
+
+
+def dumps(doc: Any) -> str:
+    """``doc`` as indented, strict JSON text (ValueError on NaN or infinity)."""
+    return json.dumps(doc, indent=2, allow_nan=False) + "\n"
+
+
+def write_json(path: str | Path, doc: Any) -> Path:
+    """Write ``doc`` as strict JSON to ``path`` atomically; nothing is written if it fails."""
+    text = dumps(doc)  # before the file is opened: a bad document leaves nothing behind
+    with atomic_write(path) as fh:
+        fh.write(text.encode())
+    return Path(path)
+
+
+def _reject(constant: str) -> float:
+    raise ValueError(f"{constant} is not a JSON number")
+
+
+def read_json(path: str | Path) -> Any:
+    """The strict JSON document in ``path``; a LowgError naming the file if it is not one."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_bytes(), parse_constant=_reject)
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise LowgError(f"{path}: cannot be read as JSON ({exc})") from None
