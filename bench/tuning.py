@@ -22,21 +22,29 @@ CONFIGS = [("1 worker, 1 core", 1, "1"), ("1 worker, kernel threaded", 1, None),
 
 def closed_loop_runs(cfg) -> tuple[int, int]:
     """(closed-loop simulations, simulated seconds) of the default tuning: per load one
-    excitation, two start nets over the stable grid points on one seed in the paper's
-    case, the finalists and three baselines on every objective seed in the paper's case
-    and the sweep."""
-    from tune.grid import stable_points
+    excitation; the screen of every grid point with the model-based net and of the adaptive
+    ones with the colony's, one seed, the paper's case; the finalists over the stress set
+    and the halfway loads (the nominal case on every objective seed, the others on the
+    first) in the paper's case, the sweep and the step; three baselines on every objective
+    seed in the paper's case and the sweep."""
+    from rig.margins import LoopModel
+    from rig.stress import stress_cases
+    from tune.grid import grid_points
 
     s = cfg.tune
-    sweep_s = cfg.scenarios.sweep().duration_s
+    paper_s, sweep_s, step_s = s.validation_s, cfg.scenarios.sweep().duration_s, s.step_s
     runs, sim_s = 0, 0.0
-    for m in s.loads_kg:
-        points = stable_points(cfg.rig.at_mass(m), cfg.controller, s.axes(),
-                               s.max_sensitivity_peak)
-        final = (s.screen_keep + 3) * s.objective_seeds
-        runs += 1 + 2 * len(points) + 2 * final
-        sim_s += (s.excitation_s + 2 * len(points) * s.validation_s
-                  + final * (s.validation_s + sweep_s))
+    for i, m in enumerate(s.loads_kg):
+        plant = cfg.rig.at_mass(m)
+        points = grid_points(LoopModel(plant, cfg.controller.sample_time_s), cfg.controller,
+                             s.axes(), cfg.margins)
+        screened = len(points) + sum(p.adaptive for p in points)
+        cases = len(stress_cases(plant, cfg.stress)) + (1 if i in (0, len(s.loads_kg) - 1)
+                                                        else 2)
+        final_runs = s.screen_keep * (s.objective_seeds + cases - 1)
+        runs += 1 + screened + 3 * final_runs + 2 * 3 * s.objective_seeds
+        sim_s += (s.excitation_s + screened * paper_s + final_runs * (paper_s + sweep_s + step_s)
+                  + 3 * s.objective_seeds * (paper_s + sweep_s))
     return runs, sim_s
 
 
@@ -47,7 +55,7 @@ def child(jobs: int) -> dict:
     cfg = load_config()
     t0 = time.perf_counter()
     schedule = tune_loads(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
-                          n_jobs=jobs)
+                          cfg.margins, cfg.stress, cfg.validate.criteria(), n_jobs=jobs)
     wall = time.perf_counter() - t0
     runs, sim_s = closed_loop_runs(cfg)
     return {"wall_s": wall, "closed_loop_runs": runs, "runs_per_s": runs / wall,

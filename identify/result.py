@@ -8,7 +8,7 @@ from rig import LowgError, RigConfig
 from rig.jsonio import read_json, write_json
 
 __all__ = ["FORMAT", "Estimate", "IdentifiedRig", "model_parameters", "read_identified",
-           "rig_with"]
+           "relative_half_widths", "rig_with"]
 
 FORMAT = "lowg-identified/1"
 
@@ -128,3 +128,18 @@ def rig_with(rig: RigConfig, doc: dict, values: dict[str, float] | None = None) 
     return rig.with_identified(identified | (values or {}),
                                tuple(doc.get("ripple_harmonics", ())),
                                doc.get("buffer", {}).get("load_mass_kg"))
+
+
+def relative_half_widths(doc: dict | None) -> dict[str, float]:
+    """The widest identified 95 % interval, as a fraction of its value, of the friction terms
+    and of the buffer damping (``rig.stress`` widens its spreads to them)."""
+    out = {"friction": 0.0, "damping": 0.0}
+    if doc is None:
+        return out
+    for name, entry in model_parameters(doc).items():
+        group = ("friction" if name.startswith("friction.")
+                 else "damping" if name == "buffer.damping_n_s_per_rad" else None)
+        if group and entry.get("ci95") and entry["value"]:
+            lo, hi = entry["ci95"]
+            out[group] = max(out[group], (hi - lo) / 2 / abs(entry["value"]))
+    return out

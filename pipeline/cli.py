@@ -139,29 +139,36 @@ def _identify(args) -> int:
 
 
 def _tune(args) -> int:
-    from identify.result import read_identified, rig_with
+    from identify.result import read_identified, relative_half_widths, rig_with
     from tune.export import file_sha256, write_gains
     from tune.run import tune_loads
 
     cfg = load_config(args.config)
-    rig = cfg.rig
+    rig, identified = cfg.rig, None
     inputs = []
     if args.identified:
         path = Path(args.identified)
-        rig = rig_with(rig, read_identified(path))
+        identified = read_identified(path)
+        rig = rig_with(rig, identified)
         inputs.append({"path": str(path), "sha256": file_sha256(path)})
     with Bar("tune", quiet=args.quiet) as bar:
         schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
-                              n_jobs=args.jobs, scheduler=args.scheduler, progress=bar)
-    doc = write_gains(schedule, cfg.controller.sample_time_s, Path(args.out), provenance={
-        "inputs": inputs, "config": str(cfg.path), "config_sha256": file_sha256(cfg.path),
-        "seed": cfg.tune.seed})
+                              cfg.margins, cfg.stress, cfg.validate.criteria(),
+                              relative_ci=relative_half_widths(identified), n_jobs=args.jobs,
+                              scheduler=args.scheduler, progress=bar)
+    doc = write_gains(schedule, cfg.controller.sample_time_s, Path(args.out), loop=rig.loop,
+                      provenance={"inputs": inputs, "config": str(cfg.path),
+                                  "config_sha256": file_sha256(cfg.path), "seed": cfg.tune.seed})
     for row in doc["rows"]:
         print(f"  {row['mass_kg']:5g} kg: kp {row['kp_v_per_nm']:.3g} ki {row['ki_v_per_nm_s']:.3g}"
-              f" eta {row['eta_p']:g}/{row['eta_i']:g}/{row['eta_d']:g} score "
-              f"{row['score_n_s']:.3f} N s (PID {row['score_pid_n_s']:.3f}, PID+FF "
+              f" kd {row['kd_v_s_per_nm']:.3g} eta {row['eta_p']:g}/{row['eta_i']:g}/"
+              f"{row['eta_d']:g} ({row['learning']}); margins: gain {row['gain_margin']:.2f}, "
+              f"phase {row['phase_margin_deg']:.0f} deg, delay {row['delay_margin_periods']:.2f} "
+              f"periods, M_s {row['sensitivity_peak']:.2f}; nominal score "
+              f"{row['score_nominal_n_s']:.3f} N s (PID {row['score_pid_n_s']:.3f}, PID+FF "
               f"{row['score_pid_ff_n_s']:.3f}, default RBF-PID "
-              f"{row['score_default_rbf_pid_n_s']:.3f})")
+              f"{row['score_default_rbf_pid_n_s']:.3f}), worst stress case "
+              f"{row['score_worst_case_n_s']:.3f}")
     print(Path(args.out) / "gains.json", doc["content_sha256"])
     return 0
 
@@ -198,7 +205,8 @@ def _validate(args) -> int:
     if not isinstance(gains, dict) or gains.get("format") != "lowg-gains/1":
         raise LowgError(f"{args.gains}: not a lowg-gains/1 file")
     doc, traces = validate_gains(gains, rig_with(cfg.rig, identified), identified,
-                                 cfg.controller, cfg.scenarios, cfg.simulator, cfg.validate)
+                                 cfg.controller, cfg.scenarios, cfg.simulator, cfg.validate,
+                                 cfg.margins, cfg.stress)
     write_validation(Path(args.out), doc, traces)
     for failure in doc["failures"]:
         print(f"  FAILED {failure}")

@@ -12,6 +12,7 @@ from rig import (
     BufferOverride,
     ControllerConfig,
     FrictionParams,
+    LoopParams,
     MotorParams,
     RigConfig,
     RippleParams,
@@ -22,14 +23,16 @@ from rig import (
 from rig._fields import build, param, validate
 from rig.errors import ConfigError, LowgError
 from rig.experiments import ExperimentSetup
+from rig.margins import MarginLimits
 from rig.recording import RecordingConfig
+from rig.stress import StressSettings
 from tune.run import TuneSettings
 
 __all__ = ["DEFAULT_RIG_CONFIG", "LowgConfig", "load_config"]
 
 DEFAULT_RIG_CONFIG = Path(__file__).resolve().parents[1] / "data" / "rig.toml"
 RIG_TABLES = {"buffer": BufferGeometry, "buffer_override": BufferOverride, "motor": MotorParams,
-              "friction": FrictionParams, "ripple": RippleParams}
+              "friction": FrictionParams, "ripple": RippleParams, "loop": LoopParams}
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,8 @@ class LowgConfig:
     recording: RecordingConfig
     identify: IdentifySettings
     tune: TuneSettings
+    margins: MarginLimits
+    stress: StressSettings
     validate: ValidateSettings
     nightly: NightlySettings
 
@@ -107,9 +112,9 @@ def _override(doc: dict, item: str) -> None:
 
 
 def _from_document(path: Path, doc: dict) -> LowgConfig:
-    known = {"rig", "buffer", "buffer_override", "motor", "friction", "ripple", "controller",
-             "scenarios", "simulator", "sensors", "recording", "identify", "tune", "validate",
-             "nightly"}
+    known = {"rig", "buffer", "buffer_override", "motor", "friction", "ripple", "loop",
+             "controller", "scenarios", "simulator", "sensors", "recording", "identify", "tune",
+             "margins", "stress", "validate", "nightly"}
     unknown = sorted(set(doc) - known)
     if unknown:
         raise ConfigError(f"unknown table [{unknown[0]}]")
@@ -134,6 +139,8 @@ def _from_document(path: Path, doc: dict) -> LowgConfig:
         recording=build(RecordingConfig, doc["recording"], "recording"),
         identify=build(IdentifySettings, doc["identify"], "identify"),
         tune=build(TuneSettings, doc["tune"], "tune"),
+        margins=build(MarginLimits, doc.get("margins", {}), "margins"),
+        stress=build(StressSettings, doc.get("stress", {}), "stress"),
         validate=build(ValidateSettings, doc["validate"], "validate"),
         nightly=build(NightlySettings, doc["nightly"], "nightly"),
     )

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from identify.result import read_identified, rig_with
+from identify.result import read_identified, relative_half_widths, rig_with
 from identify.run import identify, write_outputs
 from reports.validate import validate_gains
 from rig.atomic import atomic_write
@@ -221,15 +221,18 @@ def run_nightly(runs_dir: Path, *, logs: Path | None = None, config: Path | None
         rig = rig_with(cfg.rig, identified)
         with stages.stage("tune"), Bar("tune", quiet=quiet) as bar:
             schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
-                                  progress=bar)
+                                  cfg.margins, cfg.stress, cfg.validate.criteria(),
+                                  relative_ci=relative_half_widths(identified), progress=bar)
             gains = write_gains(schedule, cfg.controller.sample_time_s, work / "tune",
+                                loop=rig.loop,
                                 provenance={"inputs": [i for i in inputs if i["read"]],
                                             "config": str(cfg.path),
                                             "config_sha256": config_sha,
                                             "seed": cfg.tune.seed})
         with stages.stage("validate"):
             validation, traces = validate_gains(gains, rig, identified, cfg.controller,
-                                                cfg.scenarios, cfg.simulator, cfg.validate)
+                                                cfg.scenarios, cfg.simulator, cfg.validate,
+                                                cfg.margins, cfg.stress)
             write_validation(work / "validate", validation, traces)
         history = load_history(runs_dir)
         params = {k: v["value"] for k, v in identified["parameters"].items()

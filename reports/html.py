@@ -22,8 +22,11 @@ __all__ = ["render_report"]
 PAPER_DEVIATION_PCT = 60.0  # the paper's improvement over its PID: peak deviation
 PAPER_SETTLING_PCT = 50.0  # and settling time
 MAX_POINTS = 2000  # per displayed trace
-CONTROLLERS = {"pid": "PID (paper)", "pid_ff": "PID + FF", "rbf_pid_ff": "RBF-PID + FF"}
-COLOURS = {"pid": "#d62728", "pid_ff": "#ff7f0e", "rbf_pid_ff": "#1f77b4"}
+CONTROLLERS = {"pid": "PID (paper)", "pid_ff": "PID + FF", "frozen": "tuned, learning frozen",
+               "rbf_pid_ff": "tuned RBF-PID + FF"}
+COLOURS = {"pid": "#d62728", "pid_ff": "#ff7f0e", "frozen": "#2ca02c", "rbf_pid_ff": "#1f77b4"}
+MARGINS = {"gain_margin": "gain margin", "phase_margin_deg": "phase margin (deg)",
+           "delay_margin_periods": "delay margin (periods)", "sensitivity_peak": "M_s"}
 METRICS = {"peak_error_n": "peak error (N)", "rms_error_n": "rms error (N)",
            "settle_1n_s": "settle to 1 N (s)", "settle_fraction_s": "settle to fraction (s)",
            "steady_error_n": "steady error (N)"}
@@ -57,6 +60,9 @@ def render_report(run_dir: Path) -> Path:
     report = _Report(run_dir)
     sections = [("verdict", "Verdict", report.verdict),
                 ("metrics", "Metrics by load", report.metrics),
+                ("margins", "Stability margins", report.margins),
+                ("stress", "Stress set", report.stress),
+                ("adaptation", "What the adaptation adds", report.adaptation),
                 ("robustness", "Robustness", report.robustness),
                 ("error", "Tension error over time", report.tension_error),
                 ("gains-time", "RBF-PID gains over time", report.gains_over_time),
@@ -137,11 +143,13 @@ class _Report:
                 f"deviation vs PID (paper {PAPER_DEVIATION_PCT:g} %)",
                 f"settling vs PID (paper {PAPER_SETTLING_PCT:g} %)"]
         parts = ["<p>Criteria: " + _e(", ".join(f"{k} {_text(x)}" for k, x in crit.items()))
-                 + ". Only the tuned RBF-PID with feed-forward is judged; improvement is its "
-                 "reduction against the paper's PID.</p>"]
-        for mass in sorted({c["mass_kg"] for c in val["cases"]}):
+                 + ". The nominal plant; only the tuned controller is judged (here and over "
+                 "the stress set below); improvement is its reduction against the paper's "
+                 "PID.</p>"]
+        nominal = [c for c in val["cases"] if c.get("stress", "nominal") == "nominal"]
+        for mass in sorted({c["mass_kg"] for c in nominal}):
             rows = []
-            for c in (c for c in val["cases"] if c["mass_kg"] == mass):
+            for c in (c for c in nominal if c["mass_kg"] == mass):
                 imp = (improvement.get((mass, c["scenario"]), {})
                        if c["controller"] == "rbf_pid_ff" else {})
                 rows.append([c["scenario"], CONTROLLERS.get(c["controller"], c["controller"]),
@@ -150,6 +158,104 @@ class _Report:
                              _pct(imp.get("deviation_pct")), _pct(imp.get("settling_pct"))])
             parts.append(f"<h3>{mass:g} kg</h3>\n" + _table(head, rows))
         return "\n".join(parts)
+
+    def margins(self) -> str:
+        val = self.validation or {}
+        rows = val.get("margins")
+        if not rows:
+            return NA
+        limits = val.get("margin_limits") or {}
+        head = ["load (kg)", *(f"start: {v}" for v in MARGINS.values()), "crossover (Hz)",
+                *(f"learned gains' worst: {v}" for v in MARGINS.values()), "verdict",
+                "failures"]
+        table = [[f"{m['mass_kg']:g}", *(_metric(m["start"].get(k)) for k in MARGINS),
+                  _metric(m["start"].get("crossover_hz")),
+                  *(_metric((m.get("worst") or {}).get(k)) for k in MARGINS), _pass(m),
+                  ("; ".join(m.get("failures", [])), "note")] for m in rows]
+        intro = ("<p>The sampled loop as configured (delay, sensor lags) around each row's "
+                 "starting PID, and the worst over the box the learned gains may reach. "
+                 "Limits: " + _e(", ".join(f"{k} {v:g}" for k, v in limits.items()))
+                 + ". An infinite margin shows as never.</p>")
+        fig = go.Figure()
+        for m in rows:
+            key = f"{m['mass_kg']:g}kg/margins"
+            curve = self.npz(f"{key}/frequency_hz", f"{key}/sensitivity")
+            if curve is not None:
+                fig.add_trace(go.Scatter(x=_f4(curve[0]), y=_f4(curve[1]),
+                                         name=f"{m['mass_kg']:g} kg", line={"width": 1}))
+        if not fig.data:
+            return intro + "\n" + _table(head, table)
+        if "max_sensitivity_peak" in limits:
+            fig.add_hline(y=limits["max_sensitivity_peak"], line_dash="dash",
+                          annotation_text="M_s limit")
+        fig.update_layout(xaxis={"title": "frequency (Hz)", "type": "log"},
+                          yaxis_title="|S| = |1/(1 + L)|")
+        return intro + "\n" + _table(head, table) + "\n" + self.plot(fig)
+
+    def stress(self) -> str:
+        cases = [c for c in (self.validation or {}).get("cases", [])
+                 if c.get("judged") and c.get("stress", "nominal") != "nominal"]
+        if not cases:
+            return NA
+        keys = list(dict.fromkeys((c["mass_kg"], c["stress"]) for c in cases))
+        by = {(c["mass_kg"], c["stress"], c["scenario"]): c for c in cases}
+        head = ["load (kg)", "case", "paper: peak (N)", "paper: settle 1 N (s)",
+                "sweep: peak (N)", "step: settle 1 N (s)", "verdict", "failures"]
+        rows = []
+        for mass, case in keys:
+            cs = [by.get((mass, case, s)) or {} for s in ("paper", "sweep", "step")]
+            fails = [f for c in cs for f in c.get("failures", [])]
+            rows.append([f"{mass:g}", case, _metric(cs[0].get("metrics", {}).get("peak_error_n")),
+                         _metric(cs[0].get("metrics", {}).get("settle_1n_s")),
+                         _metric(cs[1].get("metrics", {}).get("peak_error_n")),
+                         _metric(cs[2].get("metrics", {}).get("settle_1n_s")),
+                         ("pass", "pass") if not fails else ("FAIL", "fail"),
+                         ("; ".join(fails), "note")])
+        return ("<p>The tuned controller on each plant of the stress set (and halfway "
+                "between rows, the interpolated controller); every case is judged.</p>\n"
+                + _table(head, rows))
+
+    def adaptation(self) -> str:
+        entries = (self.validation or {}).get("adaptation")
+        if not entries:
+            return NA
+        head = ["load (kg)", "scenario", "metric", "tuned", "learning frozen",
+                "change (tuned - frozen)", "worst over stress: tuned", "frozen"]
+        rows, changes = [], []
+        for e in entries:
+            for scenario in ("paper", "sweep"):
+                for metric in ("peak_error_n", "rms_error_n", "settle_1n_s"):
+                    a = e.get(f"{scenario}_{metric}") or {}
+                    rows.append([f"{e['mass_kg']:g}", scenario, METRICS[metric],
+                                 _metric(a.get("tuned")), _metric(a.get("frozen")),
+                                 _metric(a.get("change")), _metric(a.get("worst_tuned")),
+                                 _metric(a.get("worst_frozen"))])
+                    if metric == "peak_error_n" and a.get("change") is not None:
+                        changes.append(a["change"])
+        fixed = [r["mass_kg"] for r in (self.gains or {}).get("rows", [])
+                 if r.get("learning") == "fixed"]
+        if changes and max(abs(c) for c in changes) < 0.01:
+            verdict = ("On this plant the adaptation changes the peak error by less than "
+                       "0.01 N at every load: the tuned controller is, in effect, its "
+                       "starting PID with feed-forward.")
+        elif changes:
+            verdict = (f"The adaptation changes the peak error by {min(changes):+.3g} to "
+                       f"{max(changes):+.3g} N (negative: better than frozen).")
+        else:
+            verdict = "No comparison available."
+        if fixed:
+            verdict += f" Rows with fixed gains (all learning rates 0): {_text(fixed)} kg."
+        return f"<p>{_e(verdict)}</p>\n" + _table(head, rows)
+
+    def npz(self, *keys: str) -> tuple[np.ndarray, ...] | None:
+        """Arrays of validate/traces.npz by key; None if the file or a key is absent."""
+        path = self.dir / "validate" / "traces.npz"
+        if not path.is_file():
+            return None
+        with np.load(path, allow_pickle=False) as npz:
+            if not all(k in npz.files for k in keys):
+                return None
+            return tuple(npz[k] for k in keys)
 
     def robustness(self) -> str:
         rob = (self.validation or {}).get("robustness")
@@ -210,7 +316,10 @@ class _Report:
         cases: dict = {}
         with np.load(path, allow_pickle=False) as npz:
             for key in npz.files:
-                mass, scenario, controller, signal = key.split("/")
+                parts = key.split("/")
+                if len(parts) != 4:  # the margins' curves
+                    continue
+                mass, scenario, controller, signal = parts
                 cases.setdefault((mass, scenario), {}).setdefault(controller, {})[signal] = \
                     npz[key]
         return dict(sorted(cases.items(),
@@ -310,11 +419,15 @@ class _Report:
         new, units = self.gains["rows"], self.gains.get("units", {})
         old_doc = self.context.get("deployed_before")
         old = {r["mass_kg"]: r for r in (old_doc or {}).get("rows", [])}
-        keys = [k for k in new[0] if k != "mass_kg" and not k.startswith("rbf_")]
+        keys = [k for k in new[0] if k in units and k != "mass_kg" and not k.startswith("rbf_")]
         deployed = [old.get(r["mass_kg"]) or {} for r in new]
         rows = [[f"{k} ({units.get(k, '?')})", *(_diff(r.get(k), o.get(k))
                                                    for r, o in zip(new, deployed, strict=True))]
                 for k in keys]
+        if "learning" in new[0]:
+            rows.insert(0, ["learning", *(r.get("learning", "?") if r.get("learning") == o.get(
+                "learning") or not o else (f"{r.get('learning')} (was {o.get('learning')})",
+                                           "changed") for r, o in zip(new, deployed, strict=True))])
         rbf = [k for k in new[0] if k.startswith("rbf_")]
         rows.append(["RBF start net", *(f"{sum(r.get(k) != o.get(k) for k in rbf)} of {len(rbf)} "
                                         "values differ" if o else "no deployed row"

@@ -19,6 +19,7 @@ from .linear import (
     tf_torque_over_voltage,
     tf_torque_over_voltage_minimal,
 )
+from .loop import LoopParams
 from .params import (
     BufferGeometry,
     BufferOverride,
@@ -44,6 +45,7 @@ __all__ = [
     "FrictionParams",
     "Harmonic",
     "LearningSettings",
+    "LoopParams",
     "LowgError",
     "MotorParams",
     "PIDGains",

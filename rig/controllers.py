@@ -85,9 +85,17 @@ class LearningSettings:
     kd_max: float = param(lo=0.0, hi=math.inf, unit="V/(N m)")  # incremental, kd/T_s
     min_width: float = param(1e-3, lo=0.0, lo_open=True, hi=1e3)
     dead_zone_rule: str = "literal"  # or "counter" (readings in docs/model.md)
+    kp_min: float = param(0.0, lo=0.0, hi=math.inf, unit="V/(N m)")  # learned gains stay
+    ki_min: float = param(0.0, lo=0.0, hi=math.inf, unit="V/(N m)")  # in [min, max]
+    kd_min: float = param(0.0, lo=0.0, hi=math.inf, unit="V/(N m)")
 
     def __post_init__(self) -> None:
         validate(self, "controller.rbf_pid")
+        for name in ("kp", "ki", "kd"):
+            lo, hi = getattr(self, f"{name}_min"), getattr(self, f"{name}_max")
+            if lo > hi:
+                raise ConfigError(f"[controller.rbf_pid] {name}_min = {lo:g} is above "
+                                  f"{name}_max = {hi:g}")
         if self.dead_zone_rule not in ("literal", "counter"):
             raise ConfigError(f"[controller.rbf_pid] dead_zone_rule = {self.dead_zone_rule!r} "
                               "is not 'literal' or 'counter'")
@@ -145,7 +153,10 @@ class RBFNet:
 
 @dataclass(frozen=True, eq=False)
 class Controller:
-    """One controller: 'open_loop' (voltage held), 'pid' or 'rbf_pid', feed-forward optional."""
+    """One controller: 'open_loop' (voltage held), 'pid' or 'rbf_pid', feed-forward optional.
+
+    Its output is clipped at the drive's voltage limit, a property of the loop
+    (:class:`rig.loop.LoopParams`), with the integrator holding what is applied."""
 
     kind: str
     gains: PIDGains
@@ -153,28 +164,24 @@ class Controller:
     feedforward: FeedForward | None = None
     net: RBFNet | None = None
     learning: LearningSettings | None = None
-    voltage_limit_v: float = math.inf
 
     def __post_init__(self) -> None:
         if self.kind not in ("open_loop", "pid", "rbf_pid"):
             raise ConfigError(f"controller kind {self.kind!r} is not open_loop, pid or rbf_pid")
         if self.kind == "rbf_pid" and (self.net is None or self.learning is None):
             raise ConfigError("an rbf_pid controller needs a net and learning settings")
-        if not self.voltage_limit_v > 0:
-            raise ConfigError(f"voltage_limit_v = {self.voltage_limit_v} must be positive")
 
     def with_feedforward(self, ff: FeedForward | None) -> "Controller":
         """The same controller with feed-forward ``ff`` (None: none)."""
         return Controller(self.kind, self.gains, self.sample_time_s, ff, self.net,
-                          self.learning, self.voltage_limit_v)
+                          self.learning)
 
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """The [controller] table: sample time, PID gains, RBF-PID learning, voltage limit."""
+    """The [controller] table: sample time, PID gains, RBF-PID learning."""
 
     sample_time_s: float = param(lo=0.0, lo_open=True, hi=0.1, unit="s")
-    voltage_limit_v: float = param(math.inf, lo=0.0, lo_open=True, unit="V")
     pid: PIDGains = field(default_factory=lambda: PIDGains(5.0, 30.0, 0.002))
     rbf_pid: LearningSettings | None = None
 
@@ -183,8 +190,7 @@ class ControllerConfig:
 
     def pid_controller(self, ff: FeedForward | None = None) -> Controller:
         """The paper's PID, optionally with feed-forward."""
-        return Controller("pid", self.pid, self.sample_time_s, ff, None, None,
-                          self.voltage_limit_v)
+        return Controller("pid", self.pid, self.sample_time_s, ff)
 
     def rbf_pid_controller(self, net: RBFNet, ff: FeedForward | None = None,
                            learning: LearningSettings | None = None) -> Controller:
@@ -192,8 +198,7 @@ class ControllerConfig:
         learning = learning or self.rbf_pid
         if learning is None:
             raise ConfigError("[controller.rbf_pid] missing table")
-        return Controller("rbf_pid", self.pid, self.sample_time_s, ff, net, learning,
-                          self.voltage_limit_v)
+        return Controller("rbf_pid", self.pid, self.sample_time_s, ff, net, learning)
 
     def open_loop(self) -> Controller:
         """Voltage held at its starting value (e.g. the drum braked)."""

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .controllers import ControllerConfig
+from .errors import SimulationError
 from .params import RigConfig, RigParams
 from .recording import write_recording
 from .scenarios import ScenarioConfig
@@ -64,6 +65,10 @@ def truth_of(p: RigParams, sensors: SensorModel, seed: int) -> dict[str, float]:
         "sensors.current_noise_std_a": sensors.current_noise_std_a,
         "sensors.encoder_counts_per_rev": sensors.encoder_counts_per_rev,
         "sensors.code_disk_counts_per_rev": sensors.code_disk_counts_per_rev,
+        "loop.delay_periods": p.loop.delay_periods,
+        "loop.force_sensor_lag_s": p.loop.force_sensor_lag_s,
+        "loop.accel_sensor_lag_s": p.loop.accel_sensor_lag_s,
+        "loop.voltage_limit_v": p.loop.voltage_limit_v,
         "simulation.seed": seed,
     }
     for k, h in enumerate(r.harmonics):
@@ -83,6 +88,9 @@ def simulate_experiment(setup: ExperimentSetup, experiment: str, mass_kg: float,
     braked = experiment == "buffer_excitation"
     ctrl = setup.controller.open_loop() if braked else setup.controller.pid_controller()
     r = simulate(p, ctrl, scenario, seed, sensors=setup.sensors, settings=setup.simulator)
+    if np.isfinite(r.diverged_at_s[0]):
+        raise SimulationError(f"{experiment} at {mass_kg:g} kg: the rig's {ctrl.kind} loop "
+                              f"diverged at {r.diverged_at_s[0]:.3f} s ({p.loop.describe()})")
     tr = {name: trace[0] for name, trace in r.traces.items()}
     measured = setup.sensors.measure(tr, noise_streams(seed)["recorded_sensors"])
     ts = setup.controller.sample_time_s
@@ -102,8 +110,8 @@ def simulate_experiment(setup: ExperimentSetup, experiment: str, mass_kg: float,
     }
     if not braked:
         topics["/rig/controller"] = (times, {
-            "u_v": tr["voltage_v"], "u_ff_v": tr["feedforward_v"], "kp": tr["kp_v_per_nm"],
-            "ki": tr["ki_v_per_nm_s"], "kd": tr["kd_v_s_per_nm"]})
+            "u_v": tr["controller_voltage_v"], "u_ff_v": tr["feedforward_v"],
+            "kp": tr["kp_v_per_nm"], "ki": tr["ki_v_per_nm_s"], "kd": tr["kd_v_s_per_nm"]})
     rig_meta = {"rig_id": setup.rig.rig_id, "load_mass_kg": repr(float(mass_kg)),
                 "experiment": experiment, "controller": ctrl.kind,
                 "notes": f"simulated by lowg: {scenario.describe()}; seed {seed}"}

@@ -1,10 +1,13 @@
 """The compiled closed-loop kernel: one loop over time per candidate, candidates in parallel.
 
 Everything is precomputed by :mod:`rig.simulator`: the exact zero-order-hold plant
-matrices for sliding and for stuck drum (``ad``, ``bd``), the tension output rows
-(``cc``, ``dd``), the noise draws and the scenario inputs. Per controller period T_s the
-controller samples the tension, computes a voltage held over the period, and the plant
-takes ``n_sub`` exact steps, each deciding stick or slip (Karnopp's rule):
+matrices for sliding and for stuck drum (``ad``, ``bd``; the drum's five states and the two
+sensor lags of :func:`rig.linear.loop_state_space`), the tension output rows (``cc``,
+``dd``), the noise draws and the scenario inputs. Per controller period T_s the controller
+samples the force sensor, computes a voltage, and the plant takes ``n_sub`` exact steps,
+each deciding stick or slip (Karnopp's rule). The voltage computed at t_k reaches the drive
+``delay`` later (whole periods and a plant step, :class:`rig.loop.LoopParams`), clipped at
+the drive's limit; until then the drive holds the one before.
 
 - stuck: the drum stays while |K_T i - r F + tau_ripple| <= static friction of that sign;
 - sliding: Coulomb (+ Stribeck) friction of the sliding direction is held over the step,
@@ -21,24 +24,30 @@ import math
 import numba
 import numpy as np
 
-# Plant scalars, pp[j, :]
-P_R, P_LA, P_TP, P_KT, P_B, P_FCP, P_FCN, P_SP, P_SN, P_WS, P_RIPTS = range(11)
-N_PLANT = 11
+# Plant scalars, pp[j, :]: the drum and its friction, then the loop (delay in whole periods
+# and the plant step it ends on, sensor lags on or off, the drive's voltage limit).
+(P_R, P_LA, P_TP, P_KT, P_B, P_FCP, P_FCN, P_SP, P_SN, P_WS, P_RIPTS, P_DELAY_N, P_DELAY_S,
+ P_FLAG, P_ALAG, P_UMAX) = range(16)
+N_PLANT = 16
+NX = 7  # plant states: rig.linear.STATE, then the force sensor and the accelerometer
+NU_HIST = 12  # computed voltages kept for the delay (up to 10 periods, see rig.loop)
 # Controller scalars, cp[j, :]
-(C_KIND, C_KP, C_KI, C_KD, C_BETA, C_FFA, C_FFV, C_UMAX, C_LR, C_MOM, C_ETAP, C_ETAI,
- C_ETAD, C_DZ, C_DZRULE, C_DZN, C_KPMAX, C_KIMAX, C_KDMAX, C_BMIN) = range(20)
-N_CTRL = 20
+(C_KIND, C_KP, C_KI, C_KD, C_BETA, C_FFA, C_FFV, C_LR, C_MOM, C_ETAP, C_ETAI,
+ C_ETAD, C_DZ, C_DZRULE, C_DZN, C_KPMIN, C_KPMAX, C_KIMIN, C_KIMAX, C_KDMIN, C_KDMAX,
+ C_BMIN) = range(22)
+N_CTRL = 22
 KIND_OPEN, KIND_PID, KIND_RBF = 0, 1, 2
 
 SIGNALS = (
     "tension_n", "tension_measured_n", "reference_n", "rod_angle_rad", "drum_angle_rad",
-    "drum_velocity_rad_s", "current_a", "voltage_v", "feedforward_v", "kp_v_per_nm",
+    "drum_velocity_rad_s", "current_a", "voltage_v", "controller_voltage_v", "feedforward_v",
+    "kp_v_per_nm",
     "ki_v_per_nm_s", "kd_v_s_per_nm", "load_position_m", "load_velocity_m_s",
     "load_accel_m_s2", "load_accel_measured_m_s2", "rbf_output_nm", "jacobian_nm_per_v",
     "drum_stuck", "ripple_nm", "friction_nm",
 )
-(S_F, S_FM, S_REF, S_ROD, S_DRUM, S_W, S_I, S_U, S_UFF, S_KP, S_KI, S_KD, S_Y, S_V, S_A,
- S_AM, S_YM, S_JAC, S_STUCK, S_RIP, S_FRIC) = range(len(SIGNALS))
+(S_F, S_FM, S_REF, S_ROD, S_DRUM, S_W, S_I, S_U, S_UC, S_UFF, S_KP, S_KI, S_KD, S_Y, S_V,
+ S_A, S_AM, S_YM, S_JAC, S_STUCK, S_RIP, S_FRIC) = range(len(SIGNALS))
 
 
 @numba.njit(cache=True)
@@ -87,6 +96,12 @@ def _dot5(row, x):
 
 
 @numba.njit(cache=True, inline="always")
+def _dot7(row, x):
+    return (row[0] * x[0] + row[1] * x[1] + row[2] * x[2] + row[3] * x[3] + row[4] * x[4]
+            + row[5] * x[5] + row[6] * x[6])
+
+
+@numba.njit(cache=True, inline="always")
 def _put(out, slot, j, s, k, value):
     if slot[s] >= 0:
         out[j, slot[s], k] = value
@@ -106,28 +121,33 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
     r, la, tp, kt, visc = pp[j, P_R], pp[j, P_LA], pp[j, P_TP], pp[j, P_KT], pp[j, P_B]
     fcp, fcn, sp, sn, ws = pp[j, P_FCP], pp[j, P_FCN], pp[j, P_SP], pp[j, P_SN], pp[j, P_WS]
     rip_ts = pp[j, P_RIPTS]
+    delay_n, delay_s = int(pp[j, P_DELAY_N]), int(pp[j, P_DELAY_S])
+    force_lag, accel_lag, umax = pp[j, P_FLAG] > 0.0, pp[j, P_ALAG] > 0.0, pp[j, P_UMAX]
     n_rip = ripple.shape[1]
     has_friction = fcp > 0.0 or fcn > 0.0 or sp > 0.0 or sn > 0.0
     has_fn, has_an = fnoise.shape[1] > 0, anoise.shape[1] > 0
 
     x = x0[j].copy()
-    xn = np.empty(5)
+    xn = np.empty(NX)
     stuck = (stuck0[j] and has_friction) or braked
     direction = 0.0
     kind = int(cp[j, C_KIND])
     kp, ki, kd = cp[j, C_KP], cp[j, C_KI], cp[j, C_KD]
     ki0 = ki
-    beta, ffa, ffv, umax = cp[j, C_BETA], cp[j, C_FFA], cp[j, C_FFV], cp[j, C_UMAX]
+    beta, ffa, ffv = cp[j, C_BETA], cp[j, C_FFA], cp[j, C_FFV]
     lr, mom, bmin = cp[j, C_LR], cp[j, C_MOM], cp[j, C_BMIN]
     eta_p, eta_i, eta_d = cp[j, C_ETAP], cp[j, C_ETAI], cp[j, C_ETAD]
     dz, dz_rule, dz_n = cp[j, C_DZ], int(cp[j, C_DZRULE]), int(cp[j, C_DZN])
+    kp_min, ki_min, kd_min = cp[j, C_KPMIN], cp[j, C_KIMIN], cp[j, C_KDMIN]
     kp_max, ki_max, kd_max = cp[j, C_KPMAX], cp[j, C_KIMAX], cp[j, C_KDMAX]
     c, b, w = net_c[j].copy(), net_b[j].copy(), net_w[j].copy()
     c1, b1, w1 = c.copy(), b.copy(), w.copy()
     hbuf = np.empty(c.shape[0])
     xin = np.zeros(3)
     u_fb = u0[j]
-    volt = u_fb
+    u_prev = u_fb  # the voltage computed at the previous sample
+    u_hist = np.full(NU_HIST, u_fb)  # computed voltages by sample, u_hist[k % NU_HIST]
+    volt = u_fb  # the voltage the drive applies now
     e1 = ef1 = ef2 = 0.0
     a_int = 0.0
     y_prev = 0.0
@@ -139,6 +159,8 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
         a = accel[j, k]
         for s in range(n_sub):
             t = (k * n_sub + s) * h
+            if s == delay_s:  # the voltage computed delay_n periods ago reaches the drive
+                volt = u_hist[(k - delay_n) % NU_HIST] if k >= delay_n else u0[j]
             i_rip = int(t / rip_ts + 1e-9)
             tau_r = ripple[j, i_rip if i_rip < n_rip else n_rip - 1]
             for q in range(harm.shape[1]):
@@ -164,8 +186,8 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
                 force = tp + _dot5(cc[j, mode], x) + dd[j, mode, 1] * a + dd[j, mode, 2] * tau
                 if k > 0:  # inputs step at t_k: the sample sees the mean of both sides
                     force = 0.5 * (force + force_left)
-                force_m = force + (fnoise[j, k] if has_fn else 0.0)
-                accel_m = a + (anoise[j, k] if has_an else 0.0)
+                force_m = (tp + x[5] if force_lag else force) + (fnoise[j, k] if has_fn else 0.0)
+                accel_m = (x[6] if accel_lag else a) + (anoise[j, k] if has_an else 0.0)
                 f_ref = fref[j, k]
                 if not math.isfinite(force) or (k >= k_static and abs(f_ref - force) > div_n):
                     diverged[j] = k
@@ -184,25 +206,28 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
                             xin[0], xin[1], xin[2] = 0.0, y, y
                         ym, jac = rbf_step(xin, y, c, b, w, c1, b1, w1, lr, mom, bmin, hbuf)
                         if k >= k_static:
-                            kp = _clamp(kp + eta_p * e * jac * xc1, 0.0, kp_max)
-                            kd = _clamp(kd + eta_d * e * jac * xc3, 0.0, kd_max)
+                            kp = _clamp(kp + eta_p * e * jac * xc1, kp_min, kp_max)
+                            kd = _clamp(kd + eta_d * e * jac * xc3, kd_min, kd_max)
                             if dz > 0.0 and abs(e) <= dz * r:
                                 quiet += 1
                                 if dz_rule == 0 or quiet >= dz_n:
                                     ki = ki0  # literal: k_i0 inside the zone; counter: after dz_n
                             else:
-                                ki = _clamp(ki + eta_i * e * jac * xc2, 0.0, ki_max)
+                                ki = _clamp(ki + eta_i * e * jac * xc2, ki_min, ki_max)
                                 quiet = 0
                     u_fb += kp * xc1 + ki * xc2 + kd * xc3
                     a_int += accel_m * ts
                     uff = ffa * accel_m + ffv * a_int
                     u_new = _clamp(u_fb + uff, -umax, umax)
-                    u_fb = u_new - uff  # anti-windup: the integrator holds what was applied
+                    u_fb = u_new - uff  # anti-windup: the integrator holds what is applied
                     if kind == KIND_RBF:
-                        xin[0], xin[1], xin[2] = u_new - volt, y, y if k == 0 else y_prev
-                    volt = u_new
+                        xin[0], xin[1], xin[2] = u_new - u_prev, y, y if k == 0 else y_prev
+                    u_prev = u_new
                     y_prev = y
                     e1, ef2, ef1 = e, ef1, ef
+                u_hist[k % NU_HIST] = u_prev
+                if delay_n == 0 and delay_s == 0:
+                    volt = u_prev
                 if stuck:
                     friction = -(kt * x[0] - r * force + tau_r)
                 else:
@@ -215,6 +240,7 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
                 _put(out, slot, j, S_W, k, x[1])
                 _put(out, slot, j, S_I, k, x[0])
                 _put(out, slot, j, S_U, k, volt)
+                _put(out, slot, j, S_UC, k, u_prev)
                 _put(out, slot, j, S_UFF, k, uff)
                 _put(out, slot, j, S_KP, k, kp)
                 _put(out, slot, j, S_KI, k, ki / ts)
@@ -230,8 +256,8 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
                 _put(out, slot, j, S_FRIC, k, friction)
 
             # One exact step: x <- Ad x + Bd [U, a, tau].
-            for q in range(5):
-                xn[q] = (_dot5(ad[j, mode, q], x) + bd[j, mode, q, 0] * volt
+            for q in range(NX):
+                xn[q] = (_dot7(ad[j, mode, q], x) + bd[j, mode, q, 0] * volt
                          + bd[j, mode, q, 1] * a + bd[j, mode, q, 2] * tau)
             if not stuck and has_friction and xn[1] * direction < 0.0:
                 xn[1] = 0.0  # the drum stopped within the step

@@ -11,22 +11,19 @@ denominator coefficient is 1 as in the printed G0(s).
 """
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg
 
 from .params import RigParams
 
-if TYPE_CHECKING:
-    from .controllers import PIDGains
-
 __all__ = [
+    "N_STATES",
     "TransferFunction",
     "discretise",
     "drum_state_space",
+    "loop_state_space",
     "one_sample_slope_nm_per_v",
-    "sensitivity_peak",
     "tf_buffer",
     "tf_torque_over_voltage",
     "tf_torque_over_voltage_minimal",
@@ -35,6 +32,10 @@ __all__ = [
 # State of the drum model: armature current, drum speed, drum angle, load height, load speed.
 STATE = ("current_a", "drum_velocity_rad_s", "drum_angle_rad", "load_position_m",
          "load_velocity_m_s")
+# The loop's plant adds the force sensor's reading minus T_p (N) and the accelerometer's
+# reading (m/s^2), each a first-order lag (rig.loop).
+N_STATES = 7
+FORCE_SENSOR, ACCEL_SENSOR = 5, 6
 # Inputs, held over a step: voltage, load acceleration, the other drum torques.
 INPUT = ("voltage_v", "load_accel_m_s2", "drum_torque_nm")
 
@@ -141,34 +142,29 @@ def one_sample_slope_nm_per_v(p: RigParams, sample_time_s: float) -> float:
     return float(p.motor.drum_radius_m * c @ bd[:, 0])
 
 
-def sensitivity_peak(p: RigParams, gains: "PIDGains", sample_time_s: float,
-                     n_freq: int = 2000) -> float:
-    """M_s = max |1 / (1 + C(z) G(z))| on the unit circle: the sampled loop of the
-    incremental PID, as the kernel runs it, around the zero-order-held T_L/U (drum sliding,
-    friction left out). 1/M_s is the distance of the loop's Nyquist curve from -1;
-    M_s <= 2 guarantees a gain margin of 2 and 29 degrees of phase margin. Infinite when
-    the closed loop is unstable."""
-    import scipy.signal
+def loop_state_space(p: RigParams, *, stuck: bool) -> tuple[np.ndarray, ...]:
+    """Continuous (A, B, c, d, c_m) of plant ``p`` with its sensors.
 
-    kp, ki_s, kd_per_s = gains.incremental(sample_time_s)
-    beta = sample_time_s / (gains.derivative_filter_s + sample_time_s)
-
-    g = tf_torque_over_voltage_minimal(p)
-    num, den, _ = scipy.signal.cont2discrete((g.num, g.den), sample_time_s, method="zoh")
-    num = np.trim_zeros(np.atleast_1d(np.squeeze(num)), "f")
-    # Du(z) = [kp (1 - q) + ki_s + kd (1 - q)^2 beta / (1 - (1 - beta) q)] E(z), q = 1/z.
-    one_minus_q = np.array([1.0, -1.0])
-    filt = np.array([1.0, -(1.0 - beta)])
-    c_num = np.polyadd(np.polymul(kp * one_minus_q + np.array([ki_s, 0.0]), filt),
-                       kd_per_s * beta * np.polymul(one_minus_q, one_minus_q))
-    c_den = np.polymul(one_minus_q, filt)
-    # Arrays of equal length in ascending powers of q are the same ratio read as descending
-    # powers of z (both times z^2).
-    # Closed-loop characteristic polynomial in z: c_den(z) den(z) + c_num(z) num(z).
-    char = np.polyadd(np.polymul(c_den, den), np.polymul(c_num, num))
-    if np.any(np.abs(np.roots(char)) >= 1.0):
-        return float("inf")
-    z = np.exp(1j * np.linspace(1e-4, np.pi, n_freq))
-    loop = (np.polyval(c_num, z) / np.polyval(c_den, z)
-            * np.polyval(num, z) / np.polyval(den, z))
-    return float(np.max(np.abs(1.0 / (1.0 + loop))))
+    State: the drum model's five, then the two sensor states; inputs [U, a, tau] as in
+    :func:`rig.linear.drum_state_space`. ``F - T_p = c x + d u`` is the true tension (with
+    feedthrough of the held inputs), ``F_m - T_p = c_m x`` the force sensor's reading where
+    it lags (``c_m`` is None for an ideal sensor: the reading is the tension). An ideal
+    sensor's state row is zero.
+    """
+    a5, b5, c5, d5 = drum_state_space(p, stuck=stuck)
+    a = np.zeros((N_STATES, N_STATES))
+    b = np.zeros((N_STATES, 3))
+    a[:5, :5], b[:5] = a5, b5
+    c = np.concatenate([c5, [0.0, 0.0]])
+    tf, ta = p.loop.force_sensor_lag_s, p.loop.accel_sensor_lag_s
+    c_m = None
+    if tf > 0:
+        a[FORCE_SENSOR] = c / tf
+        a[FORCE_SENSOR, FORCE_SENSOR] = -1.0 / tf
+        b[FORCE_SENSOR] = d5 / tf
+        c_m = np.zeros(N_STATES)
+        c_m[FORCE_SENSOR] = 1.0
+    if ta > 0:
+        a[ACCEL_SENSOR, ACCEL_SENSOR] = -1.0 / ta
+        b[ACCEL_SENSOR, 1] = 1.0 / ta
+    return a, b, c, d5, c_m

@@ -11,6 +11,7 @@ import numpy as np
 
 from .controllers import ControllerConfig, FeedForward, RBFNet
 from .linear import tf_buffer, tf_torque_over_voltage
+from .loop import LoopParams
 from .metrics import moving_average, peak_abs, settling_time_s, steady_error
 from .params import FrictionParams, RigConfig, RigParams, RippleParams
 from .scenarios import ScenarioConfig
@@ -29,10 +30,12 @@ class PaperSetup:
     simulator: SimSettings
 
     def plant(self, mass_kg: float, *, friction: bool = True, ripple: bool = True) -> RigParams:
-        """The plant at mass_kg, friction and ripple optionally removed."""
+        """The plant at mass_kg in the paper's ideal loop (no delay, ideal sensors, no
+        voltage limit), friction and ripple optionally removed."""
         p = self.rig.at_mass(mass_kg)
         return p.replace(friction=p.friction if friction else FrictionParams.none(),
-                         ripple=p.ripple if ripple else RippleParams.none())
+                         ripple=p.ripple if ripple else RippleParams.none(),
+                         loop=LoopParams.ideal())
 
     def default_net(self, p: RigParams) -> RBFNet:
         """The model-based RBF start (before any ant colony search)."""

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 from ._fields import param, validate
 from .errors import ConfigError
+from .loop import LoopParams
 
 __all__ = [
     "BufferGeometry",
@@ -200,6 +201,7 @@ class RigParams:
     buffer_stiffness_n_per_rad: float  # K_h
     k1_n_per_m: float
     k2_n_per_m: float
+    loop: LoopParams  # delay, sensor lags and drive limit between the controller and the plant
 
     @property
     def weight_n(self) -> float:
@@ -230,6 +232,7 @@ class RigConfig:
     motor: MotorParams = None  # type: ignore[assignment]
     friction: FrictionParams = None  # type: ignore[assignment]
     ripple: RippleParams = None  # type: ignore[assignment]
+    loop: LoopParams = dataclasses.field(default_factory=LoopParams)
 
     def __post_init__(self) -> None:
         validate(self, "rig")
@@ -297,4 +300,5 @@ class RigConfig:
             buffer_stiffness_n_per_rad=stiffness,
             k1_n_per_m=geo.tension_stiffness_n_per_m(weight_n),
             k2_n_per_m=geo.balance_stiffness_n_per_m,
+            loop=self.loop,
         )

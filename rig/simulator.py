@@ -15,7 +15,7 @@ import numpy as np
 from . import kernel
 from .controllers import HIDDEN, INPUTS, Controller
 from .errors import SimulationError
-from .linear import discretise, drum_state_space
+from .linear import discretise, loop_state_space
 from .params import RigParams
 from .scenarios import Scenario, band_limited_noise
 from .sensors import SensorModel
@@ -59,12 +59,13 @@ class SimResult:
 
 @functools.lru_cache(maxsize=256)
 def _plant_matrices(plant: RigParams, step_s: float):
-    ad, bd, cc, dd = (np.empty((2, 5, 5)), np.empty((2, 5, 3)), np.empty((2, 5)),
+    nx = kernel.NX
+    ad, bd, cc, dd = (np.empty((2, nx, nx)), np.empty((2, nx, 3)), np.empty((2, 5)),
                       np.empty((2, 3)))
     for mode, stuck in enumerate((False, True)):
-        a, b, c, d = drum_state_space(plant, stuck=stuck)
+        a, b, c, d, _ = loop_state_space(plant, stuck=stuck)
         ad[mode], bd[mode] = discretise(a, b, step_s)
-        cc[mode], dd[mode] = c, d
+        cc[mode], dd[mode] = c[:5], d  # the tension depends on the drum states alone
     return ad, bd, cc, dd
 
 
@@ -78,14 +79,14 @@ def _controller_row(ctrl: Controller) -> np.ndarray:
     if ctrl.feedforward is not None:
         row[kernel.C_FFA] = ctrl.feedforward.accel_gain_v_s2_per_m
         row[kernel.C_FFV] = ctrl.feedforward.velocity_gain_v_s_per_m
-    row[kernel.C_UMAX] = ctrl.voltage_limit_v
     if ctrl.learning is not None:
         ls = ctrl.learning
         row[[kernel.C_LR, kernel.C_MOM, kernel.C_ETAP, kernel.C_ETAI, kernel.C_ETAD,
-             kernel.C_DZ, kernel.C_DZN, kernel.C_KPMAX, kernel.C_KIMAX, kernel.C_KDMAX,
-             kernel.C_BMIN]] = (ls.rbf_learning_rate, ls.rbf_momentum, ls.eta_p, ls.eta_i,
-                                ls.eta_d, ls.dead_zone_n, ls.dead_zone_samples, ls.kp_max,
-                                ls.ki_max, ls.kd_max, ls.min_width)
+             kernel.C_DZ, kernel.C_DZN, kernel.C_KPMIN, kernel.C_KPMAX, kernel.C_KIMIN,
+             kernel.C_KIMAX, kernel.C_KDMIN, kernel.C_KDMAX, kernel.C_BMIN]] = (
+            ls.rbf_learning_rate, ls.rbf_momentum, ls.eta_p, ls.eta_i, ls.eta_d,
+            ls.dead_zone_n, ls.dead_zone_samples, ls.kp_min, ls.kp_max, ls.ki_min, ls.ki_max,
+            ls.kd_min, ls.kd_max, ls.min_width)
         row[kernel.C_DZRULE] = {"literal": 0, "counter": 1}[ls.dead_zone_rule]
     return row
 
@@ -145,8 +146,8 @@ def simulate(plants: RigParams | Sequence[RigParams],
         slot[SIGNALS.index(name)] = i
 
     n_harm = max(len(p.ripple.harmonics) for p in plants)
-    ad = np.empty((n_cand, 2, 5, 5))
-    bd = np.empty((n_cand, 2, 5, 3))
+    ad = np.empty((n_cand, 2, kernel.NX, kernel.NX))
+    bd = np.empty((n_cand, 2, kernel.NX, 3))
     cc = np.empty((n_cand, 2, 5))
     dd = np.empty((n_cand, 2, 3))
     pp = np.empty((n_cand, kernel.N_PLANT))
@@ -155,7 +156,7 @@ def simulate(plants: RigParams | Sequence[RigParams],
     net_c = np.zeros((n_cand, HIDDEN, INPUTS))
     net_b = np.ones((n_cand, HIDDEN))
     net_w = np.zeros((n_cand, HIDDEN))
-    x0 = np.zeros((n_cand, 5))
+    x0 = np.zeros((n_cand, kernel.NX))
     u0 = np.zeros(n_cand)
     accel = np.empty((n_cand, n))
     fref = np.empty((n_cand, n))
@@ -169,9 +170,13 @@ def simulate(plants: RigParams | Sequence[RigParams],
         ad[j], bd[j], cc[j], dd[j] = _plant_matrices(p, step)
         m, f = p.motor, p.friction
         tp = p.weight_n if scenario.coordinates == "equilibrium" else 0.0
+        loop = p.loop
+        delay_n, delay_s = loop.delay_steps(settings.plant_substeps)
         pp[j] = (m.drum_radius_m, p.rod_length_m, tp, m.torque_constant_n_m_per_a,
                  f.viscous_nm_s_per_rad, f.coulomb_pos_nm, f.coulomb_neg_nm, f.stribeck_pos_nm,
-                 f.stribeck_neg_nm, f.stribeck_velocity_rad_s, p.ripple.sample_time_s)
+                 f.stribeck_neg_nm, f.stribeck_velocity_rad_s, p.ripple.sample_time_s,
+                 delay_n, delay_s, loop.force_sensor_lag_s > 0, loop.accel_sensor_lag_s > 0,
+                 loop.voltage_limit_v)
         for q, hm in enumerate(p.ripple.harmonics):
             harm[j, q] = (hm.order, hm.amplitude_nm, hm.phase_rad)
         cp[j] = _controller_row(ctrl)

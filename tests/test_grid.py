@@ -1,71 +1,101 @@
-"""Grid search: candidates built from named axes, scored in batches, finalists picked."""
+"""The grid on the loop's margins: starting PIDs at the margin boundary, learned gains boxed
+where the margins hold, candidates scored in batches, finalists picked."""
 
-import dataclasses
+import itertools
 
 import numpy as np
 import pytest
 
-from rig import ConfigError, FeedForward, RBFNet
-from rig.linear import sensitivity_peak
-from tune.grid import finalists, grid_candidates, score_candidates, stable_points
+from rig import ConfigError, FeedForward, PIDGains, RBFNet
+from rig.margins import LoopModel
+from tune.grid import (
+    box_of,
+    finalists,
+    grid_points,
+    learned_bounds,
+    learned_ranges,
+    margin_limited_kp,
+    score_candidates,
+)
 from tune.objective import Objective
 
-
-def test_grid_points_become_controllers(cfg):
-    p = cfg.rig.at_mass(30.0)
-    net = RBFNet.for_plant(p, cfg.controller.sample_time_s)
-    points, ctrls = grid_candidates(cfg.controller, net, None,
-                                    {"kp_v_per_nm": [4.0, 6.0], "eta_i": [0.0, 20.0, 40.0]})
-    assert len(points) == len(ctrls) == 6
-    assert points[5] == {"kp_v_per_nm": 6.0, "eta_i": 40.0}
-    assert ctrls[5].gains.kp_v_per_nm == 6.0
-    assert ctrls[5].learning.eta_i == 40.0
-    assert ctrls[5].gains.ki_v_per_nm_s == cfg.controller.pid.ki_v_per_nm_s
-    with pytest.raises(ConfigError, match="grid axis 'kq'"):
-        grid_candidates(cfg.controller, net, None, {"kq": [1.0]})
+AXES = {"kp_fraction": (0.5, 1.0), "integral_corner_rad_s": (50.0, 200.0),
+        "derivative_time_s": (0.0, 0.00015), "eta_p": (0.0, 30.0), "eta_i": (0.0, 5.0),
+        "eta_d": (0.0,), "dead_zone_n": (0.3, 0.5)}
 
 
-def test_some_points_of_the_grid_are_the_same_points_of_the_whole(cfg):
-    net = RBFNet.for_plant(cfg.rig.at_mass(30.0), cfg.controller.sample_time_s)
-    axes = {"kp_v_per_nm": [4.0, 6.0, 9.0], "eta_i": [0.0, 20.0], "eta_p": [0.0, 1.0]}
-    points, ctrls = grid_candidates(cfg.controller, net, None, axes)
-    some = [5, 6, 11, 2]
-    part_points, part_ctrls = grid_candidates(cfg.controller, net, None, axes, some)
-    assert part_points == [points[i] for i in some]
-    assert [c.gains for c in part_ctrls] == [ctrls[i].gains for i in some]
-    assert [c.learning for c in part_ctrls] == [ctrls[i].learning for i in some]
+@pytest.fixture(scope="module")
+def model(cfg):
+    return LoopModel(cfg.rig.at_mass(30.0), cfg.controller.sample_time_s)
 
 
-def test_stable_points_keep_the_margin(cfg):
-    # kp 12 V/(N m) with the paper's derivative is unstable (M_s infinite); without it, the
-    # limit passes between 6 and 8 (M_s 1.8 and 2.3 at 30 kg): the filter is the margin's.
-    p = cfg.rig.at_mass(30.0)
-    axes = {"kp_v_per_nm": [3.0, 6.0, 8.0, 12.0], "kd_v_s_per_nm": [0.0, 0.002],
-            "eta_i": [0.0, 5.0]}
-    keep = stable_points(p, cfg.controller, axes, 2.0)
-    points, _ = grid_candidates(cfg.controller, RBFNet.for_plant(p, 0.001), None, axes)
-    assert {(points[i]["kp_v_per_nm"], points[i]["kd_v_s_per_nm"]) for i in keep} == {
-        (3.0, 0.0), (6.0, 0.0), (3.0, 0.002)}
-    assert len(keep) == 6  # both eta_i values of each
-    for i in range(len(points)):
-        gains = dataclasses.replace(cfg.controller.pid, kp_v_per_nm=points[i]["kp_v_per_nm"],
-                                    kd_v_s_per_nm=points[i]["kd_v_s_per_nm"])
-        assert (sensitivity_peak(p, gains, 0.001) <= 2.0) == (i in keep)
+def test_the_margin_limited_kp_sits_on_the_margin_boundary(cfg, model):
+    # k_p,lim keeps every limit; 2 % more breaks one. Over integral corners and derivative
+    # times; a corner no k_p can hold (k_i/k_p = 20 000 rad/s) is NaN.
+    corners, tds = [30.0, 100.0, 300.0, 20000.0], [0.0, 0.0002, 0.0, 0.0]
+    lim = margin_limited_kp(model, corners, tds, cfg.margins)
+    assert np.isnan(lim[-1])
+    for kp, wi, td in zip(lim[:-1], corners, tds, strict=False):
+        assert model.margins(PIDGains(kp, wi * kp, td * kp)).meets(cfg.margins)
+        k = 1.02 * kp
+        assert not model.margins(PIDGains(k, wi * k, td * k)).meets(cfg.margins)
 
 
-def test_scores_do_not_depend_on_the_batch(cfg):
+@pytest.mark.parametrize("learned", [(True, False, False), (True, True, False),
+                                     (True, True, True), (False, True, True)])
+def test_every_corner_of_the_learned_gains_box_keeps_the_margins(cfg, model, learned):
+    # The box's corners keep the limits; a gain that does not learn stays at its start; a
+    # learned gain gets room to move (the start is inside the margins, not on them).
+    start = PIDGains(2.0, 300.0, 0.0003)
+    ranges = learned_ranges(model, [start], cfg.margins, cap=4.0)[0]
+    box = learned_bounds(model, start, learned, ranges, cfg.margins)
+    values = {"kp": 2.0, "ki": 300.0, "kd": 0.0003}
+    for name, on in zip(("kp", "ki", "kd"), learned, strict=True):
+        lo, hi = box[name]
+        assert lo <= values[name] <= hi
+        assert (hi - lo > 0.05 * values[name]) == on
+    for kp, ki, kd in itertools.product(*(sorted(set(box[n])) for n in ("kp", "ki", "kd"))):
+        assert model.margins(PIDGains(kp, ki, kd)).meets(cfg.margins), (kp, ki, kd)
+
+
+def test_grid_points_keep_the_margins_and_learn_only_where_the_rates_say(cfg, model):
+    points = grid_points(model, cfg.controller, AXES, cfg.margins)
+    # 2 fractions x 2 corners x 2 derivative times; learning patterns: (eta_p, eta_i) in
+    # 4 combinations, the dead zone only where k_i learns: 1 + 1 + 2 + 2 = 6.
+    assert len(points) == 8 * 6
+    ts = cfg.controller.sample_time_s
+    for p in points:
+        assert model.margins(p.gains).meets(cfg.margins)
+        box = box_of(p.learning, ts)
+        fixed = [name for name, rate in zip(("kp", "ki", "kd"), (p.learning.eta_p,
+                 p.learning.eta_i, p.learning.eta_d), strict=True) if rate == 0]
+        start = {"kp": p.gains.kp_v_per_nm, "ki": p.gains.ki_v_per_nm_s,
+                 "kd": p.gains.kd_v_s_per_nm}
+        for name in fixed:
+            assert box[name] == pytest.approx((start[name], start[name]))
+        assert p.adaptive == (len(fixed) < 3)
+    assert sum(not p.adaptive for p in points) == 8  # one fixed PID per start
+
+
+def test_a_grid_no_corner_of_which_keeps_the_margins_is_an_error(cfg, model):
+    with pytest.raises(ConfigError, match=r"\[tune\] grid: no integral corner"):
+        grid_points(model, cfg.controller, AXES | {"integral_corner_rad_s": (20000.0,)},
+                    cfg.margins)
+
+
+def test_scores_do_not_depend_on_the_batch(cfg, model):
     # Bit for bit: a candidate's score is its own, whatever it is simulated beside.
     p = cfg.rig.at_mass(30.0)
     net = RBFNet.for_plant(p, cfg.controller.sample_time_s)
     obj = Objective(cfg.scenarios.paper_validation(4.0), seeds=(0, 1))
-    axes = {"kp_v_per_nm": [3.0, 5.0, 8.0], "eta_p": [0.0, 100.0], "dead_zone_n": [0.3]}
-    _, ctrls = grid_candidates(cfg.controller, net, FeedForward.from_motor(p.motor), axes)
+    ctrls = [q.controller(cfg.controller, net, FeedForward.from_motor(p.motor))
+             for q in grid_points(model, cfg.controller, AXES, cfg.margins)[:6]]
     whole = score_candidates(p, ctrls, obj, cfg.simulator, batch=6)
     small = score_candidates(p, ctrls, obj, cfg.simulator, batch=4)
     for key in whole:
         np.testing.assert_array_equal(whole[key], small[key])
     assert len(whole["score"]) == 6
-    assert np.ptp(whole["score"]) > 0.01  # the grid's points do differ
+    assert np.ptp(whole["score"]) > 0.001  # the grid's points do differ
 
 
 def test_finalists_are_the_lowest_scores_lowest_first():

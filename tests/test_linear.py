@@ -1,24 +1,18 @@
 """Transfer functions against sections 3.1 and 4.3, and the state-space model behind the kernel."""
 
-import dataclasses
 
 import numpy as np
 import pytest
 import scipy.signal
 
 from rig import (
-    FrictionParams,
-    PIDGains,
-    RippleParams,
     discretise,
     drum_state_space,
     one_sample_slope_nm_per_v,
-    simulate,
     tf_buffer,
     tf_torque_over_voltage,
     tf_torque_over_voltage_minimal,
 )
-from rig.linear import sensitivity_peak
 
 
 def test_buffer_transfer_function_50kg(cfg):
@@ -90,28 +84,3 @@ def test_one_sample_slope(cfg):
     markov = (ss.C @ bd).item() + ss.D.item()
     assert slope == pytest.approx(markov, rel=1e-6)
     assert slope == pytest.approx(0.11, abs=0.01)
-
-
-@pytest.mark.parametrize(("mass", "kd", "ki"), [(10.0, 0.0, 100.0), (50.0, 0.001, 900.0),
-                                                (30.0, 0.0005, 30.0)])
-def test_sensitivity_peak_is_finite_exactly_where_the_simulated_loop_is_stable(cfg, mass, kd,
-                                                                               ki):
-    # The frequency-domain margin against the compiled simulator (no friction, no ripple):
-    # 5 % under the k_p where M_s turns infinite the reference step settles, 5 % over it
-    # the error grows.
-    p = cfg.rig.at_mass(mass).replace(friction=FrictionParams.none(),
-                                      ripple=RippleParams.none())
-    ts = cfg.controller.sample_time_s
-    assert sensitivity_peak(p, PIDGains(1e-6, 1e-6, 0.0), ts) == pytest.approx(1.0, abs=1e-5)
-    lo, hi = 0.1, 100.0
-    for _ in range(40):
-        mid = (lo + hi) / 2
-        lo, hi = (mid, hi) if np.isfinite(sensitivity_peak(p, PIDGains(mid, ki, kd), ts)) \
-            else (lo, mid)
-    for factor, grows in ((0.95, False), (1.05, True)):
-        gains = PIDGains(lo * factor, ki, kd)
-        r = simulate(p, dataclasses.replace(cfg.controller, pid=gains).pid_controller(),
-                     cfg.scenarios.reference_step(3.0), settings=cfg.simulator)
-        e = np.abs(r.tension_error_n[0])
-        late, early = np.nanmax(e[-500:]), np.nanmax(e[500:1000])
-        assert bool(not np.isfinite(late) or late > 10 * early) == grows, (factor, early, late)

@@ -18,9 +18,10 @@ from rig import LowgError
 
 SMALL = ["tune.loads_kg=[10.0, 50.0]", "tune.aco_ants=6", "tune.aco_iterations=2",
          "tune.excitation_s=2.0", "tune.objective_seeds=1", "tune.screen_keep=2",
-         "tune.grid_kp_v_per_nm=[3.5, 5.0]", "tune.grid_ki_v_per_nm_s=[300.0, 2700.0]",
-         "tune.grid_kd_v_s_per_nm=[0.0]", "tune.grid_eta_p=[0.0, 30.0]", "tune.grid_eta_i=[0.0]",
-         "tune.grid_eta_d=[0.0]", "tune.grid_dead_zone_n=[0.3]", "validate.monte_carlo_n=2"]
+         "tune.grid_kp_fraction=[0.75, 1.0]", "tune.grid_integral_corner_rad_s=[50.0, 100.0]",
+         "tune.grid_derivative_time_s=[0.00015]", "tune.grid_eta_p=[0.0, 30.0]",
+         "tune.grid_eta_i=[0.0]", "tune.grid_eta_d=[0.0]", "tune.grid_dead_zone_n=[0.3]",
+         "validate.monte_carlo_n=2"]
 
 
 def _tree_bytes(folder: Path) -> dict[str, bytes]:
@@ -77,8 +78,8 @@ def test_a_failing_night_deploys_nothing_and_names_the_case(first):
     verdict = json.loads((failed / "run.json").read_text())["verdict"]
     assert not verdict["passed"]
     assert not verdict["deployed"]
-    assert "10 kg, paper: peak error" in verdict["failures"][0]
-    assert "10 kg, paper: peak error" in (failed / "report.html").read_text()
+    assert "10 kg, nominal, paper: peak error" in verdict["failures"][0]
+    assert "10 kg, nominal, paper: peak error" in (failed / "report.html").read_text()
     assert [h["passed"] for h in load_history(runs)] == [True, False]
 
 

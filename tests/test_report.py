@@ -21,16 +21,17 @@ CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver"
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          "--window-size=1280,1600")
-FIGURES = 7  # error, gains over time, friction, ripple, buffer, schedule, trend
+FIGURES = 8  # sensitivity, error, gains over time, friction, ripple, buffer, schedule, trend
 DRAWN = """return [...document.querySelectorAll('.plotly-graph-div')].filter(
     d => d.classList.contains('js-plotly-plot') && d.querySelector('svg.main-svg')).length"""
 
 
 SMALL = ["tune.loads_kg=[10.0, 50.0]", "tune.aco_ants=6", "tune.aco_iterations=2",
          "tune.excitation_s=2.0", "tune.validation_s=4.0", "tune.objective_seeds=1",
-         "tune.n_jobs=1", "tune.grid_ki_v_per_nm_s=[300.0, 2700.0]",
-         "tune.grid_kd_v_s_per_nm=[0.0]", "tune.grid_eta_p=[0.0, 30.0]", "tune.grid_eta_i=[5.0]",
-         "tune.grid_eta_d=[100.0]", "tune.grid_dead_zone_n=[0.3]", "validate.monte_carlo_n=2"]
+         "tune.n_jobs=1", "tune.grid_integral_corner_rad_s=[50.0, 100.0]",
+         "tune.grid_derivative_time_s=[0.0]", "tune.grid_eta_p=[0.0, 30.0]",
+         "tune.grid_eta_i=[5.0]", "tune.grid_eta_d=[100.0]", "tune.grid_dead_zone_n=[0.3]",
+         "validate.monte_carlo_n=2"]
 
 
 def _write_json(path: Path, doc) -> None:
@@ -46,9 +47,9 @@ def report_run(cfg, tmp_path_factory) -> Path:
         simulate_experiment(cfg.experiments(), experiment, 30.0, day / f"{experiment}.mcap",
                             duration_s=14.0, seed=k, start_ns=EPOCH_NS + k * 3600 * 10**9)
     (day / "broken.mcap").write_bytes(b"not a recording")
-    code, first = run_nightly(runs, logs=day, overrides=[*SMALL, "tune.grid_kp_v_per_nm=[5.0]"])
+    code, first = run_nightly(runs, logs=day, overrides=[*SMALL, "tune.grid_kp_fraction=[1.0]"])
     assert code == 0, (first / "log.txt").read_text()
-    _, run = run_nightly(runs, logs=day, overrides=[*SMALL, "tune.grid_kp_v_per_nm=[3.5]"])
+    _, run = run_nightly(runs, logs=day, overrides=[*SMALL, "tune.grid_kp_fraction=[0.75]"])
     return run
 
 
@@ -121,7 +122,8 @@ def test_report_draws_every_plot_without_console_errors(browser, report_run):
 
 def test_report_sections_in_order_with_the_run_facts(report_run):
     text = render_report(report_run).read_text()
-    order = ["Verdict", "Metrics by load", "Robustness", "Tension error over time",
+    order = ["Verdict", "Metrics by load", "Stability margins", "Stress set",
+             "What the adaptation adds", "Robustness", "Tension error over time",
              "RBF-PID gains over time", "Friction map", "Torque ripple", "Buffer fit",
              "Gain schedule over load", "Identified parameters", "Gain table: new against",
              "Friction and damping over past runs"]
@@ -136,7 +138,11 @@ def test_report_sections_in_order_with_the_run_facts(report_run):
     broken = next(i for i in inputs if not i["read"])
     assert html.escape(f"{broken['path']}: {broken['error']}") in verdict
     assert "Beside the last passed run's values." in text
-    assert '<td class="changed">3.5 (was 5, -1.5)</td>' in text  # k_p against the deployed
+    new = json.loads((report_run / "tune" / "gains.json").read_text())["rows"][0]
+    old = json.loads((report_run / "context.json").read_text())["deployed_before"]["rows"][0]
+    kp, was = new["kp_v_per_nm"], old["kp_v_per_nm"]
+    assert kp != was  # k_p at another fraction of its margin-limited value
+    assert f'<td class="changed">{kp:.5g} (was {was:.5g}, {kp - was:+.3g})</td>' in text
     assert "paper 60 %" in text
     assert "paper 50 %" in text
 

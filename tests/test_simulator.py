@@ -13,6 +13,7 @@ from rig import (
     FeedForward,
     FrictionParams,
     Harmonic,
+    LoopParams,
     RippleParams,
     SimulationError,
     drum_state_space,
@@ -32,26 +33,65 @@ def test_pid_reference_step_fig11(setup):
     assert abs(step["steady_error_n"]) < 0.01
 
 
-def test_pid_step_matches_independent_discrete_loop(cfg):
-    # The kernel (exact ZOH, 4 substeps) against scipy's ZOH discretisation of the minimal
-    # T_L/U transfer function closed by the same incremental PID: equal to 1e-6 N.
-    p = cfg.rig.at_mass(50.0).replace(friction=FrictionParams.none(), ripple=RippleParams.none())
-    ctrl = cfg.controller.pid_controller()
+@pytest.mark.parametrize("loop", [LoopParams.ideal(), LoopParams(1.0, 0.001, 0.0, np.inf),
+                                  LoopParams(2.0, 0.002, 0.0, np.inf),
+                                  LoopParams(3.0, 0.0, 0.0, np.inf)])
+def test_pid_step_matches_independent_discrete_loop(cfg, loop):
+    # The kernel (exact ZOH, 4 substeps, the sensor lag as a state, the delay as a shift of
+    # the held voltage) against scipy's ZOH discretisation of the minimal T_L/U transfer
+    # function in series with the force sensor's lag 1/(T s + 1), its input delayed by
+    # whole periods, closed by the same incremental PID: what the controller saw equal to
+    # 1e-6 N.
+    p = cfg.rig.at_mass(50.0).replace(friction=FrictionParams.none(), ripple=RippleParams.none(),
+                                      loop=loop)
+    ctrl = dataclasses.replace(cfg.controller, pid=dataclasses.replace(
+        cfg.controller.pid, kd_v_s_per_nm=0.0)).pid_controller()
     ts = ctrl.sample_time_s
-    r = simulate(p, ctrl, cfg.scenarios.reference_step(1.0), settings=cfg.simulator)
+    r = simulate(p, ctrl, cfg.scenarios.reference_step(1.0), signals=["tension_measured_n"],
+                 settings=cfg.simulator)
     tf = tf_torque_over_voltage_minimal(p)
-    ad, bd, cd, _, _ = scipy.signal.cont2discrete(scipy.signal.tf2ss(tf.num, tf.den), ts)
-    kp, ki, kd = ctrl.gains.incremental(ts)
-    x, u, e1, e2 = np.zeros((ad.shape[0], 1)), 0.0, 0.0, 0.0
+    lag = loop.force_sensor_lag_s
+    den = np.polymul(tf.den, [lag, 1.0]) if lag else tf.den
+    ad, bd, cd, _, _ = scipy.signal.cont2discrete(scipy.signal.tf2ss(tf.num, den), ts)
+    kp, ki, _ = ctrl.gains.incremental(ts)
+    x, u, e1 = np.zeros((ad.shape[0], 1)), 0.0, 0.0
+    held = [0.0] * round(loop.delay_periods)  # computed, not yet applied
     radius = p.motor.drum_radius_m
     forces = []
     for _ in range(len(r.time_s)):
         force = (cd @ x).item() / radius
         forces.append(force)
         e = radius * (p.weight_n - force)
-        u += kp * (e - e1) + ki * e + kd * (e - 2 * e1 + e2)
-        e2, e1 = e1, e
-        x = ad @ x + bd * u
+        u += kp * (e - e1) + ki * e
+        e1 = e
+        held.append(u)
+        x = ad @ x + bd * held.pop(0)
+    np.testing.assert_allclose(r["tension_measured_n"][0], forces, atol=1e-6)
+
+
+def test_a_fractional_delay_switches_the_held_voltage_inside_the_period(cfg):
+    # 1.25 periods: the kernel's plant steps against the sampled loop of rig.margins
+    # (Phi, B1, B2 of the delay's two parts), closed by the same PI: equal to 1e-6 N.
+    from rig.margins import LoopModel
+
+    loop = LoopParams(1.25, 0.0, 0.0, np.inf)
+    p = cfg.rig.at_mass(30.0).replace(friction=FrictionParams.none(), ripple=RippleParams.none(),
+                                      loop=loop)
+    gains = dataclasses.replace(cfg.controller.pid, kd_v_s_per_nm=0.0)
+    ctrl = dataclasses.replace(cfg.controller, pid=gains).pid_controller()
+    r = simulate(p, ctrl, cfg.scenarios.reference_step(1.0), settings=cfg.simulator)
+    m = LoopModel(p, ctrl.sample_time_s)
+    kp, ki, _ = gains.incremental(ctrl.sample_time_s)
+    x, u, e1, applied = np.zeros(len(m.c)), 0.0, 0.0, [0.0, 0.0, 0.0]  # u(k-2), u(k-1), u(k)
+    forces = []
+    for _ in range(len(r.time_s)):
+        force = m.c @ x
+        forces.append(force)
+        e = p.motor.drum_radius_m * (p.weight_n - force)
+        u += kp * (e - e1) + ki * e
+        e1 = e
+        applied = [*applied[1:], u]
+        x = m.phi @ x + m.b1 * applied[0] + m.b2 * applied[1]
     np.testing.assert_allclose(r["tension_n"][0], forces, atol=1e-6)
 
 
@@ -61,10 +101,12 @@ def test_pid_step_matches_independent_discrete_loop(cfg):
 def test_pid_steady_error_under_accel_step_closed_form(cfg, mass, back_emf, ki, accel):
     # Section 3.6: with PID alone the voltage must ramp at K_e a / r, so the integral
     # leaves e = K_e a / (k_i r) N m of torque error: F error = -K_e a/(k_i r^2).
-    # 0.81 N at the paper's values (paper: "about 0.8 N"); tolerance 2 %.
+    # 0.81 N at the paper's values (paper: "about 0.8 N"); tolerance 2 %. The paper's
+    # loop: no delay, ideal sensors, no drive limit (80 kg would need 79 V).
     p = cfg.rig.at_mass(mass)
     p = p.replace(friction=FrictionParams.none(), ripple=RippleParams.none(),
-                  motor=dataclasses.replace(p.motor, back_emf_v_s_per_rad=back_emf))
+                  motor=dataclasses.replace(p.motor, back_emf_v_s_per_rad=back_emf),
+                  loop=LoopParams.ideal())
     gains = dataclasses.replace(cfg.controller.pid, ki_v_per_nm_s=ki)
     ctrl = dataclasses.replace(cfg.controller, pid=gains).pid_controller()
     r = simulate(p, ctrl, cfg.scenarios.accel_step(10.0, accel_m_s2=accel), settings=cfg.simulator)
@@ -256,8 +298,10 @@ def test_batch_equals_single_runs_and_seeds(cfg, setup):
 
 
 def test_sensors_do_not_change_the_ripple_draw(cfg):
-    # Independent streams: switching the sensor model on keeps the ripple realisation.
+    # Independent streams: switching the sensor model on keeps the ripple realisation (the
+    # sensors without lag, so that what the controller reads is the tension plus noise).
     p = cfg.rig.at_mass(50.0)
+    p = p.replace(loop=p.loop.replace(force_sensor_lag_s=0.0))
     sc = cfg.scenarios.friction_sweep(20.0)
     a = simulate(p, cfg.controller.pid_controller(), sc, 9, signals=["ripple_nm", "tension_n"],
                  settings=cfg.simulator)

@@ -18,9 +18,15 @@ def small(cfg):
     """A small tuning: two loads, a short colony and an eight-point grid."""
     return dataclasses.replace(
         cfg.tune, loads_kg=(10.0, 50.0), aco_ants=6, aco_iterations=2, excitation_s=2.0,
-        validation_s=4.0, objective_seeds=1, grid_kp_v_per_nm=(3.5, 5.0),
-        grid_ki_v_per_nm_s=(30.0, 300.0), grid_kd_v_s_per_nm=(0.0,), grid_eta_p=(0.0, 10.0),
-        grid_eta_i=(0.0,), grid_eta_d=(0.0,), grid_dead_zone_n=(0.3,))
+        validation_s=4.0, objective_seeds=1, grid_kp_fraction=(0.5, 1.0),
+        grid_integral_corner_rad_s=(50.0, 200.0), grid_derivative_time_s=(0.0,),
+        grid_eta_p=(0.0, 10.0), grid_eta_i=(0.0,), grid_eta_d=(0.0,), grid_dead_zone_n=(0.3,),
+        screen_keep=4)
+
+
+def _tune(cfg, s, **kwargs):
+    return tune_loads(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, s, cfg.margins,
+                      cfg.stress, cfg.validate.criteria(), **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -28,13 +34,11 @@ def exported(cfg, small, dask_cluster, tmp_path_factory):
     """The small tuning exported from one job, two jobs and the Dask LocalCluster."""
     out = {}
     for where in (1, 2, "dask"):
-        schedule = tune_loads(
-            cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, small,
-            n_jobs=where if where != "dask" else None,
-            scheduler=dask_cluster.scheduler_address if where == "dask" else None)
+        schedule = _tune(cfg, small, n_jobs=where if where != "dask" else None,
+                         scheduler=dask_cluster.scheduler_address if where == "dask" else None)
         d = tmp_path_factory.mktemp(f"jobs-{where}")
         out[where] = (d, write_gains(schedule, cfg.controller.sample_time_s, d,
-                                     provenance={"seed": small.seed}))
+                                     loop=cfg.rig.loop, provenance={"seed": small.seed}))
     return out
 
 
@@ -69,11 +73,30 @@ def test_gains_header_compiles_and_reads_back_the_50kg_row(exported, tmp_path):
 
 def test_tuned_beats_the_paper_baselines_on_the_objective(exported):
     # Issue 5, item 2, on this small grid: the pick beats the paper's PID and its default
-    # RBF-PID at 10 and 50 kg; the default tuning's figures are in docs/tune.md.
+    # RBF-PID at 10 and 50 kg on the nominal plant (the same J, paper's case + sweep); the
+    # default tuning's figures are in docs/tune.md.
     _, doc = exported[1]
     for row in doc["rows"]:
-        assert row["score_n_s"] < row["score_pid_n_s"]
-        assert row["score_n_s"] < row["score_default_rbf_pid_n_s"]
+        assert row["score_nominal_n_s"] < row["score_pid_n_s"]
+        assert row["score_nominal_n_s"] < row["score_pid_ff_n_s"]
+        assert row["score_nominal_n_s"] < row["score_default_rbf_pid_n_s"]
+
+
+def test_each_row_carries_its_margins_and_the_loop_it_was_tuned_for(cfg, exported):
+    # Issue 10, item 2: every row's starting PID, and the box its learning may reach, keep
+    # the [margins] limits on the configured loop; the table names that loop.
+    _, doc = exported[1]
+    lim = cfg.margins
+    assert doc["loop"] == {"delay_periods": 1.0, "force_sensor_lag_s": 0.001,
+                           "accel_sensor_lag_s": 0.001, "voltage_limit_v": 72.0}
+    for row in doc["rows"]:
+        for prefix in ("", "worst_"):
+            assert row[f"{prefix}gain_margin"] >= lim.min_gain_margin
+            assert row[f"{prefix}phase_margin_deg"] >= lim.min_phase_margin_deg
+            assert row[f"{prefix}delay_margin_periods"] >= lim.min_delay_margin_periods
+            assert row[f"{prefix}sensitivity_peak"] <= lim.max_sensitivity_peak + 1e-3
+        assert row["kp_min_v_per_nm"] <= row["kp_v_per_nm"] <= row["kp_max_v_per_nm"]
+        assert row["learning"] == ("fixed" if row["eta_p"] == 0 else "adaptive")
 
 
 def test_schedule_smoothing_and_interpolation():
@@ -95,10 +118,9 @@ def test_a_task_past_its_time_limit_is_named_not_waited_for(cfg, small):
     # with one line naming its load and part, instead of a hang.
     from tune.run import TuneError
 
-    # Each grid task simulates 8 points x 3000 s: tens of seconds, against 1 s.
+    # Each grid task simulates a dozen points x 3000 s: tens of seconds, against 1 s.
     slow = dataclasses.replace(small, loads_kg=(10.0, 50.0), task_timeout_s=1.0,
-                               validation_s=3000.0, grid_kp_v_per_nm=(3.0, 5.0, 8.0, 12.0))
-    with pytest.raises(TuneError, match=r"the task load [15]0 kg: .*grid part 1/1, "
-                                        r"model-based start net.* ran past "
+                               validation_s=3000.0, grid_kp_fraction=(0.25, 0.5, 0.75, 1.0))
+    with pytest.raises(TuneError, match=r"the task load [15]0 kg: grid part 1/1.* ran past "
                                         r"task_timeout_s = 1 s"):
-        tune_loads(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, slow, n_jobs=2)
+        _tune(cfg, slow, n_jobs=2)

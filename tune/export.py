@@ -8,6 +8,7 @@ and seed give the same hash on any machine and with any number of workers.
 import dataclasses
 import hashlib
 import json
+import math
 import re
 from collections.abc import Mapping
 from datetime import UTC, datetime
@@ -16,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig import Controller, ControllerConfig, FeedForward, PIDGains, RBFNet
+from rig import Controller, ControllerConfig, FeedForward, LoopParams, PIDGains, RBFNet
 from rig.atomic import atomic_write
 from rig.controllers import HIDDEN, INPUTS
 from rig.jsonio import dumps
@@ -37,16 +38,20 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _content(schedule: GainSchedule, sample_time_s: float) -> dict:
+def _content(schedule: GainSchedule, sample_time_s: float, loop: LoopParams) -> dict:
     rows = [{"mass_kg": float(m), **{k: float(v[i]) for k, v in schedule.columns.items()}}
             for i, m in enumerate(schedule.masses_kg)]
+    for r in rows:  # a row whose rates are all zero is a fixed-gain PID with feed-forward
+        r["learning"] = "adaptive" if r["eta_p"] or r["eta_i"] or r["eta_d"] else "fixed"
     return {"format": FORMAT, "sample_time_s": sample_time_s,
+            "loop": {k: (v if math.isfinite(v) else None)
+                     for k, v in dataclasses.asdict(loop).items()},
             "units": {"mass_kg": "kg", **schedule.units}, "rows": rows}
 
 
 def content_sha256(doc: dict) -> str:
     """sha256 of the canonical JSON of the controller-facing content."""
-    keep = {k: doc[k] for k in ("format", "sample_time_s", "units", "rows")}
+    keep = {k: doc[k] for k in ("format", "sample_time_s", "loop", "units", "rows")}
     return hashlib.sha256(json.dumps(keep, sort_keys=True, separators=(",", ":"))
                           .encode()).hexdigest()
 
@@ -62,6 +67,8 @@ def _header(doc: dict) -> str:
              f'#define LOWG_GAINS_FORMAT "{doc["format"]}"',
              f'#define LOWG_GAINS_CONTENT_SHA256 "{doc["content_sha256"]}"',
              f"#define LOWG_SAMPLE_TIME_S {doc['sample_time_s']!r}",
+             *(f"#define LOWG_LOOP_{k.upper()} {v!r}" for k, v in doc["loop"].items()
+               if v is not None),
              f"#define LOWG_N_LOADS {len(rows)}", "",
              "/* A translation unit that reads only some arrays must not warn about the rest. */",
              "#if defined(__GNUC__) || defined(__clang__)",
@@ -76,10 +83,11 @@ def _header(doc: dict) -> str:
     return "\n".join(lines)
 
 
-def write_gains(schedule: GainSchedule, sample_time_s: float, out: Path, *,
+def write_gains(schedule: GainSchedule, sample_time_s: float, out: Path, *, loop: LoopParams,
                 provenance: dict) -> dict:
-    """Write DIR/gains.json, gains.csv and gains.h; return the JSON document."""
-    doc = _content(schedule, sample_time_s)
+    """Write DIR/gains.json, gains.csv and gains.h; return the JSON document. ``loop``: the
+    loop the table was tuned for (delay, sensor lags, drive limit)."""
+    doc = _content(schedule, sample_time_s, loop)
     doc["content_sha256"] = content_sha256(doc)
     doc["provenance"] = {**provenance, "lowg_version": version("lowg"),
                          "created_at": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")}
@@ -99,10 +107,13 @@ def controller_of_row(config: ControllerConfig, row: Mapping[str, float]) -> Con
     controller runs at that load (learning settings not in the row from ``config``)."""
     gains = PIDGains(row["kp_v_per_nm"], row["ki_v_per_nm_s"], row["kd_v_s_per_nm"],
                      row["derivative_filter_s"])
+    ts = config.sample_time_s
     learning = dataclasses.replace(
         config.rbf_pid, eta_p=row["eta_p"], eta_i=row["eta_i"], eta_d=row["eta_d"],
-        dead_zone_n=row["dead_zone_n"], kp_max=row["kp_max_v_per_nm"],
-        kd_max=row["kd_max_v_s_per_nm"] / config.sample_time_s)
+        dead_zone_n=row["dead_zone_n"],
+        kp_min=row["kp_min_v_per_nm"], kp_max=row["kp_max_v_per_nm"],
+        ki_min=row["ki_min_v_per_nm_s"] * ts, ki_max=row["ki_max_v_per_nm_s"] * ts,
+        kd_min=row["kd_min_v_s_per_nm"] / ts, kd_max=row["kd_max_v_s_per_nm"] / ts)
     net = RBFNet(np.array([[row[f"rbf_centre_{j}_{i}"] for i in range(INPUTS)]
                            for j in range(HIDDEN)]),
                  np.array([row[f"rbf_width_{j}"] for j in range(HIDDEN)]),

@@ -1,88 +1,240 @@
-"""Grid search over the RBF-PID's starting gains, learning rates and dead zone.
+"""The grid over the RBF-PID's starting gains, learning rates and dead zone, laid out on
+the stability margins of the loop as configured (:mod:`rig.margins`).
 
-Each axis names a field of the PID gains (``kp_v_per_nm``, ``ki_v_per_nm_s``,
-``kd_v_s_per_nm``, ``derivative_filter_s``) or of the learning settings (``eta_p``,
-``eta_i``, ``eta_d``, ``dead_zone_n``, ...); the grid is their product, scored by an
-:class:`~tune.objective.Objective` in batches of the compiled simulator. Learning rates may
-be 0: a candidate that learns nothing is the PID it starts from, and may well win.
+Starting PIDs are placed relative to the margin boundary, so that the grid fits any rig:
+for each integral corner w_i = k_i/k_p (rad/s) and derivative time tau_d = k_d/k_p (s) of
+the axes, k_p,lim is the largest k_p whose loop keeps every margin limit; the grid's k_p
+are fractions of it (``kp_fraction``). Every starting PID the grid holds keeps the margins
+by construction; none outside them is simulated.
 
-Points whose starting PID leaves too little stability margin (sensitivity peak of the
-linear loop over a limit) are not simulated. The search has two rounds (docs/tune.md):
-every other point is screened on one noise seed, and the best few (``finalists``) are
-scored again on all the objective's seeds.
+Each learned gain is confined to a box in which the margins hold (:func:`learned_bounds`):
+per gain, the widest range around its start that keeps the limits with the other gains at
+their start, then shrunk toward the start until every corner of the box keeps them too.
+
+Learning rates may be 0: a candidate that learns nothing is the PID it starts from (its
+start net and dead zone then change nothing, so it is one point, not one per net and
+dead zone), and it competes on the same footing.
 """
 
 import dataclasses
 import itertools
+import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from rig import Controller, ControllerConfig, FeedForward, PIDGains, RBFNet, RigParams
+from rig import Controller, ControllerConfig, FeedForward, LearningSettings, PIDGains, RBFNet
 from rig.errors import ConfigError
-from rig.linear import sensitivity_peak
+from rig.margins import LoopModel, MarginLimits
+from rig.params import RigParams
 from rig.simulator import SimSettings
 
 from .objective import Objective
 
-__all__ = ["finalists", "grid_candidates", "margin_kp_bound", "score_candidates",
-           "stable_points"]
+__all__ = ["GridPoint", "box_of", "finalists", "grid_points", "learned_bounds",
+           "learned_ranges", "margin_limited_kp", "row_box", "score_candidates",
+           "worst_margins"]
 
-_GAINS = {f.name for f in dataclasses.fields(PIDGains)}
-
-
-def grid_candidates(config: ControllerConfig, net: RBFNet, ff: FeedForward | None,
-                    axes: Mapping[str, Sequence[float]], indices: Sequence[int] | None = None
-                    ) -> tuple[list[dict], list[Controller]]:
-    """The grid's points (those at ``indices`` of the product order, or all) and their
-    RBF-PID controllers."""
-    learning_fields = {f.name for f in dataclasses.fields(type(config.rbf_pid))}
-    unknown = [a for a in axes if a not in _GAINS | learning_fields]
-    if unknown:
-        raise ConfigError(f"grid axis {unknown[0]!r} is neither a PID gain nor a learning "
-                          "setting")
-    names = list(axes)
-    points, controllers = [], []
-    grid = list(itertools.product(*(axes[n] for n in names)))
-    for values in (grid if indices is None else (grid[i] for i in indices)):
-        point = dict(zip(names, map(float, values), strict=True))
-        gains = dataclasses.replace(config.pid, **{k: v for k, v in point.items() if k in _GAINS})
-        learning = dataclasses.replace(config.rbf_pid, **{k: v for k, v in point.items()
-                                                          if k in learning_fields})
-        points.append(point)
-        controllers.append(dataclasses.replace(config, pid=gains).rbf_pid_controller(
-            net, ff, learning))
-    return points, controllers
+LEARNED = ("kp", "ki", "kd")  # the gains, in the order of the rates eta_p, eta_i, eta_d
+_SEARCH_STEPS = 14  # bisection steps: 1/16000 of the searched range
 
 
-def stable_points(plant: RigParams, config: ControllerConfig,
-                  axes: Mapping[str, Sequence[float]], max_sensitivity_peak: float) -> list[int]:
-    """Indices of the grid points whose starting PID gains keep the sensitivity peak M_s
-    of the linear loop (:func:`rig.linear.sensitivity_peak`) at or below the limit."""
-    names = [n for n in axes if n in _GAINS]
-    peaks = {}
-    keep = []
-    for i, values in enumerate(itertools.product(*axes.values())):
-        key = tuple(float(v) for n, v in zip(axes, values, strict=True) if n in _GAINS)
-        if key not in peaks:
-            gains = dataclasses.replace(config.pid, **dict(zip(names, key, strict=True)))
-            peaks[key] = sensitivity_peak(plant, gains, config.sample_time_s)
-        if peaks[key] <= max_sensitivity_peak:
-            keep.append(i)
-    return keep
+@dataclass(frozen=True)
+class GridPoint:
+    """A starting PID with its learning settings (rates, dead zone, the box of the learned
+    gains, in the kernel's incremental units) and whether the start net matters."""
+
+    gains: PIDGains
+    learning: LearningSettings
+
+    @property
+    def adaptive(self) -> bool:
+        ls = self.learning
+        return ls.eta_p > 0 or ls.eta_i > 0 or ls.eta_d > 0
+
+    def controller(self, config: ControllerConfig, net: RBFNet,
+                   ff: FeedForward | None) -> Controller:
+        return dataclasses.replace(config, pid=self.gains).rbf_pid_controller(
+            net, ff, self.learning)
 
 
-def margin_kp_bound(plant: RigParams, gains: PIDGains, sample_time_s: float,
-                    max_sensitivity_peak: float, hi: float = 1e3) -> float:
-    """The largest k_p, V/(N m), that keeps M_s within the limit at these k_i and k_d (from
-    ``gains.kp_v_per_nm``, which must keep it, up to ``hi``): the learned k_p's bound."""
-    lo = gains.kp_v_per_nm
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        ok = sensitivity_peak(plant, dataclasses.replace(gains, kp_v_per_nm=mid),
-                              sample_time_s) <= max_sensitivity_peak
-        lo, hi = (mid, hi) if ok else (lo, mid)
-    return lo
+def _pid(kp: float, corner_rad_s: float, derivative_time_s: float, filter_s: float) -> PIDGains:
+    return PIDGains(kp, corner_rad_s * kp, derivative_time_s * kp, filter_s)
+
+
+def _meets(model: LoopModel, gains: Sequence[PIDGains], limits: MarginLimits) -> np.ndarray:
+    return np.array([m.meets(limits) for m in model.margins_of(gains)])
+
+
+def margin_limited_kp(model: LoopModel, corners_rad_s: Sequence[float],
+                      derivative_times_s: Sequence[float], limits: MarginLimits,
+                      filter_s: float = 0.0, hi: float = 1e3) -> np.ndarray:
+    """k_p,lim, V/(N m), of each (corner, derivative time) pair: the largest k_p that keeps
+    the margin limits (bisection from 1e-3 up to ``hi``); NaN where not even 1e-3 does."""
+    wi, td = np.asarray(corners_rad_s, float), np.asarray(derivative_times_s, float)
+    lo, up = np.full(len(wi), 1e-3), np.full(len(wi), hi)
+
+    def ok(kp):
+        return _meets(model, [_pid(k, w, t, filter_s) for k, w, t in zip(kp, wi, td,
+                                                                           strict=True)],
+                      limits)
+
+    feasible = ok(lo)
+    for _ in range(2 * _SEARCH_STEPS):  # geometric: k_p spans decades
+        mid = np.sqrt(lo * up)
+        good = ok(mid)
+        lo, up = np.where(good, mid, lo), np.where(good, up, mid)
+    return np.where(feasible, lo, np.nan)
+
+
+def _with(gains: PIDGains, values: Mapping[str, float]) -> PIDGains:
+    names = {"kp": "kp_v_per_nm", "ki": "ki_v_per_nm_s", "kd": "kd_v_s_per_nm"}
+    return dataclasses.replace(gains, **{names[k]: v for k, v in values.items()})
+
+
+def _start(gains: PIDGains) -> dict[str, float]:
+    return {"kp": gains.kp_v_per_nm, "ki": gains.ki_v_per_nm_s, "kd": gains.kd_v_s_per_nm}
+
+
+def learned_ranges(model: LoopModel, starts: Sequence[PIDGains], limits: MarginLimits,
+                   cap: float) -> np.ndarray:
+    """(start, gain, end) -> the widest range of each gain around its start, from 0 to
+    ``cap`` times the start (a gain starting at 0: up to the derivative time 1 ms times
+    k_p), that keeps the limits with the other gains at their start; continuous units."""
+    out = np.empty((len(starts), len(LEARNED), 2))
+    for g, name in enumerate(LEARNED):
+        start = np.array([_start(x)[name] for x in starts])
+        kp = np.array([x.kp_v_per_nm for x in starts])
+        for end, far in enumerate((np.zeros(len(starts)), np.where(start > 0, cap * start,
+                                                                    1e-3 * kp))):
+            def ok(values, name=name):
+                return _meets(model, [_with(x, {name: v}) for x, v in zip(starts, values,
+                                                                          strict=True)],
+                              limits)
+            near, out_ = start.copy(), far.copy()
+            reach = ok(far)
+            for _ in range(_SEARCH_STEPS):
+                mid = 0.5 * (near + out_)
+                good = ok(mid)
+                near, out_ = np.where(good, mid, near), np.where(good, out_, mid)
+            out[:, g, end] = np.where(reach, far, near)
+    return out
+
+
+def learned_bounds(model: LoopModel, gains: PIDGains, learned: Sequence[bool],
+                   ranges: np.ndarray, limits: MarginLimits) -> dict[str, tuple[float, float]]:
+    """The box (lo, hi) of each gain, continuous units, in which the loop keeps the margin
+    limits: the learned gains' ``ranges`` (:func:`learned_ranges`, each with the others at
+    their start) shrunk toward the start until every corner of the box keeps the limits too.
+    Gains that do not learn: (start, start). ``gains`` must keep the limits."""
+    start = _start(gains)
+    names = [n for n, on in zip(LEARNED, learned, strict=True) if on]
+    lo_hi = {n: tuple(ranges[LEARNED.index(n)]) for n in names}
+
+    def corners(t: float) -> list[PIDGains]:
+        return [_with(gains, {n: start[n] + t * (lo_hi[n][side] - start[n])
+                              for n, side in zip(names, sides, strict=True)})
+                for sides in itertools.product((0, 1), repeat=len(names))]
+
+    t = 1.0
+    if len(names) > 1 and not _meets(model, corners(1.0), limits).all():
+        near, out = 0.0, 1.0
+        for _ in range(_SEARCH_STEPS):
+            mid = 0.5 * (near + out)
+            near, out = (mid, out) if _meets(model, corners(mid), limits).all() else (near, mid)
+        t = near
+    return {n: (start[n] + t * (lo_hi[n][0] - start[n]), start[n] + t * (lo_hi[n][1] - start[n]))
+            if n in names else (start[n], start[n]) for n in LEARNED}
+
+
+def worst_margins(model: LoopModel, gains: PIDGains, learning: LearningSettings,
+                  sample_time_s: float):
+    """The smallest margins over the corners of the learned gains' box (the start's own
+    where nothing learns): gain, phase, delay margin and the largest M_s."""
+    box = box_of(learning, sample_time_s)
+    points = [_with(gains, dict(zip(LEARNED, values, strict=True)))
+              for values in itertools.product(*(sorted(set(box[n])) for n in LEARNED))]
+    ms = model.margins_of(points)
+    return {"gain_margin": min(m.gain_margin for m in ms),
+            "phase_margin_deg": min(m.phase_margin_deg for m in ms),
+            "delay_margin_periods": min(m.delay_margin_periods for m in ms),
+            "sensitivity_peak": max(m.sensitivity_peak for m in ms),
+            "stable": all(m.stable for m in ms)}
+
+
+MARGIN_KEYS = ("gain_margin", "phase_margin_deg", "delay_margin_periods", "sensitivity_peak")
+
+
+def row_box(model: LoopModel, gains: PIDGains, learning: LearningSettings,
+            limits: MarginLimits) -> dict[str, float]:
+    """The columns of a table row that follow from its starting PID and which gains learn:
+    the learned gains' box (continuous units) on this loop's margins, the start's margins
+    and the worst over the box."""
+    learned = [rate > 0 for rate in (learning.eta_p, learning.eta_i, learning.eta_d)]
+    ranges = learned_ranges(model, [gains], limits, cap=4.0)[0]
+    box = learned_bounds(model, gains, learned, ranges, limits)
+    boxed = _learning_with_box(learning, {}, box, model.sample_time_s)
+    start = model.margins(gains)
+    worst = worst_margins(model, gains, boxed, model.sample_time_s)
+    return {"kp_min_v_per_nm": box["kp"][0], "kp_max_v_per_nm": box["kp"][1],
+            "ki_min_v_per_nm_s": box["ki"][0], "ki_max_v_per_nm_s": box["ki"][1],
+            "kd_min_v_s_per_nm": box["kd"][0], "kd_max_v_s_per_nm": box["kd"][1],
+            **{k: float(getattr(start, k)) for k in MARGIN_KEYS},
+            **{f"worst_{k}": float(worst[k]) for k in MARGIN_KEYS}}
+
+
+def box_of(learning: LearningSettings, sample_time_s: float) -> dict[str, tuple[float, float]]:
+    """The learned gains' box of the learning settings, in continuous units."""
+    ts = sample_time_s
+    return {"kp": (learning.kp_min, learning.kp_max),
+            "ki": (learning.ki_min / ts, learning.ki_max / ts),
+            "kd": (learning.kd_min * ts, learning.kd_max * ts)}
+
+
+def _learning_with_box(base: LearningSettings, rates: Mapping[str, float],
+                       box: Mapping[str, tuple[float, float]],
+                       sample_time_s: float) -> LearningSettings:
+    ts = sample_time_s
+    return dataclasses.replace(
+        base, **rates, kp_min=box["kp"][0], kp_max=box["kp"][1],
+        ki_min=box["ki"][0] * ts, ki_max=box["ki"][1] * ts,
+        kd_min=box["kd"][0] / ts, kd_max=box["kd"][1] / ts)
+
+
+def grid_points(model: LoopModel, config: ControllerConfig, axes: Mapping[str, Sequence[float]],
+                limits: MarginLimits) -> list[GridPoint]:
+    """The grid's points for one plant: starting PIDs at fractions of k_p,lim for each
+    integral corner and derivative time, each with every learning pattern of the rate
+    axes (``eta_p``, ``eta_i``, ``eta_d``) and, where k_i learns, every dead zone. A
+    ConfigError when no corner and derivative time of the axes keeps the margins."""
+    ts = config.sample_time_s
+    filter_s = config.pid.derivative_filter_s
+    pairs = list(itertools.product(axes["integral_corner_rad_s"], axes["derivative_time_s"]))
+    kp_lim = margin_limited_kp(model, [p[0] for p in pairs], [p[1] for p in pairs], limits,
+                               filter_s)
+    if np.all(np.isnan(kp_lim)):
+        raise ConfigError("[tune] grid: no integral corner and derivative time of the grid "
+                          "keeps the [margins] limits at any k_p")
+    starts = [_pid(frac * lim, wi, td, filter_s) for (wi, td), lim in zip(pairs, kp_lim,
+                                                                        strict=True)
+              if math.isfinite(lim) for frac in axes["kp_fraction"]]
+    patterns = []
+    for ep, ei, ed in itertools.product(axes["eta_p"], axes["eta_i"], axes["eta_d"]):
+        zones = axes["dead_zone_n"] if ei > 0 else axes["dead_zone_n"][:1]
+        patterns += [{"eta_p": ep, "eta_i": ei, "eta_d": ed, "dead_zone_n": dz}
+                     for dz in zones]
+    ranges = learned_ranges(model, starts, limits, cap=4.0)
+    points = []
+    for gains, rng in zip(starts, ranges, strict=True):
+        boxes = {}
+        for rates in patterns:
+            learned = tuple(rates[f"eta_{n[1]}"] > 0 for n in LEARNED)
+            if learned not in boxes:
+                boxes[learned] = learned_bounds(model, gains, learned, rng, limits)
+            points.append(GridPoint(gains, _learning_with_box(config.rbf_pid, rates,
+                                                              boxes[learned], ts)))
+    return points
 
 
 def score_candidates(plant: RigParams, controllers: Sequence[Controller], objective: Objective,

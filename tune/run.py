@@ -1,18 +1,30 @@
-"""The tuning stage: per load, the RBF start by the colony and a grid over the RBF-PID,
-then a schedule over load; parallel over loads and grid parts (:mod:`tune.parallel`).
+"""The tuning stage: per load, the grid laid out on the loop's margins, the RBF start by the
+colony, a screen on the nominal plant and the finalists scored over the stress set; then
+a schedule over load. Parallel over loads and grid parts (:mod:`tune.parallel`).
 
 Reproducible whatever the number of workers: every load gets its own generator, spawned
 from the configured seed (``SeedSequence.spawn``), and its simulation seeds drawn from it.
+
+The finalists' robust score (docs/tune.md): for each case c of the stress set
+(``rig.stress``: the nominal plant, delay + 1 period, sensor lags doubled, friction and
+damping at the ends of their spread, the ideal loop) and for the plants halfway to the
+neighbouring rows (the candidate's own controller standing for the interpolated one),
+J_c = J(paper's case) + J(0-3 Hz sweep) (tune.objective, N s; the nominal case over every
+objective seed, the others over the first) + 100 N s for each validation criterion
+(rig.criteria) a run breaks in the paper's case, the sweep or the step to m g; the score is
+mean_c J_c + max_c J_c. So the finalist that breaks the fewest criteria over the stress set
+wins, the robust J deciding among equals. The screen: J(paper's case), nominal plant.
 """
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from rig import (
     ConfigError,
+    Controller,
     ControllerConfig,
     FeedForward,
     PIDGains,
@@ -23,16 +35,12 @@ from rig import (
 )
 from rig._fields import param, validate
 from rig.controllers import HIDDEN, INPUTS
-from rig.linear import sensitivity_peak
+from rig.criteria import SCENARIOS, Criteria
+from rig.margins import LoopModel, MarginLimits
 from rig.simulator import SimSettings
+from rig.stress import StressSettings, halfway_masses, stress_cases
 
-from .grid import (
-    finalists,
-    grid_candidates,
-    margin_kp_bound,
-    score_candidates,
-    stable_points,
-)
+from .grid import GridPoint, finalists, grid_points, row_box, score_candidates
 from .objective import Objective
 from .parallel import Progress, Task, TaskError, Workers
 from .rbf_init import excitation, search_rbf_start
@@ -56,12 +64,12 @@ class TuneSettings:
     aco_iterations: int = param(lo=1, hi=10**5)
     excitation_s: float = param(lo=0.5, hi=1e4, unit="s")
     validation_s: float = param(lo=3.5, hi=1e4, unit="s")
+    step_s: float = param(lo=0.5, hi=1e4, unit="s")
     objective_seeds: int = param(lo=1, hi=100)
     smoothness: float = param(lo=0.0, hi=1e6)
-    max_sensitivity_peak: float = param(lo=1.0, hi=100.0)
-    grid_kp_v_per_nm: tuple[float, ...] = param(lo=0.0, hi=1e4, unit="V/(N m)")
-    grid_ki_v_per_nm_s: tuple[float, ...] = param(lo=0.0, hi=1e6, unit="V/(N m s)")
-    grid_kd_v_s_per_nm: tuple[float, ...] = param(lo=0.0, hi=100.0, unit="V s/(N m)")
+    grid_kp_fraction: tuple[float, ...] = param(lo=0.0, lo_open=True, hi=1.0)
+    grid_integral_corner_rad_s: tuple[float, ...] = param(lo=0.0, hi=1e5, unit="rad/s")
+    grid_derivative_time_s: tuple[float, ...] = param(lo=0.0, hi=0.1, unit="s")
     grid_eta_p: tuple[float, ...] = param(lo=0.0, hi=1e6)
     grid_eta_i: tuple[float, ...] = param(lo=0.0, hi=1e6)
     grid_eta_d: tuple[float, ...] = param(lo=0.0, hi=1e6)
@@ -71,24 +79,38 @@ class TuneSettings:
 
     def __post_init__(self) -> None:
         validate(self, "tune")
+        for name in ("grid_kp_fraction", "grid_integral_corner_rad_s", "grid_derivative_time_s",
+                     "grid_eta_p", "grid_eta_i", "grid_eta_d", "grid_dead_zone_n"):
+            if not getattr(self, name):
+                raise ConfigError(f"[tune] {name} is empty")
 
     def axes(self) -> dict[str, tuple[float, ...]]:
-        """The grid's axes by controller field."""
-        return {"kp_v_per_nm": self.grid_kp_v_per_nm, "ki_v_per_nm_s": self.grid_ki_v_per_nm_s,
-                "kd_v_s_per_nm": self.grid_kd_v_s_per_nm,
+        """The grid's axes (tune.grid.grid_points)."""
+        return {"kp_fraction": self.grid_kp_fraction,
+                "integral_corner_rad_s": self.grid_integral_corner_rad_s,
+                "derivative_time_s": self.grid_derivative_time_s,
                 "eta_p": self.grid_eta_p, "eta_i": self.grid_eta_i, "eta_d": self.grid_eta_d,
                 "dead_zone_n": self.grid_dead_zone_n}
 
 
+FAILURE_PENALTY_N_S = 100.0  # per validation criterion a finalist breaks in a case
 UNITS = {"kp_v_per_nm": "V/(N m)", "ki_v_per_nm_s": "V/(N m s)", "kd_v_s_per_nm": "V s/(N m)",
          "derivative_filter_s": "s", "eta_p": "1", "eta_i": "1", "eta_d": "1",
-         "dead_zone_n": "N", "kp_max_v_per_nm": "V/(N m)", "kd_max_v_s_per_nm": "V s/(N m)",
+         "dead_zone_n": "N",
+         "kp_min_v_per_nm": "V/(N m)", "kp_max_v_per_nm": "V/(N m)",
+         "ki_min_v_per_nm_s": "V/(N m s)", "ki_max_v_per_nm_s": "V/(N m s)",
+         "kd_min_v_s_per_nm": "V s/(N m)", "kd_max_v_s_per_nm": "V s/(N m)",
          "ff_accel_v_s2_per_m": "V s^2/m", "ff_velocity_v_s_per_m": "V s/m",
          **{f"rbf_centre_{j}_{i}": ("V" if i == 0 else "N m") for j in range(HIDDEN)
             for i in range(INPUTS)},
          **{f"rbf_width_{j}": "1" for j in range(HIDDEN)},
          **{f"rbf_weight_{j}": "N m" for j in range(HIDDEN)},
-         "score_n_s": "N s", "score_pid_n_s": "N s", "score_pid_ff_n_s": "N s",
+         "gain_margin": "1", "phase_margin_deg": "deg", "delay_margin_periods": "periods",
+         "sensitivity_peak": "1", "worst_gain_margin": "1", "worst_phase_margin_deg": "deg",
+         "worst_delay_margin_periods": "periods", "worst_sensitivity_peak": "1",
+         "score_n_s": "N s", "score_nominal_n_s": "N s", "score_worst_case_n_s": "N s",
+         "criteria_broken": "1",
+         "score_pid_n_s": "N s", "score_pid_ff_n_s": "N s",
          "score_default_rbf_pid_n_s": "N s"}
 SMOOTHED = {"kp_v_per_nm": {"lower": 0.0}, "ki_v_per_nm_s": {"lower": 0.0},
             "kd_v_s_per_nm": {"lower": 0.0}}
@@ -103,9 +125,11 @@ class _Load:
     scenarios: ScenarioConfig
     simulator: SimSettings
     s: TuneSettings
+    limits: MarginLimits
+    criteria: Criteria
     seq: np.random.SeedSequence
-    points: tuple[int, ...]  # the grid points with stability margin (product order)
-    kp_bounds: dict[tuple[float, float], float]  # (k_i, k_d) -> the learned k_p's bound
+    stress: tuple  # (name, plant) of each case the finalists are scored on
+    points: tuple[GridPoint, ...] = ()  # the grid (after the first round)
 
     @property
     def name(self) -> str:
@@ -120,44 +144,57 @@ class _Load:
     def ff(self) -> FeedForward:
         return FeedForward.from_motor(self.plant.motor)
 
-    def candidates(self, net: RBFNet, lo: int, hi: int) -> list:
-        """RBF-PID controllers of the load's grid points lo..hi-1 with this start net, the
-        learned gains bounded to the margin: k_p up to its bound, k_d up to its start."""
-        ts = self.controller.sample_time_s
-        return [dataclasses.replace(c, learning=dataclasses.replace(
-                    c.learning, kp_max=self.kp_bounds[_gain_key(c.gains)],
-                    kd_max=c.gains.kd_v_s_per_nm / ts))
-                for c in grid_candidates(self.controller, net, self.ff, self.s.axes(),
-                                         self.points[lo:hi])[1]]
+    def screened(self, nets: Sequence[RBFNet]) -> list[tuple[int, int]]:
+        """(point, net) of every screened candidate: each point with the first net, the
+        adaptive ones with every net (a point that learns nothing ignores its net)."""
+        return [(i, k) for k in range(len(nets)) for i, p in enumerate(self.points)
+                if k == 0 or p.adaptive]
 
-    def objective(self, seeds: Sequence[int]) -> Objective:
-        """The screen's objective: the paper's validation case."""
-        return Objective(self.scenarios.paper_validation(self.s.validation_s), tuple(seeds))
+    def candidates(self, nets: Sequence[RBFNet], which: Sequence[tuple[int, int]]) -> list:
+        return [self.points[i].controller(self.controller, nets[k], self.ff) for i, k in which]
 
-    def final_score(self, controllers: Sequence, seeds: Sequence[int]) -> np.ndarray:
-        """The finalists' score, N s: the paper's case plus the 0-3 Hz sweep (learning tuned
-        on the first alone can run away in the second)."""
-        sweep = Objective(self.scenarios.sweep(), tuple(seeds))
-        return sum(score_candidates(self.plant, controllers, o, self.simulator)["score"]
-                   for o in (self.objective(seeds), sweep))
+    def objectives(self, seeds: Sequence[int], judged: bool) -> dict[str, Objective]:
+        """The paper's validation case, the 0-3 Hz sweep and the step to m g by their
+        validation names; ``judged``: with the criteria, counting what each run breaks."""
+        sc, seeds = self.scenarios, tuple(seeds)
+        c = self.criteria if judged else None
+        return {"paper": Objective(sc.paper_validation(self.s.validation_s), seeds,
+                                   judged_as="paper", criteria=c),
+                "sweep": Objective(sc.sweep(), seeds, judged_as="sweep", criteria=c),
+                "step": Objective(sc.reference_step(self.s.step_s), seeds, from_arrival=True,
+                                  judged_as="step", criteria=c)}
+
+    def case_score(self, plant: RigParams, controllers: Sequence[Controller],
+                   seeds: Sequence[int], scenarios: Sequence[str] = SCENARIOS, *,
+                   judged: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Per controller on one plant: J of the paper's case and the sweep (N s) among
+        ``scenarios``, and, ``judged``, how many criteria its runs break in them (the step
+        to m g counts only so)."""
+        j, broken = np.zeros(len(controllers)), np.zeros(len(controllers))
+        objectives = self.objectives(seeds, judged)
+        for name in scenarios:
+            r = score_candidates(plant, controllers, objectives[name], self.simulator)
+            j += r["score"] if name != "step" else 0.0
+            broken += r["failures"]
+        return j, broken
+
+    def robust_score(self, controllers: Sequence[Controller], seeds: Sequence[int]
+                     ) -> dict[str, np.ndarray]:
+        """Per controller: the score mean_c J_c + max_c J_c over the stress set (J_c with
+        FAILURE_PENALTY_N_S per broken criterion), the nominal J, the worst J and the
+        criteria broken over the set."""
+        j, broken = (np.array(x) for x in zip(*(
+            self.case_score(plant, controllers, seeds if name == "nominal" else seeds[:1])
+            for name, plant in self.stress), strict=True))
+        penalised = j + FAILURE_PENALTY_N_S * broken
+        return {"score": penalised.mean(axis=0) + penalised.max(axis=0), "nominal": j[0],
+                "worst": j.max(axis=0), "broken": broken.sum(axis=0)}
 
 
-def _gain_key(g: PIDGains) -> tuple[float, float]:
-    return (g.ki_v_per_nm_s, g.kd_v_s_per_nm)
-
-
-def _kp_bounds(plant: RigParams, controller: ControllerConfig, s: TuneSettings,
-               points: Sequence[int]) -> dict[tuple[float, float], float]:
-    """The learned k_p's bound of each (k_i, k_d) among the points, from the smallest k_p
-    of the stable points that have it."""
-    start = {}
-    for c in grid_candidates(controller, RBFNet.for_plant(plant, controller.sample_time_s),
-                             None, s.axes(), points)[1]:
-        key = _gain_key(c.gains)
-        if key not in start or c.gains.kp_v_per_nm < start[key].kp_v_per_nm:
-            start[key] = c.gains
-    return {k: margin_kp_bound(plant, g, controller.sample_time_s, s.max_sensitivity_peak)
-            for k, g in start.items()}
+def _prepare(load: _Load) -> tuple[GridPoint, ...]:
+    """The load's grid on its nominal loop's margins."""
+    model = LoopModel(load.plant, load.controller.sample_time_s)
+    return tuple(grid_points(model, load.controller, load.s.axes(), load.limits))
 
 
 def _colony_net(load: _Load) -> RBFNet:
@@ -171,107 +208,126 @@ def _colony_net(load: _Load) -> RBFNet:
     return net
 
 
-def _screen(load: _Load, net: RBFNet, lo: int, hi: int) -> np.ndarray:
-    """Screening scores of grid points lo..hi-1 with this start net (first objective seed)."""
+def _screen(load: _Load, nets: Sequence[RBFNet], which: Sequence[tuple[int, int]]
+            ) -> np.ndarray:
+    """Screening scores of some (point, net) candidates on the nominal plant (first
+    objective seed): the paper's case."""
     _, seeds = load.draws()
-    return score_candidates(load.plant, load.candidates(net, lo, hi),
-                            load.objective(seeds[1:2]),
-                            load.simulator)["score"]
+    return load.case_score(load.plant, load.candidates(nets, which), seeds[1:2], ("paper",),
+                           judged=False)[0]
 
 
 def _finish(load: _Load, nets: Sequence[RBFNet], screened: np.ndarray) -> dict:
-    """The finalists of the screen (nets x points) rescored on every objective seed and on
-    the sweep, the best one as the load's row, with the baselines' scores beside it."""
+    """The finalists of the screen rescored over the stress set, the best one as the load's
+    row, with its margins and the baselines' nominal scores beside it."""
     _, seeds = load.draws()
-    n_points = screened.shape[1]
-    chosen = finalists(screened.ravel(), load.s.screen_keep)
-    final = [load.candidates(nets[k // n_points], k % n_points, k % n_points + 1)[0]
-             for k in chosen]
-    score = load.final_score(final, seeds[1:])
-    best = int(np.argmin(score))
-    net = nets[chosen[best] // n_points]
-    ctrl = final[best]
+    which = load.screened(nets)
+    chosen = [which[k] for k in finalists(screened, load.s.screen_keep)]
+    final = load.candidates(nets, chosen)
+    robust = load.robust_score(final, seeds[1:])
+    best = int(np.argmin(robust["score"]))
+    point, net = load.points[chosen[best][0]], nets[chosen[best][1]]
     ff, cfg = load.ff, load.controller
-    base = {"score": load.final_score([cfg.pid_controller(), cfg.pid_controller(ff),
-                                       cfg.rbf_pid_controller(nets[-1], ff)], seeds[1:])}
-    gains, learning = ctrl.gains, ctrl.learning
+    base, _ = load.case_score(load.plant, [cfg.pid_controller(), cfg.pid_controller(ff),
+                                           cfg.rbf_pid_controller(nets[0], ff)], seeds[1:],
+                              ("paper", "sweep"), judged=False)
+    gains, learning = point.gains, point.learning
     row = {"mass_kg": load.plant.mass_kg, "kp_v_per_nm": gains.kp_v_per_nm,
            "ki_v_per_nm_s": gains.ki_v_per_nm_s, "kd_v_s_per_nm": gains.kd_v_s_per_nm,
            "derivative_filter_s": gains.derivative_filter_s, "eta_p": learning.eta_p,
            "eta_i": learning.eta_i, "eta_d": learning.eta_d, "dead_zone_n": learning.dead_zone_n,
-           "kp_max_v_per_nm": learning.kp_max,
-           "kd_max_v_s_per_nm": learning.kd_max * cfg.sample_time_s,
+           **row_box(LoopModel(load.plant, cfg.sample_time_s), gains, learning, load.limits),
            "ff_accel_v_s2_per_m": ff.accel_gain_v_s2_per_m,
            "ff_velocity_v_s_per_m": ff.velocity_gain_v_s_per_m,
-           "score_n_s": float(score[best]), "score_pid_n_s": float(base["score"][0]),
-           "score_pid_ff_n_s": float(base["score"][1]),
-           "score_default_rbf_pid_n_s": float(base["score"][2])}
+           "score_n_s": float(robust["score"][best]),
+           "score_nominal_n_s": float(robust["nominal"][best]),
+           "score_worst_case_n_s": float(robust["worst"][best]),
+           "criteria_broken": float(robust["broken"][best]),
+           "score_pid_n_s": float(base[0]), "score_pid_ff_n_s": float(base[1]),
+           "score_default_rbf_pid_n_s": float(base[2])}
     for j in range(HIDDEN):
         row |= {f"rbf_centre_{j}_{i}": float(net.centres[j, i]) for i in range(INPUTS)}
         row |= {f"rbf_width_{j}": float(net.widths[j]), f"rbf_weight_{j}": float(net.weights[j])}
     return row
 
 
-def _screen_tasks(load: _Load, net: RBFNet, which: str) -> list[Task]:
-    n = len(load.points)
-    parts = range(0, n, load.s.task_candidates)
-    return [Task(f"{load.name}: grid part {k + 1}/{len(parts)}, {which} start net", _screen,
-                 (load, net, lo, min(n, lo + load.s.task_candidates)))
+def _screen_tasks(load: _Load, nets: Sequence[RBFNet]) -> list[Task]:
+    which = load.screened(nets)
+    parts = range(0, len(which), load.s.task_candidates)
+    return [Task(f"{load.name}: grid part {k + 1}/{len(parts)}", _screen,
+                 (load, nets, which[lo:lo + load.s.task_candidates]))
             for k, lo in enumerate(parts)]
 
 
 def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: ScenarioConfig,
-               simulator: SimSettings, s: TuneSettings, *, n_jobs: int | None = None,
+               simulator: SimSettings, s: TuneSettings, limits: MarginLimits,
+               stress: StressSettings, criteria: Criteria, *,
+               relative_ci: Mapping[str, float] | None = None, n_jobs: int | None = None,
                scheduler: str | None = None, progress: Progress | None = None,
                loads_kg: Sequence[float] | None = None) -> GainSchedule:
     """Tune every load and smooth the schedule, in three rounds of parallel tasks: the
-    colony per load (beside the screen of the model-based start net), the screen of the
-    colony's net, then the finalists per load.
+    grid on the margins and the colony per load, the screen of both start nets, the
+    finalists over the stress set per load. ``relative_ci``: the identified intervals'
+    relative half widths (friction, damping), widening the stress set's spreads.
 
     A task that kills its worker or exceeds ``task_timeout_s`` ends the run with a
     :class:`TaskError` naming it (load and part).
     """
     masses = sorted(loads_kg if loads_kg is not None else s.loads_kg)
     loads = []
-    for m, seq in zip(masses, np.random.SeedSequence(s.seed).spawn(len(masses)), strict=True):
+    for i, (m, seq) in enumerate(zip(masses, np.random.SeedSequence(s.seed).spawn(len(masses)),
+                                     strict=True)):
         plant = rig.at_mass(m)
-        points = stable_points(plant, controller, s.axes(), s.max_sensitivity_peak)
-        if not points:
-            raise ConfigError(f"[tune] grid: no point keeps the sensitivity peak at "
-                              f"{m:g} kg within max_sensitivity_peak = "
-                              f"{s.max_sensitivity_peak:g}")
-        loads.append(_Load(plant, controller, scenarios, simulator, s, seq, tuple(points),
-                           _kp_bounds(plant, controller, s, points)))
+        cases = [(c.name, c.plant) for c in stress_cases(plant, stress, relative_ci)]
+        cases += [(f"load {h:g} kg", rig.at_mass(h)) for h in halfway_masses(masses, i)]
+        loads.append(_Load(plant, controller, scenarios, simulator, s, limits, criteria, seq,
+                           tuple(cases)))
     model_nets = [RBFNet.for_plant(d.plant, controller.sample_time_s) for d in loads]
-    first = [Task(f"{d.name}: RBF start by the ant colony", _colony_net, (d,)) for d in loads]
-    model_screen = [_screen_tasks(d, net, "model-based") for d, net in zip(loads, model_nets,
-                                                                             strict=True)]
     if progress is not None:
-        progress.add(2 * len(loads) + 2 * sum(map(len, model_screen)))
+        progress.add(3 * len(loads))
     with Workers(n_jobs if n_jobs is not None else s.n_jobs, s.task_timeout_s,
                  scheduler=scheduler, progress=progress) as workers:
-        out = workers.run(first + [t for ts in model_screen for t in ts])
-        colony_nets, model_scores = out[:len(loads)], out[len(loads):]
-        colony_scores = workers.run([t for d, net in zip(loads, colony_nets, strict=True)
-                                     for t in _screen_tasks(d, net, "colony")])
-        cuts = np.cumsum([0] + [len(ts) for ts in model_screen])
+        out = workers.run([Task(f"{d.name}: grid on the margins", _prepare, (d,)) for d in loads]
+                          + [Task(f"{d.name}: RBF start by the ant colony", _colony_net, (d,))
+                             for d in loads])
+        loads = [dataclasses.replace(d, points=p) for d, p in zip(loads, out[:len(loads)],
+                                                                  strict=True)]
+        nets = [(model_nets[i], out[len(loads) + i]) for i in range(len(loads))]
+        screens = [_screen_tasks(d, n) for d, n in zip(loads, nets, strict=True)]
+        if progress is not None:
+            progress.add(sum(map(len, screens)))
+        scores = workers.run([t for ts in screens for t in ts])
+        cuts = np.cumsum([0] + [len(ts) for ts in screens])
         rows = workers.run([
-            Task(f"{d.name}: finalists", _finish, (d, (colony_nets[i], model_nets[i]), np.stack([
-                np.concatenate(scores[cuts[i]:cuts[i + 1]])
-                for scores in (colony_scores, model_scores)])))
+            Task(f"{d.name}: finalists over the stress set", _finish,
+                 (d, nets[i], np.concatenate(scores[cuts[i]:cuts[i + 1]])))
             for i, d in enumerate(loads)])
-    schedule = GainSchedule.from_rows(rows, UNITS, SMOOTHED, s.smoothness)
-    if _worst_sensitivity_peak(rig, controller, schedule) > s.max_sensitivity_peak:
-        schedule = GainSchedule.from_rows(rows, UNITS, SMOOTHED, 0.0)
-    return schedule
+    smoothed = GainSchedule.from_rows(rows, UNITS, SMOOTHED, s.smoothness)
+    if _schedule_keeps_margins(rig, controller, limits, smoothed):
+        rows = [_reboxed(rig, controller, limits, smoothed, m) for m in smoothed.masses_kg]
+    return GainSchedule.from_rows(rows, UNITS, {}, 0.0)
 
 
-def _worst_sensitivity_peak(rig: RigConfig, controller: ControllerConfig,
-                            schedule: GainSchedule) -> float:
-    """The largest M_s of the schedule's starting PID at its loads and halfway between."""
+def _start_gains(row: Mapping[str, float]) -> PIDGains:
+    return PIDGains(**{f.name: row[f.name] for f in dataclasses.fields(PIDGains)})
+
+
+def _schedule_keeps_margins(rig: RigConfig, controller: ControllerConfig,
+                            limits: MarginLimits, schedule: GainSchedule) -> bool:
+    """Whether the schedule's starting PID keeps the margin limits at its loads and halfway
+    between them."""
     m = schedule.masses_kg
-    masses = np.union1d(m, (m[1:] + m[:-1]) / 2)
-    fields = [f.name for f in dataclasses.fields(PIDGains)]
-    return max(sensitivity_peak(rig.at_mass(float(x)), PIDGains(
-        **{k: v for k, v in schedule.at(float(x)).items() if k in fields}),
-        controller.sample_time_s) for x in masses)
+    return all(LoopModel(rig.at_mass(float(x)), controller.sample_time_s).margins(
+        _start_gains(schedule.at(float(x)))).meets(limits)
+        for x in np.union1d(m, (m[1:] + m[:-1]) / 2))
+
+
+def _reboxed(rig: RigConfig, controller: ControllerConfig, limits: MarginLimits,
+             schedule: GainSchedule, mass_kg: float) -> dict:
+    """A smoothed row with its learned gains' box and margins derived again around its
+    (moved) starting PID."""
+    row = {"mass_kg": float(mass_kg), **schedule.at(float(mass_kg))}
+    learning = dataclasses.replace(controller.rbf_pid, eta_p=row["eta_p"], eta_i=row["eta_i"],
+                                   eta_d=row["eta_d"])
+    model = LoopModel(rig.at_mass(float(mass_kg)), controller.sample_time_s)
+    return row | row_box(model, _start_gains(row), learning, limits)

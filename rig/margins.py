@@ -1,0 +1,219 @@
+"""Stability margins of the sampled loop, with the loop as configured (rig.loop).
+
+The loop: the incremental PID (as the kernel runs it, derivative filter included) on the
+sling-torque error r (F_ref - F_m), its voltage reaching the drum ``delay_periods`` later
+and held (zero-order hold), the drum sliding (friction other than viscous left out), the
+force read through the sensor's lag. Sampled exactly: with the delay d = n + f periods,
+
+    x(k+1) = Phi x(k) + B1 u(k - n - 1) + B2 u(k - n),
+    Phi = e^{A T},  B1 = e^{A (1 - f) T} Gamma(f T),  B2 = Gamma((1 - f) T),
+
+Gamma(t) = int_0^t e^{A s} ds B, and F_m(k) = c x(k), from :func:`rig.linear.loop_state_space`
+(the simulator's own matrices). On the unit circle z = e^{j w T} the loop transfer is
+L = r C(z) G(z). Definitions as python-control's ``stability_margins`` and MATLAB's
+``allmargin``: the gain margin 1/|L| where the phase crosses -180 deg (the smallest above
+1), the phase margin 180 deg + arg L where |L| = 1 (the smallest), the delay margin
+PM / (w_c T) in control periods: the extra delay the loop tolerates beyond the configured
+one; M_s = max |1/(1 + L)|. Stability from the closed loop's eigenvalues.
+"""
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._fields import param, validate
+from .controllers import PIDGains
+from .linear import FORCE_SENSOR, discretise, loop_state_space
+from .params import RigParams
+
+__all__ = ["LoopModel", "MarginLimits", "Margins", "loop_margins"]
+
+
+@dataclass(frozen=True)
+class MarginLimits:
+    """The [margins] table: the least margins a starting PID (and every gain the learning
+    may reach) must keep."""
+
+    min_gain_margin: float = param(2.0, lo=1.0, hi=100.0)
+    min_phase_margin_deg: float = param(35.0, lo=0.0, hi=90.0, unit="deg")
+    min_delay_margin_periods: float = param(1.0, lo=0.0, hi=100.0, unit="control periods")
+    max_sensitivity_peak: float = param(2.0, lo=1.0, hi=100.0)
+
+    def __post_init__(self) -> None:
+        validate(self, "margins")
+
+
+@dataclass(frozen=True)
+class Margins:
+    """The margins of one loop (inf where nothing crosses; all 0 for an unstable loop)."""
+
+    stable: bool
+    gain_margin: float
+    phase_margin_deg: float
+    delay_margin_periods: float
+    sensitivity_peak: float
+    crossover_hz: float  # the gain crossover that sets the delay margin
+
+    def failures(self, limits: MarginLimits) -> list[str]:
+        """What breaks the limits, each as a phrase with the value and the limit."""
+        if not self.stable:
+            return ["unstable"]
+        out = []
+        if self.gain_margin < limits.min_gain_margin:
+            out.append(f"gain margin {self.gain_margin:.3g} below {limits.min_gain_margin:g}")
+        if self.phase_margin_deg < limits.min_phase_margin_deg:
+            out.append(f"phase margin {self.phase_margin_deg:.3g} deg below "
+                       f"{limits.min_phase_margin_deg:g} deg")
+        if self.delay_margin_periods < limits.min_delay_margin_periods:
+            out.append(f"delay margin {self.delay_margin_periods:.3g} periods below "
+                       f"{limits.min_delay_margin_periods:g}")
+        if self.sensitivity_peak > limits.max_sensitivity_peak:
+            out.append(f"sensitivity peak {self.sensitivity_peak:.3g} above "
+                       f"{limits.max_sensitivity_peak:g}")
+        return out
+
+    def meets(self, limits: MarginLimits) -> bool:
+        return not self.failures(limits)
+
+    def as_dict(self) -> dict[str, float | bool | None]:
+        """For JSON: infinite margins as None."""
+        def finite(x: float) -> float | None:
+            return float(x) if math.isfinite(x) else None
+        return {"stable": self.stable, "gain_margin": finite(self.gain_margin),
+                "phase_margin_deg": finite(self.phase_margin_deg),
+                "delay_margin_periods": finite(self.delay_margin_periods),
+                "sensitivity_peak": finite(self.sensitivity_peak),
+                "crossover_hz": finite(self.crossover_hz)}
+
+
+class LoopModel:
+    """The sampled loop of one plant, from the voltage to the force sensor's sample:
+    precomputed once, then the margins of any PID gains (:meth:`margins`)."""
+
+    def __init__(self, plant: RigParams, sample_time_s: float, n_freq: int = 1200) -> None:
+        a, b, c, _, c_m = loop_state_space(plant, stuck=False)
+        keep = [0, 1, 2] + ([FORCE_SENSOR] if c_m is not None else [])  # what U reaches
+        a, b = a[np.ix_(keep, keep)], b[keep, :1]
+        out = (c_m if c_m is not None else c)[keep]
+        ts = sample_time_s
+        d = plant.loop.delay_periods
+        n = math.floor(d + 1e-12)
+        f = d - n
+        phi, _ = discretise(a, b, ts)
+        e_rest, g_rest = discretise(a, b, (1.0 - f) * ts)
+        _, g_first = discretise(a, b, f * ts)
+        self.phi, self.b1, self.b2 = phi, (e_rest @ g_first)[:, 0], g_rest[:, 0]
+        self.c = out
+        self.n_delay = n
+        self.sample_time_s = ts
+        self.radius_m = plant.motor.drum_radius_m
+        # G(z) = c (zI - Phi)^-1 (B1 z^-(n+1) + B2 z^-n) on a log grid up to Nyquist.
+        self.w_rad_s = np.geomspace(0.1, math.pi / ts, n_freq)
+        z = np.exp(1j * self.w_rad_s * ts)[:, None]
+        drive = self.b1 * z ** -(n + 1) + self.b2 * z ** -n
+        x = np.linalg.solve(z[:, :, None] * np.eye(len(keep)) - phi, drive[:, :, None])
+        self.g = x[:, :, 0] @ out
+
+    def controller_response(self, gains: PIDGains) -> np.ndarray:
+        """C(e^{j w T}) of the incremental PID on the grid, V per N m."""
+        kp, ki_s, kd_s = gains.incremental(self.sample_time_s)
+        ts = self.sample_time_s
+        beta = ts / (gains.derivative_filter_s + ts)
+        q = np.exp(-1j * self.w_rad_s * ts)
+        return (kp + ki_s / (1 - q) + kd_s * beta * (1 - q) / (1 - (1 - beta) * q))
+
+    def loop_response(self, gains: PIDGains) -> np.ndarray:
+        """L(e^{j w T}) = r C G on the grid (negative feedback)."""
+        return self.radius_m * self.controller_response(gains) * self.g
+
+    def sensitivity(self, gains: PIDGains) -> np.ndarray:
+        """|1/(1 + L)| on the grid (for plots)."""
+        return 1.0 / np.abs(1.0 + self.loop_response(gains))
+
+    def closed_loop(self, gains: PIDGains) -> np.ndarray:
+        """z(k+1) = M z(k), z = [x, u(k-1) .. u(k-n-1), e(k-1), e_f(k-1), e_f(k-2)]."""
+        kp, ki_s, kd_s = gains.incremental(self.sample_time_s)
+        ts = self.sample_time_s
+        beta = ts / (gains.derivative_filter_s + ts)
+        nx, n = len(self.c), self.n_delay
+        iu, ie = nx, nx + n + 1  # u(k-1) first, then older; e(k-1), e_f(k-1), e_f(k-2)
+        size = ie + 3
+        unit = np.eye(size)
+        e_row = np.zeros(size)
+        e_row[:nx] = -self.radius_m * self.c  # e(k) = -r F_m(k) about the reference
+        ef_row = (1 - beta) * unit[ie + 1] + beta * e_row
+        u_row = (unit[iu] + kp * (e_row - unit[ie]) + ki_s * e_row
+                 + kd_s * (ef_row - 2 * unit[ie + 1] + unit[ie + 2]))
+        m = np.zeros((size, size))
+        m[:nx, :nx] = self.phi
+        m[:nx] += np.outer(self.b1, unit[iu + n])  # u(k - n - 1)
+        m[:nx] += np.outer(self.b2, u_row if n == 0 else unit[iu + n - 1])  # u(k - n)
+        m[iu] = u_row
+        for i in range(1, n + 1):
+            m[iu + i] = unit[iu + i - 1]
+        m[ie], m[ie + 1], m[ie + 2] = e_row, ef_row, unit[ie + 1]
+        return m
+
+    def stable(self, gains: PIDGains) -> bool:
+        """Whether the closed loop's eigenvalues lie inside the unit circle."""
+        return bool(np.max(np.abs(np.linalg.eigvals(self.closed_loop(gains)))) < 1.0)
+
+    def margins(self, gains: PIDGains) -> Margins:
+        """Gain, phase and delay margins and M_s of the loop closed by ``gains``."""
+        return self.margins_of([gains])[0]
+
+    def margins_of(self, many: Sequence[PIDGains]) -> list[Margins]:
+        """:meth:`margins` of each of many gains (the eigenvalues in one batch)."""
+        if not many:
+            return []
+        radius = np.max(np.abs(np.linalg.eigvals(np.stack([self.closed_loop(g)
+                                                            for g in many]))), axis=1)
+        return [self._margins(g) if rho < 1.0 else UNSTABLE for g, rho in zip(many, radius,
+                                                                             strict=True)]
+
+    def _margins(self, gains: PIDGains) -> Margins:
+        loop = self.loop_response(gains)
+        w = self.w_rad_s
+        mag, phase = np.abs(loop), np.unwrap(np.angle(loop))
+        ms = float(np.max(1.0 / np.abs(1.0 + loop)))
+        # Gain crossovers: |L| through 1, interpolated in log |L| over log w.
+        lm = np.log(mag)
+        idx = np.nonzero(np.sign(lm[:-1]) != np.sign(lm[1:]))[0]
+        pm, dm, wc = math.inf, math.inf, math.nan
+        for i in idx:
+            t = lm[i] / (lm[i] - lm[i + 1])
+            wi = w[i] * (w[i + 1] / w[i]) ** t
+            ph = phase[i] + t * (phase[i + 1] - phase[i])
+            margin = (ph + math.pi) % (2 * math.pi)  # lag still to go to -180 deg
+            pm = min(pm, math.degrees(margin if margin <= math.pi else margin - 2 * math.pi))
+            dm_i = margin / (wi * self.sample_time_s)
+            if dm_i < dm:
+                dm, wc = dm_i, wi
+        # Phase crossovers: arg L through -180 deg (mod 360), where |L| < 1; and Nyquist,
+        # where a sampled loop's L is real.
+        turns = np.floor((phase + math.pi) / (2 * math.pi))
+        jdx = np.nonzero(turns[:-1] != turns[1:])[0]
+        gains_at = [mag[i] + (mag[i + 1] - mag[i]) * _fraction(phase, i) for i in jdx]
+        if loop[-1].real < 0 and abs(loop[-1].imag) <= 1e-9 * abs(loop[-1]):
+            gains_at.append(mag[-1])
+        below = [g for g in gains_at if g < 1.0]
+        gm = 1.0 / max(below) if below else math.inf
+        return Margins(True, float(gm), float(pm), float(dm), ms, float(wc / (2 * math.pi)))
+
+
+UNSTABLE = Margins(False, 0.0, 0.0, 0.0, math.inf, math.nan)
+
+
+def _fraction(phase: np.ndarray, i: int) -> float:
+    """Where between grid points i and i+1 the phase crosses -180 deg (mod 360)."""
+    turns = np.floor((phase[i:i + 2] + math.pi) / (2 * math.pi))
+    target = 2 * math.pi * max(turns) - math.pi
+    return float((target - phase[i]) / (phase[i + 1] - phase[i]))
+
+
+def loop_margins(plant: RigParams, gains: PIDGains, sample_time_s: float) -> Margins:
+    """The margins of ``gains`` on ``plant``'s configured loop (one-off; build a
+    :class:`LoopModel` to evaluate many gains on one plant)."""
+    return LoopModel(plant, sample_time_s).margins(gains)
