@@ -131,7 +131,8 @@ def _from_document(path: Path, doc: dict) -> LowgConfig:
         scenarios=build(ScenarioConfig, doc.get("scenarios", {}), "scenarios"),
         simulator=SimSettings(**sim_table),
         sensors=build(SensorModel, doc.get("sensors", {}), "sensors"),
-        recording=build(RecordingConfig, doc["recording"], "recording"),
+        recording=build(RecordingConfig, doc["recording"], "recording").for_rig(
+            rig.gravity_m_s2, rig.mass_min_kg, rig.mass_max_kg),
         identify=build(IdentifySettings, doc["identify"], "identify"),
         tune=build(TuneSettings, doc["tune"], "tune"),
         validate=build(ValidateSettings, doc["validate"], "validate"),
