@@ -93,22 +93,29 @@ def _inspect(args) -> int:
 
     cfg = load_config(args.config)
     rec = read_recording(args.file, cfg.recording, salvage=args.salvage)
+    kind = rec.rig.get("format") or ("rosbag2" if rec.path.is_dir() else "MCAP")
     doc = {
-        "file": str(rec.path), "valid": True, "format": rec.rig["format"],
-        "duration_s": rec.duration_s, "start_time_ns": rec.start_time_ns,
-        "topics": rec.topics, "metadata": rec.metadata,
+        "file": str(rec.path), "valid": True, "format": kind,
+        "parts": [str(p) for p in rec.parts], "duration_s": rec.duration_s,
+        "start_time_ns": rec.start_time_ns, "rig": rec.rig, "sources": rec.sources,
+        "checks": rec.checks, "topics": rec.topics, "metadata": rec.metadata,
         "repairs": [r.__dict__ for r in rec.repairs], "lost": rec.lost,
         "signals": [c for c in rec.data.columns if c != "time_s"],
     }
     if args.json:
         print(dumps(doc), end="")
         return 0
-    print(f"{rec.path}: valid {rec.rig['format']} recording, {rec.duration_s:.3f} s")
+    parts = f" ({len(rec.parts)} parts)" if len(rec.parts) > 1 else ""
+    print(f"{rec.path}: valid {kind} recording{parts}, {rec.duration_s:.3f} s")
     print(f"  rig {rec.rig['rig_id']}, load {rec.load_mass_kg:g} kg, experiment "
           f"{rec.experiment}, controller {rec.rig['controller']}")
+    for key, source in rec.sources.items():
+        if source != "the 'rig' metadata record":
+            print(f"  {key}: {source}")
     for topic, info in rec.topics.items():
         rate = f"{info['rate_hz']:.1f} Hz" if "rate_hz" in info else "on change"
         print(f"  {topic:18s} {info['messages']:8d} messages  {rate}")
+    print(f"  checks: {', '.join(f'{k} {v}' for k, v in rec.checks.items()) or 'none'}")
     print(f"  repairs: {', '.join(f'{r.kind} {r.topic} {r.count}' for r in rec.repairs) or 'none'}")
     if rec.lost:
         print(f"  salvaged: {rec.lost}")
@@ -255,13 +262,13 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--config", help="rig config (default data/rig.toml)")
     s.set_defaults(run=_simulate)
     i = sub.add_parser("inspect", help="check a recording and say what it holds")
-    i.add_argument("file")
+    i.add_argument("file", help="an .mcap file or a rosbag2 folder")
     i.add_argument("--json", action="store_true")
     i.add_argument("--salvage", action="store_true", help="read the intact part of a cut file")
     i.add_argument("--config", help="rig config (default data/rig.toml)")
     i.set_defaults(run=_inspect)
     d = sub.add_parser("identify", help="friction, ripple and buffer from recordings")
-    d.add_argument("recordings", nargs="+", metavar="REC.mcap")
+    d.add_argument("recordings", nargs="+", metavar="REC", help=".mcap files or rosbag2 folders")
     d.add_argument("--out", required=True, metavar="DIR")
     d.add_argument("--config", help="rig config (default data/rig.toml)")
     d.set_defaults(run=_identify)

@@ -29,7 +29,7 @@ from rig.atomic import atomic_write
 from rig.errors import LowgError
 from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
 from rig.jsonio import read_json, write_json
-from rig.recording import read_recording
+from rig.recording import content_sha256, find_recordings, read_recording
 from tune.export import file_sha256, write_gains
 from tune.run import tune_loads
 
@@ -162,14 +162,16 @@ def _read_day(cfg: LowgConfig, logs: Path, log: logging.Logger) -> tuple[list, l
     be read is named and left out."""
     if not logs.is_dir():
         raise LowgError(f"{logs}: no such folder of recordings")
-    paths = sorted(logs.glob("*.mcap"))
+    paths, others = find_recordings(logs)
+    for other in others:
+        log.warning("%s: not a recording (.mcap file or rosbag2 folder): ignored", other)
     if not paths:
-        raise LowgError(f"{logs}: no .mcap recording in the folder")
+        raise LowgError(f"{logs}: no recording in the folder (.mcap files, rosbag2 folders)")
     recs, inputs = [], []
     for path in paths:
         try:
             recs.append(read_recording(path, cfg.recording))
-            inputs.append({"path": str(path), "sha256": file_sha256(path), "read": True})
+            inputs.append({"path": str(path), "sha256": content_sha256(path), "read": True})
         except LowgError as exc:
             log.warning("%s: left out: %s", path, exc)
             inputs.append({"path": str(path), "read": False, "error": str(exc)})

@@ -10,7 +10,7 @@ dropped), :func:`read_recording` aligns the configured signals on one uniform ti
 says where the rig facts came from, and reports every repair it made.
 """
 
-from .bag import find_recordings
+from .bag import content_sha256, find_recordings
 from .generic import read_topics_generic
 from .identity import FORMAT
 from .mapping import (
@@ -41,6 +41,7 @@ __all__ = [
     "SignalMap",
     "TopicData",
     "TopicWant",
+    "content_sha256",
     "find_recordings",
     "read_recording",
     "read_topics",

@@ -7,13 +7,14 @@ or whole-file compression, and a part whose message count differs from the metad
 errors naming the bag and the part.
 """
 
+import hashlib
 from pathlib import Path
 
 import yaml
 
 from .result import fail
 
-__all__ = ["find_recordings", "is_bag", "parts_of"]
+__all__ = ["content_sha256", "find_recordings", "is_bag", "parts_of"]
 
 _INFO = "rosbag2_bagfile_information"
 
@@ -93,3 +94,23 @@ def find_recordings(folder: Path) -> tuple[list[Path], list[Path]]:
         else:
             others.append(entry)
     return recordings, others
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def content_sha256(source: Path) -> str:
+    """sha256 of a recording: a file's bytes; a bag's metadata.yaml and parts, in order
+    (each as its name and its own sha256)."""
+    source = Path(source)
+    if not is_bag(source):
+        return _file_sha256(source)
+    h = hashlib.sha256()
+    for f in [source / "metadata.yaml", *parts_of(source)]:
+        h.update(f"{f.name}\0{_file_sha256(f)}\n".encode())
+    return h.hexdigest()

@@ -24,10 +24,11 @@ import numba
 import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, DataEnd, Footer, Metadata, Schema, Statistics
 
-from .result import fail
+from .result import RecordingError, fail
 
 __all__ = ["MAGIC", "MessageBatch", "WalkInfo", "walk_mcap"]
 
@@ -37,6 +38,8 @@ _SUMMARY_OPS = frozenset({Opcode.SCHEMA, Opcode.CHANNEL, Opcode.CHUNK_INDEX,
                           Opcode.ATTACHMENT_INDEX, Opcode.METADATA_INDEX, Opcode.STATISTICS,
                           Opcode.SUMMARY_OFFSET})
 _MESSAGE_HEAD = 2 + 4 + 8 + 8  # channel, sequence, log time, publish time
+# What the mcap record classes raise on bytes that are not a record of their kind.
+_PARSE_ERRORS = (struct.error, ValueError, EOFError, UnicodeDecodeError, McapError)
 
 
 class _Damage(Exception):
@@ -154,7 +157,7 @@ class _Walk:
                 self.flush_loose()
                 try:
                     stored = _parse(DataEnd, body).data_section_crc
-                except (struct.error, ValueError, EOFError):
+                except _PARSE_ERRORS:
                     raise _Damage("its DataEnd record is corrupt", pos) from None
                 if stored == 0:
                     self.info.checks["data_section"] = "no CRC written"
@@ -168,8 +171,11 @@ class _Walk:
                 raise _Damage(f"a footer at byte {pos} inside the data section (corrupt)", pos)
             try:
                 self.record(op, body, pos)
-            except (struct.error, ValueError, EOFError, UnicodeDecodeError) as exc:
-                raise _Damage(f"record at byte {pos} is corrupt ({exc})", pos) from None
+            except RecordingError:
+                raise
+            except _PARSE_ERRORS as exc:
+                raise _Damage(f"record at byte {pos} is corrupt ({exc or type(exc).__name__})",
+                              pos) from None
             pos += len(record)
 
     def record(self, op: int, body: bytes, pos: int) -> None:
@@ -206,7 +212,7 @@ class _Walk:
         if chunk.uncompressed_crc == 0:
             self.info.checks.setdefault("chunks", "no CRC written")
         elif zlib.crc32(data) != chunk.uncompressed_crc:
-            raise fail(self.path, f"chunk {number} fails its CRC check (corrupt)")
+            raise _Damage(f"chunk {number} fails its CRC check", pos)
         else:
             self.info.checks["chunks"] = "CRC checked"
         buf = np.frombuffer(data, np.uint8)
@@ -254,12 +260,15 @@ class _Walk:
             if op == Opcode.STATISTICS:
                 try:
                     stats = _parse(Statistics, record[9:])
-                except (struct.error, ValueError, EOFError):
+                except _PARSE_ERRORS:
                     raise _Damage("its statistics record is corrupt", start) from None
             pos += len(record)
         if len(record) != _FOOTER_SIZE:
             raise _Damage(f"its footer at byte {pos} is corrupt", start)
-        footer = _parse(Footer, record[9:])
+        try:
+            footer = _parse(Footer, record[9:])
+        except _PARSE_ERRORS:
+            raise _Damage(f"its footer at byte {pos} is corrupt", start) from None
         end = pos + _FOOTER_SIZE + len(MAGIC)
         self.fh.seek(pos + _FOOTER_SIZE)
         if self.fh.read(len(MAGIC)) != MAGIC:
@@ -302,9 +311,10 @@ def walk_mcap(path: Path, handler, *, salvage: bool = False,
     to ``handler`` (methods schema, channel, metadata, messages) in file order.
 
     Damage is a :class:`RecordingError`; with ``salvage``, a cut or corrupt file gives
-    every intact record before the damage and ``WalkInfo.lost`` says what was lost (a CRC
-    failure stays an error: the bytes are there but wrong). ``want_chunk`` may skip chunks
-    undecompressed (a time window).
+    every intact record before the damage (a chunk that fails its CRC is damage) and
+    ``WalkInfo.lost`` says what was lost; a data-section CRC that fails stays an error (which
+    bytes are wrong is not known). ``want_chunk`` may skip chunks undecompressed (a time
+    window).
     """
     try:
         size = path.stat().st_size
