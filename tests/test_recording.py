@@ -2,10 +2,14 @@
 
 import dataclasses
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import Chunk, DataEnd, Footer, Metadata
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from rig import simulate
@@ -13,6 +17,7 @@ from rig.experiments import EPOCH_NS, simulate_experiment
 from rig.recording import (
     FORMAT,
     SignalMap,
+    find_recordings,
     read_recording,
     read_topics,
     read_topics_generic,
@@ -231,11 +236,15 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
     assert oct(target.stat().st_mode & 0o777) != oct(0o600)
 
 
-def test_the_shipped_sample_day_reads(cfg):
-    # data/day: one valid recording per experiment, nothing to repair, truth attached.
+def _shipped_day():
     from pipeline.config import DEFAULT_RIG_CONFIG
 
-    files = sorted((DEFAULT_RIG_CONFIG.parent / "day").glob("*.mcap"))
+    return sorted((DEFAULT_RIG_CONFIG.parent / "day").glob("*.mcap"))
+
+
+def test_the_shipped_sample_day_reads(cfg):
+    # data/day: one valid recording per experiment, nothing to repair, truth attached.
+    files = _shipped_day()
     assert [f.name for f in files] == ["buffer_excitation_30kg.mcap", "disturbance_30kg.mcap",
                                        "friction_sweep_30kg.mcap", "hold_30kg.mcap"]
     for f in files:
@@ -245,3 +254,51 @@ def test_the_shipped_sample_day_reads(cfg):
         assert rec.load_mass_kg == 30.0
         assert rec.duration_s == pytest.approx(6.0)
         assert rec.truth["load.mass_kg"] == 30.0
+
+
+def test_every_shipped_recording_has_the_current_layout_and_its_crcs():
+    # The writer's layout (issue 15, item 8): metadata (rig, truth) before the first chunk,
+    # so that a cut file keeps it; every chunk, the data section and the summary with a
+    # CRC (not 0, "none computed"), each as the mcap package computes it.
+    files = _shipped_day()
+    assert files
+    for f in files:
+        with f.open("rb") as fh:
+            records = list(StreamReader(fh, emit_chunks=True, validate_crcs=True).records)
+        kinds = [type(r).__name__ for r in records]
+        first_chunk = kinds.index("Chunk")
+        assert [r.name for r in records[:first_chunk] if isinstance(r, Metadata)] == [
+            "rig", "truth"], f
+        chunks = [r for r in records if isinstance(r, Chunk)]
+        assert all(c.uncompressed_crc != 0 for c in chunks), f
+        data_end = next(r for r in records if isinstance(r, DataEnd))
+        assert data_end.data_section_crc != 0, f
+        footer = records[-1]
+        assert isinstance(footer, Footer)
+        assert footer.summary_crc != 0, f
+        with f.open("rb") as fh:  # the seeking reader checks the summary CRC
+            assert make_reader(fh, validate_crcs=True).get_summary().statistics.chunk_count \
+                == len(chunks)
+
+
+def test_a_duration_too_short_for_a_recording_is_refused(tmp_path):
+    # lowg simulate --duration 0.001 (one sample): refused on one line, nothing written.
+    out = tmp_path / "short.mcap"
+    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "simulate", "--experiment",
+                          "hold", "--mass", "30", "--duration", "0.001", "--out", str(out)],
+                         capture_output=True, text=True, check=False)
+    assert run.returncode == 2, run.stderr
+    assert run.stderr == (f"lowg: error: {out}: /rig/tension has 1 sample(s); a recording "
+                          "needs at least two (a longer duration)\n")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_day_folder_yields_mcap_files_of_any_case_and_bag_folders(tmp_path):
+    # The nightly's discovery: *.mcap and *.MCAP files and folders (bags); other files are
+    # returned apart so that they can be named; hidden entries (temporaries) are skipped.
+    for name in ("a.mcap", "B.MCAP", "notes.txt", ".a.mcap.tmp"):
+        (tmp_path / name).write_bytes(b"")
+    (tmp_path / "bag").mkdir()
+    recordings, others = find_recordings(tmp_path)
+    assert [p.name for p in recordings] == ["B.MCAP", "a.mcap", "bag"]
+    assert [p.name for p in others] == ["notes.txt"]

@@ -397,3 +397,45 @@ def test_file_without_indexes_or_summary_reads(tmp_path, cfg):
     assert rec.metadata == ref.metadata
     assert rec.repairs == ref.repairs
     assert rec.start_time_ns == ref.start_time_ns
+
+
+# ---------------------------------------------------------------------------------------
+# 11. What follows the file's end, and the load mass (issue 15, items 8 and 9)
+
+
+def test_a_copy_appended_to_the_file_is_named(tmp_path, cfg):
+    # The file twice in one: an error naming where the first ends; salvage reads the first
+    # and says what it ignored.
+    one = write_log(tmp_path / "one.mcap")
+    path = tmp_path / "twice.mcap"
+    path.write_bytes(one.read_bytes() * 2)
+    size = one.stat().st_size
+    message = assert_rejected(path, cfg, f"after its end at byte {size}", "appended")
+    assert f"goes on for {size} bytes" in message
+    rec = read_recording(path, cfg.recording, salvage=True)
+    assert rec.lost == f"read {size} of {2 * size} bytes; ignored the last {size}"
+    pd.testing.assert_frame_equal(rec.data, read_recording(one, cfg.recording).data)
+
+
+@pytest.mark.parametrize(("mass", "names"), [
+    ("10.0", ["load_mass_kg 10 kg", "/rig/setpoint load_mass_kg 50"]),
+    ("inf", ["'inf'", "not a mass"]), ("-30", ["'-30'", "not a mass"]),
+    ("500", ["500 kg", "outside the rig's loads 10..100 kg"])],
+    ids=["contradicts_setpoint", "inf", "negative", "implausible"])
+def test_a_load_mass_the_rig_cannot_have_is_refused(tmp_path, cfg, mass, names):
+    # The metadata's mass must be a mass of this rig ([rig] mass range) and agree with the
+    # setpoint's load mass.
+    path = write_log(tmp_path / "run.mcap", rig={**RIG_META, "load_mass_kg": mass})
+    assert_rejected(path, cfg, "load_mass_kg", *names)
+
+
+def test_a_load_mass_that_contradicts_the_setpoint_tension_is_refused(tmp_path, cfg):
+    # 294 N at 9.8 m/s^2 is 30 kg: metadata and setpoint mass saying 10 kg are both wrong.
+    def alter(messages):
+        messages[0].data = {"tension_n": 294.0, "load_mass_kg": 10.0}
+        return messages
+
+    path = write_log(tmp_path / "run.mcap", alter=alter,
+                     rig={**RIG_META, "load_mass_kg": "10.0"})
+    assert_rejected(path, cfg, "load_mass_kg 10 kg (the 'rig' metadata record)",
+                    "/rig/setpoint tension_n 294 N at 9.8 m/s^2 is 30 kg")

@@ -44,7 +44,8 @@ def _outcome(path: Path, cfg, whole, *, salvage: bool) -> str:
         rec = read_recording(path, cfg.recording, salvage=salvage)
     except RecordingError as exc:
         message = str(exc)
-        assert message.startswith(f"{path}: ") and "\n" not in message, message
+        assert message.startswith(f"{path}: "), message
+        assert "\n" not in message, message
         return "error"
     assert rec.metadata == whole.metadata
     assert rec.rig == whole.rig
@@ -122,7 +123,8 @@ def test_inspect_says_one_line_for_each_kind_of_damage(original, tmp_path):
                              capture_output=True, text=True, check=False, cwd=REPO)
         assert run.returncode == 2, (kind, run.stdout, run.stderr)
         assert "Traceback" not in run.stderr
-        assert run.stderr.count("\n") == 1 and run.stderr.startswith(f"lowg: error: {bad}: ")
+        assert run.stderr.count("\n") == 1, run.stderr
+        assert run.stderr.startswith(f"lowg: error: {bad}: ")
     cut = tmp_path / "cut.mcap"
     run = subprocess.run([sys.executable, "-m", "pipeline.cli", "inspect", "--salvage",
                           str(cut)], capture_output=True, text=True, check=False, cwd=REPO)
@@ -130,4 +132,6 @@ def test_inspect_says_one_line_for_each_kind_of_damage(original, tmp_path):
     line = next(x for x in run.stdout.splitlines() if "salvaged:" in x)
     read, size = (int(w) for w in line.split("read ")[1].split(" bytes")[0].split(" of "))
     lost = int(line.split("lost the last ")[1].split(" bytes")[0])
-    assert size == cut.stat().st_size and 0 < read < size and read + lost == size
+    assert size == cut.stat().st_size
+    assert 0 < read < size
+    assert read + lost == size
