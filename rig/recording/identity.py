@@ -128,7 +128,7 @@ def _speed_levels(angle: np.ndarray, sample_time_s: float, s: InferSettings) -> 
     if not len(values):
         return []
     breaks = np.nonzero(np.diff(values) > s.plateau_tolerance_rad_s)[0] + 1
-    return [float(np.median(c)) for c in np.split(values, breaks) if len(c) >= n_plateau]
+    return [float(np.median(c)) for c in np.split(values, breaks) if len(c) >= n_plateau // 4]
 
 
 def _load_motion(data: pd.DataFrame, s: InferSettings) -> tuple[bool, str]:

@@ -102,8 +102,8 @@ class InferSettings:
     drum_still_rad: float = param(0.02, lo=0.0, lo_open=True, hi=10.0, unit="rad")
     load_moving_m: float = param(1e-3, lo=0.0, lo_open=True, hi=1.0, unit="m")
     load_moving_m_s2: float = param(0.02, lo=0.0, lo_open=True, hi=100.0, unit="m/s^2")
-    smooth_s: float = param(0.05, lo=0.0, lo_open=True, hi=10.0, unit="s")
-    plateau_s: float = param(0.15, lo=0.0, lo_open=True, hi=100.0, unit="s")
+    smooth_s: float = param(0.02, lo=0.0, lo_open=True, hi=10.0, unit="s")
+    plateau_s: float = param(0.2, lo=0.0, lo_open=True, hi=100.0, unit="s")
     plateau_tolerance_rad_s: float = param(0.05, lo=0.0, lo_open=True, hi=100.0, unit="rad/s")
     min_levels: int = param(3, lo=2, hi=1000)
 
