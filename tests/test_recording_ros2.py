@@ -20,7 +20,7 @@ from mcap.writer import Writer as McapWriter
 from rosbags.typesys import Stores, get_typestore
 
 from identify import identify
-from pipeline.config import DEFAULT_RIG_CONFIG, load_config
+from pipeline.config import DEFAULT_RIG_CONFIG
 from rig._fields import build
 from rig.experiments import simulate_experiment
 from rig.recording import (
@@ -176,7 +176,8 @@ def test_bulk_cdr_decoding_equals_the_mcap_ros2_decoder(tmp_path):
     joints = ours.topics["/jointstate"].values["position[2]"]
     assert 0 < np.isnan(joints).sum() < len(joints)
     wrench = ours.topics["/wrenchstamped"].log_time_ns
-    assert wrench[1] - wrench[0] == 1_000_000 and wrench[0] % 1000 == 7
+    assert wrench[1] - wrench[0] == 1_000_000
+    assert wrench[0] % 1000 == 7
 
 
 IDL = """================================================================================
@@ -293,22 +294,23 @@ def test_lowg_inspect_and_identify_read_bags(cfg, ros2_day, tmp_path):
 
 
 def test_experiments_no_source_names_are_inferred_and_reported(cfg, ros2_day, tmp_path):
-    # The bags without an experiment in their rig_info: the sweep, the braked buffer
-    # excitation and the disturbance (inferred as operation), each reported.
-    files, _ = ros2_day
-    mapping = ros2_config(cfg)
+    # The bags read without their rig_info (rig id and mass from the defaults): the sweep,
+    # the braked buffer excitation and the disturbance (inferred as operation), and a
+    # hold at 10 kg, each inference reported.
+    files, bags = ros2_day
+    mapping = ros2_config(cfg, rig_info=None)
+    defaults = dataclasses.replace(mapping.defaults, rig_id="r", load_mass_kg=50.0)
     expected = {"friction_sweep": "friction_sweep", "buffer_excitation": "buffer_excitation",
                 "disturbance": "operation"}
-    for src in files:
-        bag = as_bag(cfg, src, tmp_path / src.stem, info={"rig_id": "r", "load_mass_kg": 50.0})
-        rec = read_recording(bag, mapping)
+    for src, bag in zip(files, bags, strict=True):
+        rec = read_recording(bag, dataclasses.replace(mapping, defaults=defaults))
         assert rec.experiment == expected[src.stem], (src.stem, rec.sources["experiment"])
         assert rec.sources["experiment"].startswith("inferred from the content: ")
     hold = simulate_experiment(cfg.experiments(), "hold", 10.0, tmp_path / "hold.mcap",
                                duration_s=3.0, seed=9)
-    rec = read_recording(as_bag(cfg, hold, tmp_path / "hold", info={"rig_id": "r",
-                                                                    "load_mass_kg": 10.0}),
-                         mapping)
+    light = dataclasses.replace(defaults, load_mass_kg=10.0)
+    rec = read_recording(as_bag(cfg, hold, tmp_path / "hold"),
+                         dataclasses.replace(mapping, defaults=light))
     assert rec.experiment == "hold"
     assert "drum still" in rec.sources["experiment"]
 

@@ -26,7 +26,7 @@ from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
 from .mapping import LOG_TIME, FieldPath, TopicWant, parse_path
-from .result import fail
+from .result import fail, refuse_non_finite
 
 __all__ = ["CdrDecoder", "Ros2IdlDecoderFactory", "ros_types"]
 
@@ -345,11 +345,7 @@ class CdrDecoder:
                     raise fail(path, f"{self.topic} field {text} is out of range in the "
                                f"message at log time {times[k]} ns")
                 values[~got] = np.nan
-            bad = ~np.isfinite(values) & got
-            if bad.any():
-                k = int(np.argmax(bad))
-                raise fail(path, f"{self.topic} field {text} is not finite ({values[k]!r}) "
-                           f"at log time {times[k]} ns")
+            refuse_non_finite(path, self.topic, text, values, ~np.isfinite(values) & got, times)
             out[text] = values
         if self.stamp is not None:
             sec, _ = column((*self.stamp, "sec"))

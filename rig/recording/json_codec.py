@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from .mapping import LOG_TIME, FieldPath, TopicWant, parse_path
-from .result import fail
+from .result import fail, refuse_non_finite
 
 __all__ = ["JsonDecoder", "check_json_schema"]
 
@@ -171,11 +171,8 @@ class JsonDecoder:
                 k = int(np.argmax(np.isnan(values)))
                 raise fail(path, f"{self.topic} field {text} is missing in the message at log "
                            f"time {times[k]} ns")
-            bad = np.isinf(values)  # JSON has no NaN; NaN marks an optional field left out
-            if bad.any():
-                k = int(np.argmax(bad))
-                raise fail(path, f"{self.topic} field {text} is not finite ({values[k]!r}) at "
-                           f"log time {times[k]} ns")
+            # JSON has no NaN; NaN marks an optional field left out
+            refuse_non_finite(path, self.topic, text, values, np.isinf(values), times)
             out[text] = values
         if self.stamp is not None:
             times = self._stamps(path, msgs, times)

@@ -9,7 +9,8 @@ import pandas as pd
 
 from ..errors import LowgError
 
-__all__ = ["RawRead", "Recording", "RecordingError", "Repair", "TopicData", "fail"]
+__all__ = ["RawRead", "Recording", "RecordingError", "Repair", "TopicData", "fail",
+           "refuse_non_finite"]
 
 
 class RecordingError(LowgError, ValueError):
@@ -19,6 +20,15 @@ class RecordingError(LowgError, ValueError):
 def fail(path: Path, what: str) -> RecordingError:
     """The error for ``path``: '<path>: <what>'."""
     return RecordingError(f"{path}: {what}")
+
+
+def refuse_non_finite(path: Path, topic: str, field: str, values: np.ndarray,
+                      bad: np.ndarray, times: np.ndarray) -> None:
+    """The error for the first ``bad`` value of a field (NaN or infinite), if any."""
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise fail(path, f"{topic} field {field} is not finite ({values[k]!r}) at log time "
+                   f"{times[k]} ns")
 
 
 @dataclass(frozen=True, eq=False)
