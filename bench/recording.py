@@ -47,7 +47,7 @@ def best_s(fn, repeats: int = 3) -> float:
 def ros2_mapping(cfg) -> RecordingConfig:
     """The worked example's [recording] table (docs/recordings.md)."""
     text = DOCS.read_text().split("<!-- ros2-mapping")[1].split("```toml\n")[1].split("```")[0]
-    table = tomllib.loads(text)["recording"]
+    table = {**tomllib.loads(text)["recording"], "infer": cfg.recording.infer}
     return build(RecordingConfig, table, "recording").for_rig(
         cfg.rig.gravity_m_s2, cfg.rig.mass_min_kg, cfg.rig.mass_max_kg)
 

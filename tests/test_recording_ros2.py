@@ -48,16 +48,17 @@ def docs_mapping_text() -> str:
 
 
 def ros2_config(cfg, **changes) -> RecordingConfig:
-    table = tomllib.loads(docs_mapping_text())["recording"]
+    table = {**tomllib.loads(docs_mapping_text())["recording"], "infer": cfg.recording.infer}
     rec = build(RecordingConfig, table, "recording").for_rig(
         cfg.rig.gravity_m_s2, cfg.rig.mass_min_kg, cfg.rig.mass_max_kg)
     return dataclasses.replace(rec, **changes)
 
 
 def ros2_config_file(tmp_path: Path) -> Path:
-    """data/rig.toml with the worked example's [recording] table in place of ours."""
+    """data/rig.toml with the worked example's [recording] table in place of ours (its
+    [recording.infer] kept)."""
     text = DEFAULT_RIG_CONFIG.read_text()
-    start, end = text.index("[recording]"), text.index("[identify]")
+    start, end = text.index("[recording]"), text.index("[recording.infer]")
     path = tmp_path / "ros2_rig.toml"
     path.write_text(text[:start] + docs_mapping_text() + "\n" + text[end:])
     return path

@@ -99,13 +99,13 @@ class RecordingDefaults:
 class InferSettings:
     """[recording.infer]: what the content must show for an experiment to be inferred."""
 
-    drum_still_rad: float = param(0.02, lo=0.0, lo_open=True, hi=10.0, unit="rad")
-    load_moving_m: float = param(1e-3, lo=0.0, lo_open=True, hi=1.0, unit="m")
-    load_moving_m_s2: float = param(0.02, lo=0.0, lo_open=True, hi=100.0, unit="m/s^2")
-    smooth_s: float = param(0.02, lo=0.0, lo_open=True, hi=10.0, unit="s")
-    plateau_s: float = param(0.2, lo=0.0, lo_open=True, hi=100.0, unit="s")
-    plateau_tolerance_rad_s: float = param(0.05, lo=0.0, lo_open=True, hi=100.0, unit="rad/s")
-    min_levels: int = param(3, lo=2, hi=1000)
+    drum_still_rad: float = param(lo=0.0, lo_open=True, hi=10.0, unit="rad")
+    load_moving_m: float = param(lo=0.0, lo_open=True, hi=1.0, unit="m")
+    load_moving_m_s2: float = param(lo=0.0, lo_open=True, hi=100.0, unit="m/s^2")
+    smooth_s: float = param(lo=0.0, lo_open=True, hi=10.0, unit="s")
+    plateau_s: float = param(lo=0.0, lo_open=True, hi=100.0, unit="s")
+    plateau_tolerance_rad_s: float = param(lo=0.0, lo_open=True, hi=100.0, unit="rad/s")
+    min_levels: int = param(lo=2, hi=1000)
 
     def __post_init__(self) -> None:
         validate(self, "recording.infer")
@@ -145,15 +145,17 @@ class RecordingConfig:
     sample_time_s: float = param(lo=0.0, lo_open=True, hi=1.0, unit="s")
     max_gap_s: float = param(lo=0.0, hi=10.0, unit="s")
     jitter_tolerance_s: float = param(lo=0.0, hi=1.0, unit="s")
-    setpoint_tolerance_fraction: float = param(0.05, lo=0.0, lo_open=True, hi=1.0)
+    setpoint_tolerance_fraction: float = param(lo=0.0, lo_open=True, hi=1.0)
     signals: tuple[SignalMap, ...] = ()
+    infer: InferSettings = None  # type: ignore[assignment]
     rig_info: RigInfoMap | None = None
     defaults: RecordingDefaults = field(default_factory=RecordingDefaults)
-    infer: InferSettings = field(default_factory=InferSettings)
     limits: RigLimits | None = None  # from [rig], set by the config loader (for_rig)
 
     def __post_init__(self) -> None:
         validate(self, "recording")
+        if self.infer is None:
+            raise ConfigError("[recording.infer] missing table")
         if not self.signals:
             raise ConfigError("[recording] signals is empty: map at least the required signals")
         names = [s.name for s in self.signals]
