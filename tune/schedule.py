@@ -25,27 +25,29 @@ def smooth(masses: np.ndarray, values: np.ndarray, *, smoothness: float,
     import cvxpy as cp  # here, not at the top: tuning workers need no second of import
 
     v = np.asarray(values, dtype=float)
-    if len(v) < 3 or np.ptp(v) == 0.0:  # nothing to smooth (and no solver round-off)
+    scale = float(np.std(v))
+    if len(v) < 3 or scale <= 1e-9 * float(np.max(np.abs(v))):  # nothing to smooth
         return np.clip(v, lower, upper)
-    scale = max(float(np.std(v)), 1e-12)
-    z = cp.Variable(len(v))
-    h = np.diff(np.asarray(masses, dtype=float))
-    slopes = cp.multiply(1 / h, z[1:] - z[:-1])
+    # Solved in the values' own scale, w = (z - mean)/std: well conditioned whatever the
+    # units and however small the spread.
+    centre = float(np.mean(v))
+    w = cp.Variable(len(v))
+    h = np.diff(np.asarray(masses, dtype=float)) / float(np.mean(np.diff(masses)))
+    slopes = cp.multiply(1 / h, w[1:] - w[:-1])
     curvature = slopes[1:] - slopes[:-1]
-    cost = cp.sum_squares(z - v) / scale**2 + smoothness * cp.sum_squares(curvature) * (
-        np.mean(h) ** 2 / scale**2)
+    cost = cp.sum_squares(w - (v - centre) / scale) + smoothness * cp.sum_squares(curvature)
     cons = []
     if np.isfinite(lower):
-        cons.append(z >= lower)
+        cons.append(w >= (lower - centre) / scale)
     if np.isfinite(upper):
-        cons.append(z <= upper)
+        cons.append(w <= (upper - centre) / scale)
     if increasing:
-        cons.append(z[1:] >= z[:-1])
+        cons.append(w[1:] >= w[:-1])
     prob = cp.Problem(cp.Minimize(cost), cons)
     prob.solve(solver=cp.CLARABEL)
-    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or z.value is None:
+    if prob.status != cp.OPTIMAL or w.value is None:
         raise ConfigError(f"schedule smoothing failed: {prob.status}")
-    return np.asarray(z.value, dtype=float)
+    return centre + scale * np.asarray(w.value, dtype=float)
 
 
 @dataclass(frozen=True, eq=False)
