@@ -10,8 +10,9 @@ The finalists' robust score (docs/tune.md): for each case c of the stress set
 damping at the ends of their spread, the ideal loop) and for the plants halfway to the
 neighbouring rows (the candidate's own controller standing for the interpolated one),
 J_c = J(paper's case) + J(0-3 Hz sweep) (tune.objective, N s; the nominal case over every
-objective seed, the others over the first) + 100 N s for each validation criterion
-(rig.criteria) a run breaks in the paper's case, the sweep or the step to m g; the score is
+objective seed, the others over one seed each, in turn) + 100 N s for each validation
+criterion (rig.criteria) a run breaks in the paper's case, the sweep or the step to m g; the
+score is
 mean_c J_c + max_c J_c. So the finalist that breaks the fewest criteria over the stress set
 wins, the robust J deciding among equals. The screen: J(paper's case), nominal plant.
 """
@@ -182,10 +183,12 @@ class _Load:
                      ) -> dict[str, np.ndarray]:
         """Per controller: the score mean_c J_c + max_c J_c over the stress set (J_c with
         FAILURE_PENALTY_N_S per broken criterion), the nominal J, the worst J and the
-        criteria broken over the set."""
+        criteria broken over the set. The nominal case runs on every seed, the others on
+        one each, in turn (the ripple's extremes, which set the peaks, differ by seed)."""
         j, broken = (np.array(x) for x in zip(*(
-            self.case_score(plant, controllers, seeds if name == "nominal" else seeds[:1])
-            for name, plant in self.stress), strict=True))
+            self.case_score(plant, controllers,
+                            seeds if name == "nominal" else seeds[k % len(seeds):][:1])
+            for k, (name, plant) in enumerate(self.stress)), strict=True))
         penalised = j + FAILURE_PENALTY_N_S * broken
         return {"score": penalised.mean(axis=0) + penalised.max(axis=0), "nominal": j[0],
                 "worst": j.max(axis=0), "broken": broken.sum(axis=0)}
