@@ -12,6 +12,7 @@ The loop itself, and the RBF update it shares with offline identification runs
 settings.
 """
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -155,8 +156,11 @@ class RBFNet:
 class Controller:
     """One controller: 'open_loop' (voltage held), 'pid' or 'rbf_pid', feed-forward optional.
 
-    Its output is clipped at the drive's voltage limit, a property of the loop
-    (:class:`rig.loop.LoopParams`), with the integrator holding what is applied."""
+    Its error is r (F_ref - F_m) with ``drum_radius_m`` r, and its output is clipped at
+    ``voltage_limit_v`` with the integrator holding what is applied (anti-windup). Left
+    None, both are the plant's (its drum radius and its drive's limit,
+    :class:`rig.loop.LoopParams`); a controller exported in a gain table carries its own,
+    so that a plant with another drum or drive does not change what it computes."""
 
     kind: str
     gains: PIDGains
@@ -164,6 +168,8 @@ class Controller:
     feedforward: FeedForward | None = None
     net: RBFNet | None = None
     learning: LearningSettings | None = None
+    drum_radius_m: float | None = None  # m
+    voltage_limit_v: float | None = None  # V
 
     def __post_init__(self) -> None:
         if self.kind not in ("open_loop", "pid", "rbf_pid"):
@@ -173,8 +179,7 @@ class Controller:
 
     def with_feedforward(self, ff: FeedForward | None) -> "Controller":
         """The same controller with feed-forward ``ff`` (None: none)."""
-        return Controller(self.kind, self.gains, self.sample_time_s, ff, self.net,
-                          self.learning)
+        return dataclasses.replace(self, feedforward=ff)
 
 
 @dataclass(frozen=True)

@@ -34,8 +34,8 @@ NU_HIST = 12  # computed voltages kept for the delay (up to 10 periods, see rig.
 # Controller scalars, cp[j, :]
 (C_KIND, C_KP, C_KI, C_KD, C_BETA, C_FFA, C_FFV, C_LR, C_MOM, C_ETAP, C_ETAI,
  C_ETAD, C_DZ, C_DZRULE, C_DZN, C_KPMIN, C_KPMAX, C_KIMIN, C_KIMAX, C_KDMIN, C_KDMAX,
- C_BMIN) = range(22)
-N_CTRL = 22
+ C_BMIN, C_R, C_UMAX) = range(24)
+N_CTRL = 24  # C_R, C_UMAX: the controller's drum radius and voltage limit (its own, or the plant's)
 KIND_OPEN, KIND_PID, KIND_RBF = 0, 1, 2
 
 SIGNALS = (
@@ -136,6 +136,7 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
     ki0 = ki
     beta, ffa, ffv = cp[j, C_BETA], cp[j, C_FFA], cp[j, C_FFV]
     lr, mom, bmin = cp[j, C_LR], cp[j, C_MOM], cp[j, C_BMIN]
+    rc, uc_max = cp[j, C_R], cp[j, C_UMAX]
     eta_p, eta_i, eta_d = cp[j, C_ETAP], cp[j, C_ETAI], cp[j, C_ETAD]
     dz, dz_rule, dz_n = cp[j, C_DZ], int(cp[j, C_DZRULE]), int(cp[j, C_DZN])
     kp_min, ki_min, kd_min = cp[j, C_KPMIN], cp[j, C_KIMIN], cp[j, C_KDMIN]
@@ -197,10 +198,10 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
                     return
                 uff = 0.0
                 if kind != KIND_OPEN:
-                    e = r * (f_ref - force_m)
+                    e = rc * (f_ref - force_m)
                     ef = ef1 + beta * (e - ef1)
                     xc1, xc2, xc3 = e - e1, e, ef - 2.0 * ef1 + ef2
-                    y = r * force_m
+                    y = rc * force_m
                     if kind == KIND_RBF:
                         if k == 0:
                             xin[0], xin[1], xin[2] = 0.0, y, y
@@ -208,7 +209,7 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
                         if k >= k_static:
                             kp = _clamp(kp + eta_p * e * jac * xc1, kp_min, kp_max)
                             kd = _clamp(kd + eta_d * e * jac * xc3, kd_min, kd_max)
-                            if dz > 0.0 and abs(e) <= dz * r:
+                            if dz > 0.0 and abs(e) <= dz * rc:
                                 quiet += 1
                                 if dz_rule == 0 or quiet >= dz_n:
                                     ki = ki0  # literal: k_i0 inside the zone; counter: after dz_n
@@ -218,16 +219,19 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
                     u_fb += kp * xc1 + ki * xc2 + kd * xc3
                     a_int += accel_m * ts
                     uff = ffa * accel_m + ffv * a_int
-                    u_new = _clamp(u_fb + uff, -umax, umax)
+                    u_new = _clamp(u_fb + uff, -uc_max, uc_max)
                     u_fb = u_new - uff  # anti-windup: the integrator holds what is applied
                     if kind == KIND_RBF:
                         xin[0], xin[1], xin[2] = u_new - u_prev, y, y if k == 0 else y_prev
                     u_prev = u_new
                     y_prev = y
                     e1, ef2, ef1 = e, ef1, ef
-                u_hist[k % NU_HIST] = u_prev
+                # The drive clips at its own limit what the controller computed (clipped at
+                # the controller's limit; a held open-loop voltage is applied as it is).
+                u_hist[k % NU_HIST] = u_prev if kind == KIND_OPEN else _clamp(u_prev, -umax,
+                                                                              umax)
                 if delay_n == 0 and delay_s == 0:
-                    volt = u_prev
+                    volt = u_hist[k % NU_HIST]
                 if stuck:
                     friction = -(kt * x[0] - r * force + tau_r)
                 else:

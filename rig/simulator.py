@@ -20,7 +20,8 @@ from .params import RigParams
 from .scenarios import Scenario, band_limited_noise
 from .sensors import SensorModel
 
-__all__ = ["SIGNALS", "SimResult", "SimSettings", "noise_streams", "simulate"]
+__all__ = ["SIGNALS", "SimResult", "SimSettings", "noise_streams", "simulate",
+           "start_current_a"]
 
 SIGNALS = kernel.SIGNALS
 
@@ -69,9 +70,13 @@ def _plant_matrices(plant: RigParams, step_s: float):
     return ad, bd, cc, dd
 
 
-def _controller_row(ctrl: Controller) -> np.ndarray:
+def _controller_row(ctrl: Controller, plant: RigParams) -> np.ndarray:
     row = np.zeros(kernel.N_CTRL)
     ts = ctrl.sample_time_s
+    row[kernel.C_R] = (plant.motor.drum_radius_m if ctrl.drum_radius_m is None
+                       else ctrl.drum_radius_m)
+    row[kernel.C_UMAX] = (plant.loop.voltage_limit_v if ctrl.voltage_limit_v is None
+                          else ctrl.voltage_limit_v)
     row[kernel.C_KIND] = {"open_loop": kernel.KIND_OPEN, "pid": kernel.KIND_PID,
                           "rbf_pid": kernel.KIND_RBF}[ctrl.kind]
     row[kernel.C_KP:kernel.C_KD + 1] = ctrl.gains.incremental(ts)
@@ -89,6 +94,22 @@ def _controller_row(ctrl: Controller) -> np.ndarray:
             ls.kd_min, ls.kd_max, ls.min_width)
         row[kernel.C_DZRULE] = {"literal": 0, "counter": 1}[ls.dead_zone_rule]
     return row
+
+
+def start_current_a(plant: RigParams, scenario: Scenario) -> float:
+    """The motor current at the scenario's start, A: the torque r T_p + friction preload
+    (equilibrium) or none (deviation). The controller's integrator starts at R times it, the
+    voltage that holds it."""
+    m, f = plant.motor, plant.friction
+    if scenario.coordinates != "equilibrium":
+        return 0.0
+    preload = scenario.friction_preload_nm
+    static = (f.coulomb_pos_nm + f.stribeck_pos_nm if preload > 0
+              else f.coulomb_neg_nm + f.stribeck_neg_nm)
+    if abs(preload) > static:
+        raise SimulationError(f"scenario {scenario.name}: friction preload {preload:g} N m "
+                              f"exceeds the static friction {static:g} N m")
+    return (m.drum_radius_m * plant.weight_n + preload) / m.torque_constant_n_m_per_a
 
 
 NOISE_STREAMS = ("ripple", "disturbance", "force_sensor", "accelerometer", "recorded_sensors")
@@ -179,16 +200,10 @@ def simulate(plants: RigParams | Sequence[RigParams],
                  loop.voltage_limit_v)
         for q, hm in enumerate(p.ripple.harmonics):
             harm[j, q] = (hm.order, hm.amplitude_nm, hm.phase_rad)
-        cp[j] = _controller_row(ctrl)
+        cp[j] = _controller_row(ctrl, p)
         if ctrl.net is not None:
             net_c[j], net_b[j], net_w[j] = ctrl.net.centres, ctrl.net.widths, ctrl.net.weights
-        preload = scenario.friction_preload_nm if scenario.coordinates == "equilibrium" else 0.0
-        static = (f.coulomb_pos_nm + f.stribeck_pos_nm if preload > 0
-                  else f.coulomb_neg_nm + f.stribeck_neg_nm)
-        if abs(preload) > static:
-            raise SimulationError(f"scenario {scenario.name}: friction preload {preload:g} N m "
-                                  f"exceeds the static friction {static:g} N m")
-        x0[j, 0] = (m.drum_radius_m * tp + preload) / m.torque_constant_n_m_per_a
+        x0[j, 0] = start_current_a(p, scenario)
         u0[j] = m.resistance_ohm * x0[j, 0]
         rng = noise_streams(int(seed))
         rng_ripple, rng_dist, rng_force, rng_accel = (
