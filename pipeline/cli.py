@@ -156,8 +156,8 @@ def _tune(args) -> int:
                               cfg.margins, cfg.stress, cfg.validate.criteria(),
                               relative_ci=relative_half_widths(identified), n_jobs=args.jobs,
                               scheduler=args.scheduler, progress=bar)
-    doc = write_gains(schedule, cfg.controller.sample_time_s, Path(args.out), loop=rig.loop,
-                      provenance={"inputs": inputs, "config": str(cfg.path),
+    doc = write_gains(schedule, Path(args.out), rig=rig, controller=cfg.controller,
+                      run_id=None, provenance={"inputs": inputs, "config": str(cfg.path),
                                   "config_sha256": file_sha256(cfg.path), "seed": cfg.tune.seed})
     for row in doc["rows"]:
         print(f"  {row['mass_kg']:5g} kg: kp {row['kp_v_per_nm']:.3g} ki {row['ki_v_per_nm_s']:.3g}"
@@ -193,6 +193,7 @@ def _nightly(args) -> int:
 def _validate(args) -> int:
     from identify.result import read_identified, rig_with
     from reports.validate import validate_gains
+    from tune.export import FORMAT as GAINS_FORMAT
 
     from .nightly import write_validation
 
@@ -202,8 +203,8 @@ def _validate(args) -> int:
         gains = json.loads(Path(args.gains).read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise LowgError(f"{args.gains}: cannot be read as JSON ({exc})") from None
-    if not isinstance(gains, dict) or gains.get("format") != "lowg-gains/1":
-        raise LowgError(f"{args.gains}: not a lowg-gains/1 file")
+    if not isinstance(gains, dict) or gains.get("format") != GAINS_FORMAT:
+        raise LowgError(f"{args.gains}: not a {GAINS_FORMAT} file")
     doc, traces = validate_gains(gains, rig_with(cfg.rig, identified), identified,
                                  cfg.controller, cfg.scenarios, cfg.simulator, cfg.validate,
                                  cfg.margins, cfg.stress)

@@ -223,8 +223,8 @@ def run_nightly(runs_dir: Path, *, logs: Path | None = None, config: Path | None
             schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
                                   cfg.margins, cfg.stress, cfg.validate.criteria(),
                                   relative_ci=relative_half_widths(identified), progress=bar)
-            gains = write_gains(schedule, cfg.controller.sample_time_s, work / "tune",
-                                loop=rig.loop,
+            gains = write_gains(schedule, work / "tune", rig=rig, controller=cfg.controller,
+                                run_id=run_id,
                                 provenance={"inputs": [i for i in inputs if i["read"]],
                                             "config": str(cfg.path),
                                             "config_sha256": config_sha,

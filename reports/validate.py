@@ -40,9 +40,8 @@ from rig.margins import LoopModel, MarginLimits
 from rig.metrics import moving_average
 from rig.simulator import SimSettings
 from rig.stress import StressSettings, stress_cases
-from tune.export import controller_of_row
+from tune.export import controller_of_row, row_at
 from tune.grid import worst_margins
-from tune.schedule import GainSchedule
 
 __all__ = ["FORMAT", "ValidateSettings", "adaptation", "case_metrics", "validate_gains"]
 
@@ -98,7 +97,7 @@ def _draws(doc: dict, n: int, seed: int) -> list[dict[str, float]]:
 
 def _frozen(tuned: Controller) -> Controller:
     """The tuned controller with its learning frozen: its starting PID with feed-forward."""
-    return Controller("pid", tuned.gains, tuned.sample_time_s, tuned.feedforward)
+    return dataclasses.replace(tuned, kind="pid", net=None, learning=None)
 
 
 class _Runner:
@@ -140,7 +139,7 @@ def validate_gains(gains: dict, rig: RigConfig, identified: dict | None,
     for row in gains["rows"]:
         mass = float(row["mass_kg"])
         plant = rig.at_mass(mass)
-        tuned = controller_of_row(controller, row)
+        tuned = controller_of_row(gains, row)
         ctrls = {"pid": controller.pid_controller(),
                  "pid_ff": controller.pid_controller(FeedForward.from_motor(plant.motor)),
                  "frozen": _frozen(tuned), JUDGED: tuned}
@@ -171,8 +170,8 @@ def validate_gains(gains: dict, rig: RigConfig, identified: dict | None,
                                                                by[JUDGED]["peak_error_n"]),
                                         "settling_pct": _gain(by["pid"]["settle_1n_s"],
                                                               by[JUDGED]["settle_1n_s"])})
-    cases += _halfway(gains, rig, controller, runner, s)
-    robustness = _robustness(gains, rig, identified, controller, runner, s)
+    cases += _halfway(gains, rig, runner, s)
+    robustness = _robustness(gains, rig, identified, runner, s)
     failed = [f"{c['mass_kg']:g} kg, {c['stress']}, {c['scenario']}: {f}"
               for c in cases for f in c["failures"]]
     failed += [f"{m['mass_kg']:g} kg, margins: {f}" for m in margins for f in m["failures"]]
@@ -215,20 +214,14 @@ def _margins(plant: RigParams, tuned: Controller, sample_time_s: float, limits: 
             "passed": not fails, "failures": fails}
 
 
-def _halfway(gains: dict, rig: RigConfig, controller: ControllerConfig, runner: _Runner,
-             s: ValidateSettings) -> list[dict]:
+def _halfway(gains: dict, rig: RigConfig, runner: _Runner, s: ValidateSettings) -> list[dict]:
     """The interpolated controller halfway between each pair of rows, on that load's nominal
     plant, in every scenario (judged)."""
-    rows = gains["rows"]
-    if len(rows) < 2:
-        return []
-    numeric = [{k: v for k, v in r.items() if isinstance(v, int | float)} for r in rows]
-    schedule = GainSchedule.from_rows(numeric, {}, {}, 0.0)
+    masses = np.array([r["mass_kg"] for r in gains["rows"]])
     out = []
-    masses = schedule.masses_kg
     for m in (masses[1:] + masses[:-1]) / 2:
         plant = rig.at_mass(float(m))
-        tuned = controller_of_row(controller, {"mass_kg": m, **schedule.at(float(m))})
+        tuned = controller_of_row(gains, row_at(gains, float(m)))
         for name in SCENARIOS:
             (met,), _, _ = runner.run(plant, [tuned], name)
             fails = failures(met, name, float(m), plant.weight_n, s.criteria())
@@ -278,8 +271,8 @@ def _gain(pid: float | None, tuned: float | None) -> float | None:
     return 100.0 * (1.0 - tuned / pid)
 
 
-def _robustness(gains: dict, rig: RigConfig, identified: dict | None,
-                controller: ControllerConfig, runner: _Runner, s: ValidateSettings) -> list:
+def _robustness(gains: dict, rig: RigConfig, identified: dict | None, runner: _Runner,
+                s: ValidateSettings) -> list:
     """The judged controller on plants drawn within the identified intervals, per row and
     scenario: pass rate and the worst case (the largest peak; a diverged draw is the
     worst)."""
@@ -289,7 +282,7 @@ def _robustness(gains: dict, rig: RigConfig, identified: dict | None,
     out = []
     for row in gains["rows"]:
         mass = float(row["mass_kg"])
-        tuned = controller_of_row(controller, row)
+        tuned = controller_of_row(gains, row)
         plants = [r.at_mass(mass) for r in rigs]
         for name in SCENARIOS:
             metrics, _, _ = runner.run(plants, [tuned] * len(plants), name)

@@ -24,3 +24,48 @@ def dask_cluster():
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=None) as cluster:
         yield cluster
+
+
+@pytest.fixture(scope="session")
+def hand_schedule(cfg):
+    """A factory of small gain schedules built by hand (no tuning, seconds): per load a
+    starting PID scaled with the load, the given learning rates, dead zone and derivative
+    filter, the learned gains' box on the configured loop's margins (tune.grid.row_box),
+    the model-based start net and the motor's feed-forward; the tuner's scores zero."""
+    import dataclasses
+
+    from rig import FeedForward, PIDGains, RBFNet
+    from rig.margins import LoopModel
+    from tune.export import TUNER_COLUMNS
+    from tune.grid import row_box
+    from tune.run import UNITS
+    from tune.schedule import GainSchedule
+
+    def make(masses=(10.0, 50.0), *, eta=(30.0, 5.0, 100.0), dead_zone_n=0.5,
+             filter_s=0.0, rig=None, controller=None):
+        rig, controller = rig or cfg.rig, controller or cfg.controller
+        ts = controller.sample_time_s
+        rows = []
+        for m in masses:
+            plant = rig.at_mass(m)
+            gains = PIDGains(3.5 + 0.01 * m, 380.0 + m, 5e-4 + 2e-6 * m, filter_s)
+            learning = dataclasses.replace(controller.rbf_pid, eta_p=eta[0], eta_i=eta[1],
+                                           eta_d=eta[2], dead_zone_n=dead_zone_n)
+            net = RBFNet.for_plant(plant, ts)
+            ff = FeedForward.from_motor(plant.motor)
+            row = {"mass_kg": m, "kp_v_per_nm": gains.kp_v_per_nm,
+                   "ki_v_per_nm_s": gains.ki_v_per_nm_s, "kd_v_s_per_nm": gains.kd_v_s_per_nm,
+                   "derivative_filter_s": filter_s, "eta_p": eta[0], "eta_i": eta[1],
+                   "eta_d": eta[2], "dead_zone_n": dead_zone_n,
+                   **dict.fromkeys(TUNER_COLUMNS, 0.0),
+                   **row_box(LoopModel(plant, ts), gains, learning, cfg.margins),
+                   "ff_accel_v_s2_per_m": ff.accel_gain_v_s2_per_m,
+                   "ff_velocity_v_s_per_m": ff.velocity_gain_v_s_per_m}
+            for j in range(6):
+                row |= {f"rbf_centre_{j}_{i}": float(net.centres[j, i]) for i in range(3)}
+                row |= {f"rbf_width_{j}": float(net.widths[j]),
+                        f"rbf_weight_{j}": float(net.weights[j])}
+            rows.append(row)
+        return GainSchedule.from_rows(rows, UNITS, {}, 0.0)
+
+    return make

@@ -37,8 +37,8 @@ def exported(cfg, small, dask_cluster, tmp_path_factory):
         schedule = _tune(cfg, small, n_jobs=where if where != "dask" else None,
                          scheduler=dask_cluster.scheduler_address if where == "dask" else None)
         d = tmp_path_factory.mktemp(f"jobs-{where}")
-        out[where] = (d, write_gains(schedule, cfg.controller.sample_time_s, d,
-                                     loop=cfg.rig.loop, provenance={"seed": small.seed}))
+        out[where] = (d, write_gains(schedule, d, rig=cfg.rig, controller=cfg.controller,
+                                     run_id=None, provenance={"seed": small.seed}))
     return out
 
 
@@ -51,11 +51,15 @@ def test_one_job_two_jobs_and_dask_give_the_same_gain_table(exported):
 
 
 def test_gains_header_compiles_and_reads_back_the_50kg_row(exported, tmp_path):
-    # Issue 5, item 4: gcc -Wall -Werror compiles gains.h, and a C program built against it
-    # prints the 50 kg row, equal to gains.json to the last bit.
+    # Issue 5, item 4 (issue 12: one struct per row): gcc -Wall -Werror compiles gains.h,
+    # and a C program built against it prints the 50 kg row, equal to gains.json to the
+    # last bit.
+    from tune.export import ROW_UNITS
+    from tune.firmware.header import ROW_SCALARS
+
     d, doc = exported[1]
-    names = list(doc["units"])
-    body = "\n".join(f'    printf("%.17g\\n", lowg_{n}[1]);' for n in names)
+    names = list(ROW_SCALARS)
+    body = "\n".join(f'    printf("%.17g\\n", lowg_rows[1].{n});' for n in names)
     src = tmp_path / "read.c"
     src.write_text(f'#include <stdio.h>\n#include "gains.h"\nint main(void) {{\n{body}\n'
                    "    return 0;\n}\n")
@@ -68,7 +72,8 @@ def test_gains_header_compiles_and_reads_back_the_50kg_row(exported, tmp_path):
     row = doc["rows"][1]
     assert [float(v) for v in printed] == [row[n] for n in names]
     assert json.loads((d / "gains.json").read_text())["content_sha256"] == doc["content_sha256"]
-    assert (d / "gains.csv").read_text().splitlines()[0] == ",".join(names)
+    assert (d / "gains.csv").read_text().splitlines()[1].startswith(
+        ",".join(f"{n} [{u}]" for n, u in ROW_UNITS.items()))
 
 
 def test_tuned_beats_the_paper_baselines_on_the_objective(exported):

@@ -1,15 +1,26 @@
-"""Export of a gain schedule: gains.json (lowg-gains/1), gains.csv and gains.h.
+"""The gain table: gains.json (lowg-gains/2), gains.csv and gains.h.
 
-Every file is written atomically. ``content_sha256`` hashes the canonical JSON of what the
-controller loads (format, sample time, units, rows), not the provenance, so the same inputs
-and seed give the same hash on any machine and with any number of workers.
+gains.json specifies the controller completely (docs/controller.md): the constants every
+row shares (``controller``: sample time, drum radius, the RBF identifier's settings, the
+dead-zone rule, the static stage, the interpolation rule), the loop it was tuned and
+validated in (``loop``: delay, sensor lags, the voltage limit the controller clamps at),
+and per load the starting PID, learning rates, dead zone, the learned gains' bounds,
+feed-forward and start net, beside the tuner's margins and scores. The controller is built
+from the table alone (:func:`controller_of_row`, :func:`row_at`), never from the config, so
+what was validated is what is exported.
+
+The schema of a row is defined here once (:data:`CONTROLLER_COLUMNS`, :data:`TUNER_COLUMNS`,
+:data:`CONTROLLER_KEYS`); ``content_sha256`` hashes the canonical JSON of everything but
+the provenance (:data:`CONTENT_KEYS`), so the same inputs and seed give the same hash on
+any machine and with any number of workers, and any change the controller could see
+changes it. Every file is written atomically.
 """
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import math
-import re
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from importlib.metadata import version
@@ -17,16 +28,89 @@ from pathlib import Path
 
 import numpy as np
 
-from rig import Controller, ControllerConfig, FeedForward, LoopParams, PIDGains, RBFNet
+from rig import (
+    Controller,
+    ControllerConfig,
+    FeedForward,
+    LearningSettings,
+    LoopParams,
+    LowgError,
+    PIDGains,
+    RBFNet,
+    RigConfig,
+)
 from rig.atomic import atomic_write
 from rig.controllers import HIDDEN, INPUTS
-from rig.jsonio import dumps
+from rig.jsonio import dumps, read_json
 
 from .schedule import GainSchedule
 
-__all__ = ["FORMAT", "content_sha256", "controller_of_row", "file_sha256", "write_gains"]
+__all__ = ["CONTENT_KEYS", "CONTROLLER_COLUMNS", "CONTROLLER_KEYS", "FORMAT",
+           "FORMAT_VERSION", "LOOP_KEYS", "ROW_UNITS", "RULES", "RULE_VALUES", "TUNER_COLUMNS",
+           "GainsError", "content_sha256", "controller_of_row", "file_sha256", "gain_table",
+           "loop_of", "read_gains", "row_at", "write_gains"]
 
-FORMAT = "lowg-gains/1"
+FORMAT_VERSION = 2
+FORMAT = f"lowg-gains/{FORMAT_VERSION}"
+
+# What the controller reads of a row (continuous units), in the order of the C struct.
+CONTROLLER_COLUMNS: dict[str, str] = {
+    "mass_kg": "kg",
+    "kp_v_per_nm": "V/(N m)", "ki_v_per_nm_s": "V/(N m s)", "kd_v_s_per_nm": "V s/(N m)",
+    "derivative_filter_s": "s",
+    "eta_p": "1", "eta_i": "1", "eta_d": "1",
+    "dead_zone_n": "N",
+    "kp_min_v_per_nm": "V/(N m)", "kp_max_v_per_nm": "V/(N m)",
+    "ki_min_v_per_nm_s": "V/(N m s)", "ki_max_v_per_nm_s": "V/(N m s)",
+    "kd_min_v_s_per_nm": "V s/(N m)", "kd_max_v_s_per_nm": "V s/(N m)",
+    "ff_accel_v_s2_per_m": "V s^2/m", "ff_velocity_v_s_per_m": "V s/m",
+    **{f"rbf_centre_{j}_{i}": ("V" if i == 0 else "N m") for j in range(HIDDEN)
+       for i in range(INPUTS)},
+    **{f"rbf_width_{j}": "1" for j in range(HIDDEN)},
+    **{f"rbf_weight_{j}": "N m" for j in range(HIDDEN)},
+}
+# What the tuner measured of a row: in gains.json and gains.csv, never in the header.
+TUNER_COLUMNS: dict[str, str] = {
+    "gain_margin": "1", "phase_margin_deg": "deg", "delay_margin_periods": "periods",
+    "sensitivity_peak": "1", "worst_gain_margin": "1", "worst_phase_margin_deg": "deg",
+    "worst_delay_margin_periods": "periods", "worst_sensitivity_peak": "1",
+    "score_n_s": "N s", "score_nominal_n_s": "N s", "score_worst_case_n_s": "N s",
+    "criteria_broken": "1", "score_pid_n_s": "N s", "score_pid_ff_n_s": "N s",
+    "score_default_rbf_pid_n_s": "N s",
+}
+ROW_UNITS = {**CONTROLLER_COLUMNS, **TUNER_COLUMNS}  # every numeric column of a row
+# The constants every row shares: name -> unit (numbers), and the rules' legal values.
+CONTROLLER_KEYS: dict[str, str] = {
+    "sample_time_s": "s", "drum_radius_m": "m", "rbf_learning_rate": "1",
+    "rbf_momentum": "1", "rbf_min_width": "1", "dead_zone_samples": "samples",
+}
+RULE_VALUES: dict[str, tuple[str, ...]] = {
+    "dead_zone_rule": ("literal", "counter"), "static_stage": ("signalled",),
+    "interpolation": ("linear",), "outside_mass_range": ("refused",),
+}
+LOOP_KEYS = tuple(f.name for f in dataclasses.fields(LoopParams))
+RULES = {
+    "error": "e = drum_radius_m (F_ref - F_m), N m, with F_m the measured tension and F_ref "
+             "the reference; the sling torque y = drum_radius_m F_m feeds the RBF identifier",
+    "static_stage": "signalled: the gains do not learn until the rig's sequencer signals the "
+                    "end of the static stage (the load set free to move); from that sample on "
+                    "they learn at every sample until the next reset. The RBF identifier "
+                    "learns from the first sample",
+    "dead_zone": "literal: k_i = its start while |e| <= dead_zone_n drum_radius_m; counter: "
+                 "k_i frozen there, back to its start after dead_zone_samples samples in a "
+                 "row; outside the zone k_i learns and the count restarts",
+    "interpolation": "linear: at a load between two rows every controller column is "
+                     "interpolated linearly in mass_kg, then the controller runs as for a row",
+    "outside_mass_range": "refused: a load below the first row's mass_kg or above the last "
+                          "one's has not been validated; the controller does not start",
+    "voltage_limit": "the computed voltage is clipped at +-loop.voltage_limit_v (null: none) "
+                     "and the integrator holds what was clipped (anti-windup)",
+}
+CONTENT_KEYS = ("format", "rig_id", "run_id", "controller", "rules", "loop", "units", "rows")
+
+
+class GainsError(LowgError, ValueError):
+    """A gain table that is not a whole, consistent lowg-gains/2 document."""
 
 
 def file_sha256(path: Path) -> str:
@@ -38,85 +122,170 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _content(schedule: GainSchedule, sample_time_s: float, loop: LoopParams) -> dict:
-    rows = [{"mass_kg": float(m), **{k: float(v[i]) for k, v in schedule.columns.items()}}
+def _decimal(v: float) -> float:
+    """``v`` to 15 significant digits: the double nearest a short decimal (29.4, not the
+    29.400000000000002 that 0.1 x 30 x 9.8 makes in binary), at most 5e-16 away."""
+    return float(f"{float(v):.15g}")
+
+
+def gain_table(schedule: GainSchedule, rig: RigConfig, controller: ControllerConfig, *,
+               run_id: str | None) -> dict:
+    """The lowg-gains/2 document of a tuned schedule (no provenance yet): the rows (each
+    value to 15 significant digits, :func:`_decimal`), and the shared constants from the
+    configured controller, drum and loop of the rig it was tuned for. ``run_id``: the
+    nightly run's id, None for a ``lowg tune`` candidate."""
+    missing = set(ROW_UNITS) - {"mass_kg", *schedule.columns}
+    extra = set(schedule.columns) - set(ROW_UNITS)
+    if missing or extra:
+        raise ValueError(f"schedule columns differ from the table's: missing {sorted(missing)}, "
+                         f"extra {sorted(extra)}")
+    rows = [{"mass_kg": _decimal(m), **{k: _decimal(schedule.columns[k][i]) for k in ROW_UNITS
+                                        if k != "mass_kg"}}
             for i, m in enumerate(schedule.masses_kg)]
     for r in rows:  # a row whose rates are all zero is a fixed-gain PID with feed-forward
         r["learning"] = "adaptive" if r["eta_p"] or r["eta_i"] or r["eta_d"] else "fixed"
-    return {"format": FORMAT, "sample_time_s": sample_time_s,
-            "loop": {k: (v if math.isfinite(v) else None)
-                     for k, v in dataclasses.asdict(loop).items()},
-            "units": {"mass_kg": "kg", **schedule.units}, "rows": rows}
-
-
-def content_sha256(doc: dict) -> str:
-    """sha256 of the canonical JSON of the controller-facing content."""
-    keep = {k: doc[k] for k in ("format", "sample_time_s", "loop", "units", "rows")}
-    return hashlib.sha256(json.dumps(keep, sort_keys=True, separators=(",", ":"))
-                          .encode()).hexdigest()
-
-
-def _c_name(name: str) -> str:
-    return "lowg_" + re.sub(r"[^0-9a-zA-Z_]", "_", name)
-
-
-def _header(doc: dict) -> str:
-    rows = doc["rows"]
-    lines = ["/* Generated by lowg: the tuned gain schedule. Do not edit. */",
-             "#ifndef LOWG_GAINS_H", "#define LOWG_GAINS_H", "",
-             f'#define LOWG_GAINS_FORMAT "{doc["format"]}"',
-             f'#define LOWG_GAINS_CONTENT_SHA256 "{doc["content_sha256"]}"',
-             f"#define LOWG_SAMPLE_TIME_S {doc['sample_time_s']!r}",
-             *(f"#define LOWG_LOOP_{k.upper()} {v!r}" for k, v in doc["loop"].items()
-               if v is not None),
-             f"#define LOWG_N_LOADS {len(rows)}", "",
-             "/* A translation unit that reads only some arrays must not warn about the rest. */",
-             "#if defined(__GNUC__) || defined(__clang__)",
-             "#define LOWG_UNUSED __attribute__((unused))", "#else", "#define LOWG_UNUSED",
-             "#endif", ""]
-    for name, unit in doc["units"].items():
-        values = ", ".join(repr(float(r[name])) for r in rows)
-        lines.append(f"/* {name}, {unit} */")
-        lines.append(f"static const double {_c_name(name)}[LOWG_N_LOADS] LOWG_UNUSED = "
-                     f"{{{values}}};")
-    lines += ["", "#endif /* LOWG_GAINS_H */", ""]
-    return "\n".join(lines)
-
-
-def write_gains(schedule: GainSchedule, sample_time_s: float, out: Path, *, loop: LoopParams,
-                provenance: dict) -> dict:
-    """Write DIR/gains.json, gains.csv and gains.h; return the JSON document. ``loop``: the
-    loop the table was tuned for (delay, sensor lags, drive limit)."""
-    doc = _content(schedule, sample_time_s, loop)
+    ls = controller.rbf_pid
+    if ls is None:
+        raise GainsError("[controller.rbf_pid] missing table")
+    doc = {"format": FORMAT, "rig_id": rig.rig_id, "run_id": run_id,
+           "controller": {"sample_time_s": controller.sample_time_s,
+                          "drum_radius_m": rig.motor.drum_radius_m,
+                          "rbf_learning_rate": ls.rbf_learning_rate,
+                          "rbf_momentum": ls.rbf_momentum, "rbf_min_width": ls.min_width,
+                          "dead_zone_rule": ls.dead_zone_rule,
+                          "dead_zone_samples": ls.dead_zone_samples,
+                          "static_stage": "signalled", "interpolation": "linear",
+                          "outside_mass_range": "refused"},
+           "rules": RULES,
+           "loop": {k: (v if math.isfinite(v) else None)
+                    for k, v in ((k, getattr(rig.loop, k)) for k in LOOP_KEYS)},
+           "units": ROW_UNITS, "rows": rows}
     doc["content_sha256"] = content_sha256(doc)
+    return doc
+
+
+def content_sha256(doc: Mapping) -> str:
+    """sha256 of the canonical JSON of the table's content (all but the provenance)."""
+    keep = {k: doc[k] for k in CONTENT_KEYS}
+    return hashlib.sha256(json.dumps(keep, sort_keys=True, separators=(",", ":"),
+                                     allow_nan=False).encode()).hexdigest()
+
+
+def _csv(doc: Mapping) -> str:
+    """One comment line (format, rig and run id, hash), one header row with units, a row
+    per load; numbers as Python's shortest round-trip repr (a decimal point, any locale)."""
+    ids = (f"# {doc['format']} rig_id={json.dumps(doc['rig_id'])} "
+           f"run_id={json.dumps(doc['run_id'])} content_sha256={doc['content_sha256']}\n")
+    head = ",".join([*(f"{k} [{u}]" for k, u in ROW_UNITS.items()), "learning"]) + "\n"
+    body = "".join(",".join([*(repr(float(r[k])) for k in ROW_UNITS), r["learning"]]) + "\n"
+                   for r in doc["rows"])
+    return ids + head + body
+
+
+def write_gains(schedule: GainSchedule, out: Path, *, rig: RigConfig,
+                controller: ControllerConfig, run_id: str | None, provenance: dict) -> dict:
+    """Write DIR/gains.json, gains.csv and gains.h; return the JSON document (see
+    :func:`gain_table`)."""
+    from .firmware.header import gains_header
+
+    doc = gain_table(schedule, rig, controller, run_id=run_id)
     doc["provenance"] = {**provenance, "lowg_version": version("lowg"),
                          "created_at": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")}
-    names = list(doc["units"])
-    csv = ",".join(names) + "\n" + "".join(
-        ",".join(repr(float(r[n])) for n in names) + "\n" for r in doc["rows"])
+    texts = [("gains.csv", _csv(doc)), ("gains.h", gains_header(doc)),
+             ("gains.json", dumps(doc))]  # all made before any file is opened
     out.mkdir(parents=True, exist_ok=True)
-    for name, text in (("gains.csv", csv), ("gains.h", _header(doc)),
-                       ("gains.json", dumps(doc))):
+    for name, text in texts:
         with atomic_write(out / name) as fh:
             fh.write(text.encode())
     return doc
 
 
-def controller_of_row(config: ControllerConfig, row: Mapping[str, float]) -> Controller:
-    """The RBF-PID with feed-forward that one row of gains.json describes: what the
-    controller runs at that load (learning settings not in the row from ``config``)."""
+def _is_number(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def read_gains(path: Path) -> dict:
+    """The lowg-gains/2 document in ``path``, checked whole: its format, the shared
+    constants, the loop, every controller column of every row (finite numbers, loads
+    increasing) and its content_sha256. A GainsError naming the file and key otherwise."""
+    doc = read_json(path)
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        found = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
+        raise GainsError(f"{path}: not a {FORMAT} table (format {found!r})")
+    for key in (*CONTENT_KEYS, "content_sha256"):
+        if key not in doc:
+            raise GainsError(f"{path}: no key {key!r}")
+    ctrl, loop, rows = doc["controller"], doc["loop"], doc["rows"]
+    if not isinstance(ctrl, dict):
+        raise GainsError(f"{path}: controller is not an object")
+    for key in CONTROLLER_KEYS:
+        v = ctrl.get(key)
+        if not _is_number(v) or (key == "dead_zone_samples" and not isinstance(v, int)):
+            raise GainsError(f"{path}: controller.{key} = {v!r} is not a finite number"
+                             + (" of samples" if key == "dead_zone_samples" else ""))
+    for key, legal in RULE_VALUES.items():
+        if ctrl.get(key) not in legal:
+            raise GainsError(f"{path}: controller.{key} = {ctrl.get(key)!r} is not one of "
+                             f"{', '.join(legal)}")
+    for key in LOOP_KEYS:
+        v = loop.get(key, "missing") if isinstance(loop, dict) else "missing"
+        if not (_is_number(v) or (v is None and key == "voltage_limit_v")):
+            raise GainsError(f"{path}: loop.{key} = {v!r} is not a number")
+    if not isinstance(rows, list) or not rows:
+        raise GainsError(f"{path}: rows is not a non-empty list")
+    for i, row in enumerate(rows):
+        for key in CONTROLLER_COLUMNS:
+            v = row.get(key) if isinstance(row, dict) else None
+            if not _is_number(v):
+                raise GainsError(f"{path}: rows[{i}].{key} = {v!r} is not a finite number")
+    masses = [r["mass_kg"] for r in rows]
+    if any(b <= a for a, b in itertools.pairwise(masses)):
+        raise GainsError(f"{path}: rows' mass_kg {masses} do not increase")
+    for i, row in enumerate(rows):  # the ranges of the controller's own settings
+        try:
+            controller_of_row(doc, row)
+        except LowgError as exc:
+            raise GainsError(f"{path}: rows[{i}] ({row['mass_kg']:g} kg): {exc}") from None
+    if content_sha256(doc) != doc["content_sha256"]:
+        raise GainsError(f"{path}: content_sha256 does not match the content (edited?)")
+    return doc
+
+
+def loop_of(doc: Mapping) -> LoopParams:
+    """The loop the table was tuned and validated in."""
+    return LoopParams(**{k: math.inf if v is None else v for k, v in doc["loop"].items()})
+
+
+def row_at(doc: Mapping, mass_kg: float) -> dict[str, float]:
+    """The controller columns at ``mass_kg`` by the table's rule: linear between rows, a
+    ConfigError outside them."""
+    rows = doc["rows"]
+    masses = np.array([r["mass_kg"] for r in rows])
+    cols = {k: np.array([r[k] for r in rows], dtype=float) for k in CONTROLLER_COLUMNS
+            if k != "mass_kg"}
+    return {"mass_kg": float(mass_kg), **GainSchedule(masses, cols, {}).at(float(mass_kg))}
+
+
+def controller_of_row(doc: Mapping, row: Mapping[str, float]) -> Controller:
+    """The RBF-PID with feed-forward that one row of the table ``doc`` describes (a row of
+    ``doc["rows"]`` or :func:`row_at`): the controller at that load, from the table alone."""
+    c = doc["controller"]
+    ts = c["sample_time_s"]
     gains = PIDGains(row["kp_v_per_nm"], row["ki_v_per_nm_s"], row["kd_v_s_per_nm"],
                      row["derivative_filter_s"])
-    ts = config.sample_time_s
-    learning = dataclasses.replace(
-        config.rbf_pid, eta_p=row["eta_p"], eta_i=row["eta_i"], eta_d=row["eta_d"],
-        dead_zone_n=row["dead_zone_n"],
-        kp_min=row["kp_min_v_per_nm"], kp_max=row["kp_max_v_per_nm"],
-        ki_min=row["ki_min_v_per_nm_s"] * ts, ki_max=row["ki_max_v_per_nm_s"] * ts,
-        kd_min=row["kd_min_v_s_per_nm"] / ts, kd_max=row["kd_max_v_s_per_nm"] / ts)
+    learning = LearningSettings(
+        rbf_learning_rate=c["rbf_learning_rate"], rbf_momentum=c["rbf_momentum"],
+        eta_p=row["eta_p"], eta_i=row["eta_i"], eta_d=row["eta_d"],
+        dead_zone_n=row["dead_zone_n"], dead_zone_samples=c["dead_zone_samples"],
+        kp_max=row["kp_max_v_per_nm"], ki_max=row["ki_max_v_per_nm_s"] * ts,
+        kd_max=row["kd_max_v_s_per_nm"] / ts, min_width=c["rbf_min_width"],
+        dead_zone_rule=c["dead_zone_rule"], kp_min=row["kp_min_v_per_nm"],
+        ki_min=row["ki_min_v_per_nm_s"] * ts, kd_min=row["kd_min_v_s_per_nm"] / ts)
     net = RBFNet(np.array([[row[f"rbf_centre_{j}_{i}"] for i in range(INPUTS)]
                            for j in range(HIDDEN)]),
                  np.array([row[f"rbf_width_{j}"] for j in range(HIDDEN)]),
                  np.array([row[f"rbf_weight_{j}"] for j in range(HIDDEN)]))
     ff = FeedForward(row["ff_accel_v_s2_per_m"], row["ff_velocity_v_s_per_m"])
-    return dataclasses.replace(config, pid=gains).rbf_pid_controller(net, ff, learning)
+    return Controller("rbf_pid", gains, ts, ff, net, learning,
+                      drum_radius_m=c["drum_radius_m"],
+                      voltage_limit_v=loop_of(doc).voltage_limit_v)

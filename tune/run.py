@@ -40,6 +40,7 @@ from rig.margins import LoopModel, MarginLimits
 from rig.simulator import SimSettings
 from rig.stress import StressSettings, halfway_masses, stress_cases
 
+from .export import ROW_UNITS
 from .grid import GridPoint, finalists, grid_points, row_box, score_candidates
 from .objective import Objective
 from .parallel import Progress, Task, TaskError, Workers
@@ -94,24 +95,7 @@ class TuneSettings:
 
 
 FAILURE_PENALTY_N_S = 100.0  # per validation criterion a finalist breaks in a case
-UNITS = {"kp_v_per_nm": "V/(N m)", "ki_v_per_nm_s": "V/(N m s)", "kd_v_s_per_nm": "V s/(N m)",
-         "derivative_filter_s": "s", "eta_p": "1", "eta_i": "1", "eta_d": "1",
-         "dead_zone_n": "N",
-         "kp_min_v_per_nm": "V/(N m)", "kp_max_v_per_nm": "V/(N m)",
-         "ki_min_v_per_nm_s": "V/(N m s)", "ki_max_v_per_nm_s": "V/(N m s)",
-         "kd_min_v_s_per_nm": "V s/(N m)", "kd_max_v_s_per_nm": "V s/(N m)",
-         "ff_accel_v_s2_per_m": "V s^2/m", "ff_velocity_v_s_per_m": "V s/m",
-         **{f"rbf_centre_{j}_{i}": ("V" if i == 0 else "N m") for j in range(HIDDEN)
-            for i in range(INPUTS)},
-         **{f"rbf_width_{j}": "1" for j in range(HIDDEN)},
-         **{f"rbf_weight_{j}": "N m" for j in range(HIDDEN)},
-         "gain_margin": "1", "phase_margin_deg": "deg", "delay_margin_periods": "periods",
-         "sensitivity_peak": "1", "worst_gain_margin": "1", "worst_phase_margin_deg": "deg",
-         "worst_delay_margin_periods": "periods", "worst_sensitivity_peak": "1",
-         "score_n_s": "N s", "score_nominal_n_s": "N s", "score_worst_case_n_s": "N s",
-         "criteria_broken": "1",
-         "score_pid_n_s": "N s", "score_pid_ff_n_s": "N s",
-         "score_default_rbf_pid_n_s": "N s"}
+UNITS = {k: u for k, u in ROW_UNITS.items() if k != "mass_kg"}  # the table's schema
 SMOOTHED = {"kp_v_per_nm": {"lower": 0.0}, "ki_v_per_nm_s": {"lower": 0.0},
             "kd_v_s_per_nm": {"lower": 0.0}}
 
