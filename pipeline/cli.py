@@ -215,6 +215,20 @@ def _validate(args) -> int:
     return 0 if doc["passed"] else 1
 
 
+def _firmware(args) -> int:
+    from tune.export import read_gains
+    from tune.firmware import write_firmware
+
+    cfg = load_config(args.config)
+    doc = read_gains(Path(args.gains))
+    folder = write_firmware(doc, Path(args.out), rig=cfg.rig, scenarios=cfg.scenarios,
+                            simulator=cfg.simulator, sensors=cfg.sensors, seed=args.seed)
+    print(f"{folder.path}: the table of rig {doc['rig_id']}, run {doc['run_id'] or 'none'} "
+          f"({doc['content_sha256'][:12]}), {len(doc['rows'])} rows; {len(folder.vectors)} "
+          f"golden vectors, {folder.samples} samples; check with: make -C {folder.path} test")
+    return 0
+
+
 def _report(args) -> int:
     from reports.html import render_report
 
@@ -299,6 +313,14 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--out", required=True, metavar="DIR")
     v.add_argument("--config", help="rig config (default data/rig.toml)")
     v.set_defaults(run=_validate)
+    f = sub.add_parser("firmware", help="the C header, reference controller and golden "
+                                        "vectors of a gain table")
+    f.add_argument("--gains", required=True, metavar="gains.json")
+    f.add_argument("--out", required=True, metavar="DIR")
+    f.add_argument("--seed", type=int, default=0, help="noise seed of the golden runs")
+    f.add_argument("--config", help="rig config: the plant of the golden runs "
+                                    "(default data/rig.toml)")
+    f.set_defaults(run=_firmware)
     p = sub.add_parser("report", help="re-render a run folder's report, computing nothing")
     p.add_argument("run_dir", metavar="RUN")
     p.set_defaults(run=_report)

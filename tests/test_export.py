@@ -5,6 +5,8 @@ import csv
 import dataclasses
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -203,6 +205,13 @@ def test_a_bad_table_is_one_line_naming_file_and_key(written, tmp_path):
         path.write_text(json.dumps(bad))
         with pytest.raises(GainsError, match=message):
             read_gains(path)
+    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "firmware", "--gains",
+                          str(tmp_path / "edited.json"), "--out", str(tmp_path / "fw")],
+                         capture_output=True, text=True, check=False)
+    assert run.returncode == 2
+    assert run.stderr == (f"lowg: error: {tmp_path / 'edited.json'}: content_sha256 does not "
+                          "match the content (edited?)\n")
+    assert not (tmp_path / "fw").exists()
 
 
 def test_gain_table_refuses_a_schedule_of_other_columns(cfg, hand_schedule):
