@@ -144,7 +144,7 @@ static int replay(const char *path, result *res)
 int main(int argc, char **argv)
 {
     int passed = 0, failed = 0, i, k;
-    double tol, worst_v = 0.0, worst_rel = 0.0;
+    double tol, worst_v = -1.0, worst_rel = 0.0;
     const char *worst = "none";
 
     if (argc < 4) {
