@@ -72,8 +72,8 @@ def test_the_table_holds_every_constant_of_the_controller_with_the_configured_va
 def test_the_controller_comes_from_the_table_as_it_was_tuned(cfg, written):
     # The row's controller, built from the table alone, is the configured one with the
     # row's values: the kernel gets the same numbers either way.
+    from rig import PIDGains
     from tune.grid import GridPoint
-    from tune.run import _start_gains
 
     _, doc = written
     row = doc["rows"][1]
@@ -85,8 +85,9 @@ def test_the_controller_comes_from_the_table_as_it_was_tuned(cfg, written):
         ki_max=row["ki_max_v_per_nm_s"] * ts, kd_min=row["kd_min_v_s_per_nm"] / ts,
         kd_max=row["kd_max_v_s_per_nm"] / ts)
     table = controller_of_row(doc, row)
-    tuned = GridPoint(_start_gains(row), learning).controller(cfg.controller, table.net,
-                                                               table.feedforward)
+    gains = PIDGains(row["kp_v_per_nm"], row["ki_v_per_nm_s"], row["kd_v_s_per_nm"],
+                     row["derivative_filter_s"])
+    tuned = GridPoint(gains, learning).controller(cfg.controller, table.net, table.feedforward)
     tuned = dataclasses.replace(tuned, drum_radius_m=cfg.rig.motor.drum_radius_m,
                                 voltage_limit_v=cfg.rig.loop.voltage_limit_v)
     assert _numbers(table) == _numbers(tuned)
