@@ -163,8 +163,8 @@ def _tune(args) -> int:
                               cfg.margins, cfg.stress, cfg.validate.criteria(),
                               relative_ci=relative_half_widths(identified), n_jobs=args.jobs,
                               scheduler=args.scheduler, progress=bar)
-    doc = write_gains(schedule, cfg.controller.sample_time_s, Path(args.out), loop=rig.loop,
-                      provenance={"inputs": inputs, "config": str(cfg.path),
+    doc = write_gains(schedule, Path(args.out), rig=rig, controller=cfg.controller,
+                      run_id=None, provenance={"inputs": inputs, "config": str(cfg.path),
                                   "config_sha256": file_sha256(cfg.path), "seed": cfg.tune.seed})
     for row in doc["rows"]:
         print(f"  {row['mass_kg']:5g} kg: kp {row['kp_v_per_nm']:.3g} ki {row['ki_v_per_nm_s']:.3g}"
@@ -200,6 +200,7 @@ def _nightly(args) -> int:
 def _validate(args) -> int:
     from identify.result import read_identified, rig_with
     from reports.validate import validate_gains
+    from tune.export import FORMAT as GAINS_FORMAT
 
     from .nightly import write_validation
 
@@ -209,8 +210,8 @@ def _validate(args) -> int:
         gains = json.loads(Path(args.gains).read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise LowgError(f"{args.gains}: cannot be read as JSON ({exc})") from None
-    if not isinstance(gains, dict) or gains.get("format") != "lowg-gains/1":
-        raise LowgError(f"{args.gains}: not a lowg-gains/1 file")
+    if not isinstance(gains, dict) or gains.get("format") != GAINS_FORMAT:
+        raise LowgError(f"{args.gains}: not a {GAINS_FORMAT} file")
     doc, traces = validate_gains(gains, rig_with(cfg.rig, identified), identified,
                                  cfg.controller, cfg.scenarios, cfg.simulator, cfg.validate,
                                  cfg.margins, cfg.stress)
@@ -219,6 +220,20 @@ def _validate(args) -> int:
         print(f"  FAILED {failure}")
     print(Path(args.out) / "validation.json", "passed" if doc["passed"] else "failed")
     return 0 if doc["passed"] else 1
+
+
+def _firmware(args) -> int:
+    from tune.export import read_gains
+    from tune.firmware import write_firmware
+
+    cfg = load_config(args.config)
+    doc = read_gains(Path(args.gains))
+    folder = write_firmware(doc, Path(args.out), rig=cfg.rig, scenarios=cfg.scenarios,
+                            simulator=cfg.simulator, sensors=cfg.sensors, seed=args.seed)
+    print(f"{folder.path}: the table of rig {doc['rig_id']}, run {doc['run_id'] or 'none'} "
+          f"({doc['content_sha256'][:12]}), {len(doc['rows'])} rows; {len(folder.vectors)} "
+          f"golden vectors, {folder.samples} samples; check with: make -C {folder.path} test")
+    return 0
 
 
 def _report(args) -> int:
@@ -305,6 +320,14 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--out", required=True, metavar="DIR")
     v.add_argument("--config", help="rig config (default data/rig.toml)")
     v.set_defaults(run=_validate)
+    f = sub.add_parser("firmware", help="the C header, reference controller and golden "
+                                        "vectors of a gain table")
+    f.add_argument("--gains", required=True, metavar="gains.json")
+    f.add_argument("--out", required=True, metavar="DIR")
+    f.add_argument("--seed", type=int, default=0, help="noise seed of the golden runs")
+    f.add_argument("--config", help="rig config: the plant of the golden runs "
+                                    "(default data/rig.toml)")
+    f.set_defaults(run=_firmware)
     p = sub.add_parser("report", help="re-render a run folder's report, computing nothing")
     p.add_argument("run_dir", metavar="RUN")
     p.set_defaults(run=_report)
