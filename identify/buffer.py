@@ -1,4 +1,4 @@
-"""The buffer mechanism from a braked-drum excitation: F = T_p + J_h th'' + eta_h th' + K_h th.
+"""The buffer mechanism from braked-drum excitations: F = T_p + J_h th'' + eta_h th' + K_h th.
 
 The rod angle th comes from the code disk. Equation error with a state-variable filter:
 the same zero-phase low-pass L (Butterworth, forward and backward) is applied to the
@@ -6,11 +6,16 @@ tension and to the angle, and L F is regressed on [1, (L th)'', (L th)', L th], 
 derivatives of the smooth L th by central differences. L is linear and time invariant, so
 it commutes with the derivatives and biases nothing, while it removes the code disk's
 quantisation noise that the second derivative would amplify. Block standard errors.
-The stiffness holds at the load the recording was made with; other loads get it through
-the spring model (``rig.BufferOverride``).
+
+Every excitation of the day is fitted at once: J_h and eta_h shared (the rod's, whatever
+the load), the preload per recording, the stiffness per load (only the tension spring's
+seat follows the load). Over several loads the stiffness is then a line in the load
+(per load if three or more loads do not lie on one), and its slope is compared with the
+spring model's, g l_cy/l_c; outside the loads seen it is carried by the spring model's
+slope, unless the day disagrees with it (then held at the nearest load seen).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.signal
@@ -18,10 +23,15 @@ import scipy.signal
 from rig._fields import param, validate
 from rig.recording import Recording
 
+from .loads import ALPHA, LoadModel, fit_line, kind_knots, load_basis
 from .result import Estimate
 from .signals import fit_linear
 
-__all__ = ["BufferSettings", "fit_buffer"]
+__all__ = ["BufferFit", "BufferSettings", "fit_buffer"]
+
+UNITS = {"buffer.inertia_kg_m": "kg m", "buffer.damping_n_s_per_rad": "N s/rad",
+         "buffer.stiffness_n_per_rad": "N/rad"}
+KEPT = "the configured buffer kept"
 
 
 @dataclass(frozen=True)
@@ -38,41 +48,122 @@ class BufferSettings:
         validate(self, "identify.buffer")
 
 
-def fit_buffer(recs: list[Recording], s: BufferSettings
-               ) -> tuple[dict[str, Estimate], float | None, dict, dict]:
-    """J_h, eta_h, K_h (and T_p) with 95 % intervals, the load they hold at, diagnostics,
-    and the fit over the first recording (time_s; measured_n and fitted_n, filtered, N)."""
-    keys = {"buffer.inertia_kg_m": "kg m", "buffer.damping_n_s_per_rad": "N s/rad",
-            "buffer.stiffness_n_per_rad": "N/rad"}
-    masses = {r.load_mass_kg for r in recs}
+@dataclass(frozen=True, eq=False)
+class BufferFit:
+    """The buffer of a day: J_h and eta_h, the stiffness over the loads (a load model;
+    None where not identified), the spring model's comparison, diagnostics, the fit of the
+    first recording for the plot, and the notes of what was not identified."""
+
+    shared: dict[str, Estimate]
+    stiffness: LoadModel | None
+    stiffness_note: str
+    sources: dict[float, tuple[str, ...]]
+    diagnostics: dict = field(default_factory=dict)
+    trace: dict = field(default_factory=dict)
+
+    @property
+    def load_mass_kg(self) -> float | None:
+        """The heaviest load excited, where ``parameters`` gives the stiffness (None: no
+        stiffness identified)."""
+        return self.stiffness.knots_kg[-1] if self.stiffness else None
+
+    def at(self, mass_kg: float) -> dict[str, Estimate]:
+        """J_h, eta_h and K_h at a load."""
+        srcs = tuple(sorted({x for v in self.sources.values() for x in v}))
+        k = "buffer.stiffness_n_per_rad"
+        if self.stiffness is None:
+            est = Estimate(None, None, UNITS[k], False, srcs, self.stiffness_note)
+        else:
+            est = self.stiffness.estimate_at(mass_kg, self.sources.get(mass_kg, srcs))
+        return {**self.shared, k: est}
+
+
+def _filtered(r: Recording, s: BufferSettings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """[(L th)'', (L th)', L th], L F and the time of one excitation, filter start-up cut."""
+    ts = r.sample_time_s
+    sos = scipy.signal.butter(4, s.filter_hz, fs=1 / ts, output="sos")
+    th = scipy.signal.sosfiltfilt(sos, r.data["rod_angle_rad"].to_numpy())
+    d1 = np.gradient(th, ts)
+    d2 = np.gradient(d1, ts)
+    cut = round(2.0 / s.filter_hz / ts)  # the filter's start-up at both ends
+    f = scipy.signal.sosfiltfilt(sos, r.data["tension_n"].to_numpy())
+    return (np.column_stack([d2, d1, th])[cut:-cut], f[cut:-cut],
+            r.data["time_s"].to_numpy()[cut:-cut])
+
+
+def _unidentified(why: str, sources: dict) -> BufferFit:
+    note = f"not identified ({why}); {KEPT}"
+    shared = {k: Estimate(None, None, u, False, (), note) for k, u in UNITS.items()
+              if k != "buffer.stiffness_n_per_rad"}
+    return BufferFit(shared, None, note, sources)
+
+
+def fit_buffer(recs: list[Recording], s: BufferSettings,
+               spring_slope_n_per_rad_per_kg: float | None = None) -> BufferFit:
+    """J_h and eta_h with 95 % intervals from every excitation of the day, K_h per load
+    and over the loads, compared with the spring model's slope dK_h/dm (None: no
+    comparison, and held outside the loads seen)."""
     usable = [r for r in recs if r.data["rod_angle_rad"].std() >= s.min_rod_angle_std_rad]
-    n = sum(len(r.data) for r in usable)
-    if not usable or n < s.min_samples or len(masses) != 1:
-        why = ("no braked-drum buffer excitation" if not usable or n < s.min_samples
-               else "buffer excitations at several loads; give one load's")
-        return ({k: Estimate(None, None, u, False, (), f"not identified ({why}); the "
-                             "configured buffer kept") for k, u in keys.items()},
-                None, {}, {})
-    rows, f_all, t_all = [], [], []
-    for r in usable:
-        ts = r.sample_time_s
-        sos = scipy.signal.butter(4, s.filter_hz, fs=1 / ts, output="sos")
-        th = scipy.signal.sosfiltfilt(sos, r.data["rod_angle_rad"].to_numpy())
-        d1 = np.gradient(th, ts)
-        d2 = np.gradient(d1, ts)
-        cut = round(2.0 / s.filter_hz / ts)  # the filter's start-up at both ends
-        rows.append(np.column_stack([np.ones(len(th)), d2, d1, th])[cut:-cut])
-        f_all.append(scipy.signal.sosfiltfilt(sos, r.data["tension_n"].to_numpy())[cut:-cut])
-        t_all.append(r.data["time_s"].to_numpy()[cut:-cut])
-    x, f = np.vstack(rows), np.concatenate(f_all)
-    fit = fit_linear(x, f, block=max(1, round(s.block_s / usable[0].sample_time_s)))
-    sources = tuple(sorted(r.path.name for r in usable))
-    out = {}
-    for i, (k, unit) in enumerate(keys.items(), start=1):
+    masses = sorted({r.load_mass_kg for r in usable})
+    sources = {m: tuple(sorted(r.path.name for r in usable if r.load_mass_kg == m))
+               for m in masses}
+    if not usable or sum(len(r.data) for r in usable) < s.min_samples:
+        return _unidentified("no braked-drum buffer excitation", sources)
+    parts = [_filtered(r, s) for r in usable]
+    x = np.vstack([p[0] for p in parts])
+    f = np.concatenate([p[1] for p in parts])
+    mass = np.concatenate([np.full(len(p[1]), r.load_mass_kg) for p, r in zip(parts, usable,
+                                                                                strict=True)])
+    preload = np.zeros((len(f), len(parts)))  # one preload per recording
+    start = 0
+    for j, p in enumerate(parts):
+        preload[start:start + len(p[1]), j] = 1.0
+        start += len(p[1])
+    block = max(1, round(s.block_s / usable[0].sample_time_s))
+    q = len(parts) + 2  # the columns before the stiffness's
+
+    def solve(knots):
+        design = np.column_stack([preload, x[:, :2], x[:, 2:3] * load_basis(mass, knots)])
+        return fit_linear(design, f, block=block), design
+
+    fit, design = solve(masses)
+    diag = {"preload_n": {r.path.name: float(c)
+                          for r, c in zip(usable, fit.coef[:len(usable)], strict=True)},
+            "residual_rms_n": float(np.sqrt(np.mean(fit.residual**2))),
+            "block_s": fit.block * usable[0].sample_time_s}
+    groups, tests, extra, outside = (), {}, {}, spring_slope_n_per_rad_per_kg or 0.0
+    kind = "pooled"
+    if len(masses) > 1:
+        sl = slice(q, q + len(masses))
+        groups = tuple({"load_mass_kg": m, "value": float(v), "ci95": [float(v - h), float(v + h)]}
+                       for m, v, h in zip(masses, fit.coef[sl], fit.half_width[sl], strict=True))
+        slope, var, linear_p = fit_line(masses, fit.coef[sl], fit.cov[sl, sl])
+        half = fit.t95 * float(np.sqrt(var))
+        kind = "linear" if linear_p is None or linear_p >= ALPHA else "per_load"
+        tests = {} if linear_p is None else {"linear_p": linear_p}
+        extra = {"fitted_slope_per_kg": {"value": slope, "ci95": [slope - half, slope + half],
+                                         "unit": "N/rad/kg"}}
+        if spring_slope_n_per_rad_per_kg is not None:
+            agrees = abs(slope - spring_slope_n_per_rad_per_kg) <= half
+            extra |= {"spring_model_slope_per_kg": spring_slope_n_per_rad_per_kg,
+                      "agrees_with_spring_model": agrees}
+            outside = spring_slope_n_per_rad_per_kg if agrees else 0.0
+        if kind != "per_load":
+            fit, design = solve(kind_knots(kind, masses))
+    knots = kind_knots(kind, masses)
+    srcs = tuple(sorted(r.path.name for r in usable))
+    shared = {}
+    for i, k in ((q - 2, "buffer.inertia_kg_m"), (q - 1, "buffer.damping_n_s_per_rad")):
         v, h = float(fit.coef[i]), float(fit.half_width[i])
-        out[k] = Estimate(v, (v - h, v + h), unit, True, sources)
-    diag = {"preload_n": float(fit.coef[0]), "preload_ci95_half_n": float(fit.half_width[0]),
-            "residual_rms_n": float(np.sqrt(np.mean(fit.residual**2)))}
-    n0 = len(f_all[0])
-    trace = {"time_s": t_all[0], "measured_n": f_all[0], "fitted_n": x[:n0] @ fit.coef}
-    return out, masses.pop(), diag, trace
+        shared[k] = Estimate(v, (v - h, v + h), UNITS[k], True, srcs).checked(None, KEPT)
+    sl = slice(q, q + len(knots))
+    model = LoadModel("buffer.stiffness_n_per_rad", UNITS["buffer.stiffness_n_per_rad"], kind,
+                      knots, tuple(map(float, fit.coef[sl])),
+                      tuple(map(tuple, fit.cov[sl, sl].tolist())), fit.t95, outside, groups,
+                      tests, extra)
+    bad = next((e.implausible() for m in knots
+                if (e := model.estimate_at(m, srcs)).implausible()), None)
+    note = f"not identified ({bad}); {KEPT}" if bad else ""
+    n0 = len(parts[0][1])
+    trace = {"time_s": parts[0][2], "measured_n": f[:n0], "fitted_n": design[:n0] @ fit.coef}
+    return BufferFit(shared, None if bad else model, note, sources, diag, trace)

@@ -1,16 +1,28 @@
-"""The result of identification: every value with its 95 % interval and where it came from."""
+"""The result of identification: every value with its 95 % interval and where it came from.
 
+identified.json (lowg-identified/2) holds ``parameters`` (pooled, or at the reference
+load: the heaviest of the day), ``loads`` (each load of the day with the same parameter
+names, from the load models), ``load_models`` (the parameters fitted over several loads:
+kind, knots, values and intervals, the per-load estimates and tests), the ripple's
+harmonics, the buffer's load and diagnostics. Readers take lowg-identified/1 as well (one
+load: no ``loads``, no ``load_models``).
+"""
+
+import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from rig import LowgError, RigConfig
 from rig.jsonio import read_json, write_json
+from rig.params import LOAD_CURVE_PARAMETERS, LoadCurve
 
-__all__ = ["FORMAT", "Estimate", "IdentifiedRig", "model_parameters", "read_identified",
-           "rig_with"]
+__all__ = ["FORMAT", "FORMATS_READ", "KINDS", "Estimate", "IdentifiedRig", "check_identified",
+           "describe_plant", "model_parameters", "read_identified", "rig_with"]
 
-FORMAT = "lowg-identified/1"
+FORMAT = "lowg-identified/2"
+FORMATS_READ = ("lowg-identified/1", FORMAT)
+KINDS = ("pooled", "linear", "per_load")  # load models (identify.loads)
 
 
 @dataclass(frozen=True)
@@ -37,19 +49,51 @@ class Estimate:
         """Whether the interval holds ``truth``."""
         return self.ci95 is not None and self.ci95[0] <= truth <= self.ci95[1]
 
+    def implausible(self) -> str | None:
+        """Why no physical rig has this value, or None: a friction, ripple or buffer
+        constant is positive, its 95 % interval stays above zero and is no wider than it."""
+        if not self.identified or self.value is None:
+            return None
+        if self.ci95 is None:
+            return "it has no interval"
+        (lo, hi), v = self.ci95, self.value
+        if v <= 0 or lo <= 0:
+            return f"it came out {v:.4g} {self.unit}, 95 % [{lo:.4g}, {hi:.4g}], not above zero"
+        if hi - lo > v:
+            return (f"its 95 % interval [{lo:.4g}, {hi:.4g}] {self.unit} is wider than its "
+                    f"value {v:.4g}")
+        return None
+
+    def checked(self, configured: float | None, kept: str) -> "Estimate":
+        """This estimate if it is plausible; else not identified, ``configured`` kept (the
+        note says why, and what ``kept``)."""
+        why = self.implausible()
+        if why is None:
+            return self
+        return Estimate(configured, None, self.unit, False, self.sources,
+                        f"not identified ({why}); {kept}")
+
 
 @dataclass(frozen=True)
 class IdentifiedRig:
-    """What the recordings say about the rig (format lowg-identified/1)."""
+    """What the recordings say about the rig (format lowg-identified/2): the parameters at
+    the reference load, each load's, and the load models (``LoadModel.as_dict``)."""
 
     parameters: dict[str, Estimate]
     ripple_harmonics: tuple[dict, ...] = ()
     buffer_load_mass_kg: float | None = None
     diagnostics: dict = field(default_factory=dict)
+    reference_load_mass_kg: float | None = None
+    loads: tuple[tuple[float, dict[str, Estimate]], ...] = ()
+    load_models: dict[str, dict] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
-        return {"format": FORMAT,
+        return {"format": FORMAT, "reference_load_mass_kg": self.reference_load_mass_kg,
                 "parameters": {k: v.as_dict() for k, v in self.parameters.items()},
+                "loads": [{"load_mass_kg": m, "parameters": {k: v.as_dict()
+                                                             for k, v in p.items()}}
+                          for m, p in self.loads],
+                "load_models": self.load_models,
                 "ripple_harmonics": list(self.ripple_harmonics),
                 "buffer": {"load_mass_kg": self.buffer_load_mass_kg},
                 "diagnostics": self.diagnostics}
@@ -82,16 +126,60 @@ def _parameter_problem(entry) -> str | None:
     return None
 
 
+def _numbers(x, n: int | None = None) -> bool:
+    return isinstance(x, list) and (n is None or len(x) == n) and all(map(_number, x))
+
+
+def _load_model_problem(name: str, m) -> str | None:
+    """What is wrong with one entry of ``load_models``, or None."""
+    if name not in LOAD_CURVE_PARAMETERS:
+        return "is not a parameter that can depend on the load"
+    if not isinstance(m, dict) or m.get("kind") not in KINDS:
+        return f"kind is not one of {', '.join(KINDS)}"
+    knots, values, ci = m.get("knots_kg"), m.get("values"), m.get("ci95")
+    if not (_numbers(knots) and knots and all(k > 0 for k in knots)
+            and all(a < b for a, b in itertools.pairwise(knots))):
+        return f"knots_kg {knots!r} is not increasing loads, kg"
+    if not (_numbers(values, len(knots)) and all(v > 0 for v in values)):
+        return f"values {values!r} are not one positive number per knot"
+    if not (isinstance(ci, list) and len(ci) == len(knots)
+            and all(_numbers(c, 2) and 0 < c[0] <= v <= c[1]
+                    for c, v in zip(ci, values, strict=True))):
+        return f"ci95 {ci!r} is not one positive [low, high] around each value"
+    slope = m.get("outside_slope_per_kg", 0.0)
+    if not (_number(slope) and slope >= 0):
+        return f"outside_slope_per_kg {slope!r} is not a number >= 0"
+    return None
+
+
 def check_identified(doc, path: Path) -> dict:
-    """``doc`` if it is a valid lowg-identified/1 document; a LowgError naming the file and
-    the key otherwise."""
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT \
+    """``doc`` if it is a valid lowg-identified/1 or /2 document; a LowgError naming the file
+    and the key otherwise."""
+    if not isinstance(doc, dict) or doc.get("format") not in FORMATS_READ \
             or not isinstance(doc.get("parameters"), dict):
-        raise LowgError(f"{path}: not a {FORMAT} file")
+        raise LowgError(f"{path}: not a {' or '.join(FORMATS_READ)} file")
     for name, entry in doc["parameters"].items():
         problem = _parameter_problem(entry)
         if problem:
             raise LowgError(f"{path}: parameters.{name} {problem}")
+    loads = doc.get("loads", [])
+    if not isinstance(loads, list):
+        raise LowgError(f"{path}: loads is not a list")
+    for k, load in enumerate(loads):
+        if not (isinstance(load, dict) and _number(load.get("load_mass_kg"))
+                and load["load_mass_kg"] > 0 and isinstance(load.get("parameters"), dict)):
+            raise LowgError(f"{path}: loads[{k}] is not {{load_mass_kg, parameters}}")
+        for name, entry in load["parameters"].items():
+            problem = _parameter_problem(entry)
+            if problem:
+                raise LowgError(f"{path}: loads[{k}].parameters.{name} {problem}")
+    models = doc.get("load_models", {})
+    if not isinstance(models, dict):
+        raise LowgError(f"{path}: load_models is not an object")
+    for name, model in models.items():
+        problem = _load_model_problem(name, model)
+        if problem:
+            raise LowgError(f"{path}: load_models.{name} {problem}")
     harmonics = doc.get("ripple_harmonics", [])
     if not isinstance(harmonics, list):
         raise LowgError(f"{path}: ripple_harmonics is not a list")
@@ -100,31 +188,88 @@ def check_identified(doc, path: Path) -> dict:
                 and _number(h.get("amplitude_nm")) and _number(h.get("phase_rad"))):
             raise LowgError(f"{path}: ripple_harmonics[{k}] is not {{order, amplitude_nm, "
                             "phase_rad}")
-    buffer = doc.get("buffer", {})
-    mass = buffer.get("load_mass_kg") if isinstance(buffer, dict) else "?"
-    if not (mass is None or _number(mass)):
-        raise LowgError(f"{path}: buffer.load_mass_kg {mass!r} is not a number or null")
+    for key, value in (("buffer.load_mass_kg", (doc.get("buffer") or {}).get("load_mass_kg")
+                        if isinstance(doc.get("buffer", {}), dict) else "?"),
+                       ("reference_load_mass_kg", doc.get("reference_load_mass_kg"))):
+        if not (value is None or (_number(value) and value > 0)):
+            raise LowgError(f"{path}: {key} {value!r} is not a load in kg or null")
     return doc
 
 
 def read_identified(path: Path) -> dict:
-    """A lowg-identified/1 document, checked; a LowgError naming the file and key if it is
-    not one."""
+    """A lowg-identified/1 or /2 document, checked; a LowgError naming the file and key if
+    it is not one."""
     path = Path(path)
     return check_identified(read_json(path), path)
 
 
 def model_parameters(doc: dict) -> dict[str, dict]:
-    """The entries of a lowg-identified/1 document that were identified and are parameters
-    of the rig model. The ripple's std is a measurement, not a parameter, and stays out."""
+    """The entries of a lowg-identified document that were identified, are parameters of
+    the rig model, and that a rig can have (an older file's value or interval reaching to
+    zero or below is left out, its configured value kept). The ripple's std is a
+    measurement, not a parameter, and stays out."""
     return {k: v for k, v in doc["parameters"].items()
-            if v.get("identified") and k != "ripple.std_nm"}
+            if v.get("identified") and k != "ripple.std_nm" and Estimate(
+                v["value"], tuple(v["ci95"]) if v.get("ci95") else None, v.get("unit", ""),
+                True).implausible() is None}
 
 
 def rig_with(rig: RigConfig, doc: dict, values: dict[str, float] | None = None) -> RigConfig:
-    """The rig with a lowg-identified/1 document's model parameters put in (or ``values``
-    for them: a draw within the intervals)."""
-    identified = {k: v["value"] for k, v in model_parameters(doc).items()}
-    return rig.with_identified(identified | (values or {}),
-                               tuple(doc.get("ripple_harmonics", ())),
-                               doc.get("buffer", {}).get("load_mass_kg"))
+    """The rig with a lowg-identified document's model parameters put in (or ``values``
+    for them: a draw within the intervals), so that ``at_mass(m)`` is the plant of load m:
+    the parameters fitted over several loads as load curves through their knots (a draw
+    takes the same place in every knot's interval as in the reference load's), the
+    stiffness of a single load carried by the spring model's slope."""
+    chosen = {k: v["value"] for k, v in model_parameters(doc).items()} | (values or {})
+    curves = []
+    for name, model in doc.get("load_models", {}).items():
+        if model["kind"] == "pooled" or name not in chosen:
+            continue
+        knot_values = model["values"]
+        if values and name in values:
+            lo, hi = doc["parameters"][name]["ci95"]
+            u = (values[name] - lo) / (hi - lo) if hi > lo else 0.5
+            knot_values = [a + u * (b - a) for a, b in model["ci95"]]
+        curves.append(LoadCurve(name, tuple(model["knots_kg"]), tuple(knot_values),
+                                model.get("outside_slope_per_kg", 0.0)))
+    stiffness = chosen.pop("buffer.stiffness_n_per_rad", None)
+    load_kg = (doc.get("buffer") or {}).get("load_mass_kg")
+    if stiffness is not None and load_kg is not None \
+            and not any(c.name == "buffer.stiffness_n_per_rad" for c in curves):
+        curves.append(LoadCurve("buffer.stiffness_n_per_rad", (load_kg,), (stiffness,),
+                                rig.spring_slope_n_per_rad_per_kg))
+    return rig.with_identified(chosen, tuple(doc.get("ripple_harmonics", ())), tuple(curves))
+
+
+def describe_plant(rig: RigConfig, doc: dict, mass_kg: float) -> list[dict]:
+    """The plant of load ``mass_kg`` from ``rig_with(rig, doc)``: each model parameter's
+    value (SI, its unit) and where it came from (for the report's table of per-row plants)."""
+    p = rig.at_mass(mass_kg)
+    values = {"friction.coulomb_pos_nm": p.friction.coulomb_pos_nm,
+              "friction.coulomb_neg_nm": p.friction.coulomb_neg_nm,
+              "friction.viscous_nm_s_per_rad": p.friction.viscous_nm_s_per_rad,
+              "friction.stribeck_pos_nm": p.friction.stribeck_pos_nm,
+              "friction.stribeck_neg_nm": p.friction.stribeck_neg_nm,
+              "ripple.noise_power": p.ripple.noise_power,
+              "buffer.inertia_kg_m": p.buffer_inertia_kg_m,
+              "buffer.damping_n_s_per_rad": p.buffer_damping_n_s_per_rad,
+              "buffer.stiffness_n_per_rad": p.buffer_stiffness_n_per_rad}
+    identified = model_parameters(doc)
+    curves = {c.name: c for c in rig.load_curves}
+    loads = [x["load_mass_kg"] for x in doc.get("loads", [])]
+    kinds = {k: m["kind"].replace("_", "-") for k, m in doc.get("load_models", {}).items()}
+    rows = []
+    for name, value in values.items():
+        entry = doc["parameters"].get(name, {})
+        if name in curves:
+            source = curves[name].describe(mass_kg)
+            if name in kinds:
+                source = f"{kinds[name]} load model, {source}"
+        elif name in identified:
+            source = ("identified, pooled over " + ", ".join(f"{m:g}" for m in loads) + " kg"
+                      if len(loads) > 1 else "identified")
+        else:
+            source = "configured" + (" (geometry)" if name.startswith("buffer.") else "")
+        rows.append({"parameter": name, "value": value, "unit": entry.get("unit", ""),
+                     "source": source})
+    return rows

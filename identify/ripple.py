@@ -8,20 +8,30 @@ and the amplitude is at least ``min_amplitude_nm``. The rest is band-limited noi
 power (variance x sample time, the simulator's convention) is half the one-sided Welch
 spectrum at low frequency, where a held noise's spectrum is flat at 2 x power whatever
 its hold time (corrected for the sinc^2 roll-off with the hold time power/variance).
+
+Interval: the band's Welch values are chi-squared, but not independent: a Hann window
+correlates neighbouring bins (by 4/9 in power) and half-overlapping segments; the
+variance of the band average is computed exactly for a white noise through the window and
+overlap used, and the interval is chi-squared with the degrees of freedom that variance
+gives (2 / relative variance). On a day of several loads, the power is estimated per load
+and pooled where the loads agree within their intervals, else kept per load.
 """
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.signal
+import scipy.stats
 
 from rig._fields import param, validate
 from rig.errors import ConfigError
 
 from .friction import FrictionData, HarmonicFit
+from .loads import LoadModel, choose_kind
 from .result import Estimate
 
-__all__ = ["RippleSettings", "fit_ripple"]
+__all__ = ["RippleFit", "RippleSettings", "fit_ripple", "welch_relative_variance"]
 
 
 @dataclass(frozen=True)
@@ -41,24 +51,129 @@ class RippleSettings:
                               "[low, high] with low < high")
 
 
-def _unidentified(why: str, sources: tuple[str, ...]) -> dict[str, Estimate]:
-    note = f"not identified ({why}); the configured ripple kept"
-    return {"ripple.noise_power": Estimate(None, None, "(N m)^2 s", False, sources, note),
-            "ripple.std_nm": Estimate(None, None, "N m", False, sources, note)}
+def welch_relative_variance(n: int, nperseg: int, bins: np.ndarray) -> float:
+    """Relative variance of scipy's Welch estimate (Hann, half overlap) of a white noise
+    from n samples, averaged over the frequency bins ``bins`` (indices)."""
+    step = nperseg - nperseg // 2
+    k = (n - nperseg) // step + 1
+    w = scipy.signal.get_window("hann", nperseg)
+    b = len(bins)
+    lag = np.arange(1, b)
+    total = 0.0
+    for j in range(k):  # pairs of segments j apart: the overlap of their windows
+        d = j * step
+        if d >= nperseg:
+            break
+        rho = np.abs(np.fft.fft(w[:nperseg - d] * w[d:], nperseg)[:b]) ** 2 / np.sum(w**2) ** 2
+        bins_sum = b * rho[0] + 2 * np.sum((b - lag) * rho[1:])
+        total += (k if j == 0 else 2 * (k - j)) * bins_sum
+    return float(total / (k * b) ** 2)
+
+
+@dataclass(frozen=True)
+class _Band:
+    """The band power of some sliding stretches: power, its relative variance, the hold
+    time, the spectrum (frequencies, values), sources."""
+
+    power: float
+    relvar: float
+    hold_s: float
+    f_hz: np.ndarray
+    spectrum: np.ndarray
+
+    def estimates(self, sample_time_s: float, sources: tuple[str, ...]) -> dict[str, Estimate]:
+        """Noise power and std with chi-squared 95 % intervals."""
+        dof = 2.0 / self.relvar
+        lo, hi = (self.power * dof / scipy.stats.chi2.ppf(q, dof) for q in (0.975, 0.025))
+        std = [float(np.sqrt(v / sample_time_s)) for v in (self.power, lo, hi)]
+        return {"ripple.noise_power": Estimate(self.power, (float(lo), float(hi)), UNITS[0],
+                                               True, sources),
+                "ripple.std_nm": Estimate(std[0], (std[1], std[2]), UNITS[1], True, sources,
+                                          f"sqrt(power / {sample_time_s:g} s, the configured "
+                                          "hold)")}
+
+
+UNITS = ("(N m)^2 s", "N m")
+
+
+def _band(pieces: list[np.ndarray], s: RippleSettings, ts: float) -> _Band | None:
+    """The noise power of these stretches of noise (those long enough for a segment)."""
+    nper = round(s.welch_segment_s / ts)
+    pieces = [x for x in pieces if len(x) >= nper]
+    if not pieces:
+        return None
+    spectra, weights = [], []
+    for x in pieces:
+        f, p = scipy.signal.welch(x, fs=1 / ts, nperseg=nper)
+        spectra.append(p)
+        weights.append(len(x))
+    spec = np.average(np.array(spectra), axis=0, weights=weights)
+    band = (f >= s.band_hz[0]) & (f <= s.band_hz[1])
+    bins = np.nonzero(band)[0]
+    w = np.array(weights) / sum(weights)
+    relvar = float(sum(wi**2 * welch_relative_variance(len(x), nper, bins)
+                       for wi, x in zip(w, pieces, strict=True)))
+    power = float(np.mean(spec[band]) / 2)
+    hold = power / float(np.var(np.concatenate(pieces)))
+    power /= float(np.mean(np.sinc(f[band] * hold) ** 2))
+    return _Band(power, relvar, hold, f, spec)
+
+
+@dataclass(frozen=True, eq=False)
+class RippleFit:
+    """The ripple of a day: the noise power per load (a load model, pooled where the loads
+    agree), the significant harmonics, the spectrum of all loads, or why not identified."""
+
+    model: LoadModel | None
+    bands: dict[float, _Band]
+    harmonics: list[dict]
+    sources: dict[float, tuple[str, ...]]
+    sample_time_s: float
+    why_not: str = ""
+    spectrum: dict = field(default_factory=dict)
+
+    def at(self, mass_kg: float) -> dict[str, Estimate]:
+        """Noise power and std at a load."""
+        srcs = tuple(sorted({x for v in self.sources.values() for x in v}))
+        if self.model is None:
+            note = f"not identified ({self.why_not}); the configured ripple kept"
+            return {"ripple.noise_power": Estimate(None, None, UNITS[0], False, srcs, note),
+                    "ripple.std_nm": Estimate(None, None, UNITS[1], False, srcs, note)}
+        m = self.model
+        if m.kind == "pooled":
+            band = self.bands[None]
+        elif mass_kg in self.bands:
+            band, srcs = self.bands[mass_kg], self.sources[mass_kg]
+        else:  # between or outside the loads seen: the model's value, interval interpolated
+            est = m.estimate_at(mass_kg, srcs)
+            v = est.value
+            std = [float(np.sqrt(x / self.sample_time_s)) for x in (v, *est.ci95)]
+            return {"ripple.noise_power": est,
+                    "ripple.std_nm": Estimate(std[0], (std[1], std[2]), UNITS[1], True, srcs,
+                                              est.note)}
+        out = band.estimates(self.sample_time_s, srcs)
+        if m.kind == "pooled" and len(self.bands) > 2:
+            out = {k: Estimate(e.value, e.ci95, e.unit, True, e.sources,
+                               "; ".join(x for x in (e.note, "pooled over the loads") if x))
+                   for k, e in out.items()}
+        return out
 
 
 def fit_ripple(data: list[FrictionData], harmonic_fit: HarmonicFit | None, s: RippleSettings,
-               sample_time_s: float) -> tuple[dict[str, Estimate], list[dict], dict]:
-    """Noise power and standard deviation, the significant harmonics, and the spectrum.
+               sample_time_s: float) -> RippleFit:
+    """Noise power and standard deviation per load (or pooled), the significant harmonics
+    (the motor's: shared by the loads), and the spectrum.
 
     ``harmonic_fit`` comes from the friction fit (friction and harmonics are fitted
     together). The standard deviation is sqrt(power / sample_time_s), the configured hold
     time of the noise: the residual's own variance is filtered by the derivative.
     """
-    sources = tuple(sorted({d.source for d in data if d.segments}))
+    sources = {m: tuple(sorted({d.source for d in data if d.segments and d.load_mass_kg == m}))
+               for m in sorted({d.load_mass_kg for d in data if d.segments})}
     pieces = [(d, a, b) for d in data for a, b in d.segments]
     if not pieces or harmonic_fit is None:
-        return _unidentified("no recording where the drum turns", ()), [], {}
+        return RippleFit(None, {}, [], sources, sample_time_s,
+                         "no recording where the drum turns")
     ts = data[0].sample_time_s
     harmonics = []
     for i, k in enumerate(harmonic_fit.orders):
@@ -79,36 +194,42 @@ def fit_ripple(data: list[FrictionData], harmonic_fit: HarmonicFit | None, s: Ri
     noise = -(harmonic_fit.residual + sum(
         (harmonic_fit.wave(i) for i, k in enumerate(harmonic_fit.orders)
          if k not in significant), np.zeros_like(harmonic_fit.residual)))
-    variance = float(np.var(noise))
-    spectra, weights = [], []
-    start = 0
-    nper = round(s.welch_segment_s / ts)
-    for _, a, b in pieces:
-        n = b - a
-        seg = noise[start:start + n]
-        start += n
-        if n >= nper:
-            f, p = scipy.signal.welch(seg, fs=1 / ts, nperseg=nper)
-            spectra.append(p)
-            weights.append(n)
-    if not spectra:
+    cuts = np.cumsum([0] + [b - a for _, a, b in pieces])
+    by_load: dict[float | None, list[np.ndarray]] = {None: []}
+    for (d, _, _), i0, i1 in zip(pieces, cuts[:-1], cuts[1:], strict=True):
+        by_load.setdefault(d.load_mass_kg, []).append(noise[i0:i1])
+        by_load[None].append(noise[i0:i1])
+    bands = {m: b for m, x in by_load.items() if (b := _band(x, s, ts)) is not None}
+    if None not in bands:
         why = f"no sliding stretch of {s.welch_segment_s:g} s for the spectrum"
-        return _unidentified(why, sources), harmonics, {}
-    spec = np.average(np.array(spectra), axis=0, weights=weights)
-    band = (f >= s.band_hz[0]) & (f <= s.band_hz[1])
-    power = float(np.mean(spec[band]) / 2)
-    hold = power / variance
-    power /= float(np.mean(np.sinc(f[band] * hold) ** 2))
-    # Interval: the band's spectral estimates are averages of ~chi-squared values.
-    dof = 2 * sum(w / nper for w in weights) * band.sum()
-    half = 1.96 * power * np.sqrt(2 / dof)
-    est = {"ripple.noise_power": Estimate(power, (power - half, power + half), "(N m)^2 s",
-                                          True, sources),
-           "ripple.std_nm": Estimate(float(np.sqrt(power / sample_time_s)),
-                                     tuple(float(np.sqrt(v / sample_time_s))
-                                           for v in (power - half, power + half)),
-                                     "N m", True, sources,
-                                     f"sqrt(power / {sample_time_s:g} s, the configured hold)")}
-    diag = {"welch_hz": f.tolist(), "welch_nm2_per_hz": spec.tolist(),
-            "hold_time_s": hold, "harmonic_orders_tested": int(s.max_order)}
-    return est, harmonics, diag
+        return RippleFit(None, {}, harmonics, sources, sample_time_s, why)
+    masses = sorted(m for m in bands if m is not None)
+    values = np.array([bands[m].power for m in masses])
+    var = values**2 * np.array([bands[m].relvar for m in masses])
+    kind, tests = choose_kind(masses, values, np.diag(var), allow_linear=False)
+    pooled = bands[None]
+    est = pooled.estimates(sample_time_s, ())
+    if kind == "per_load" and any(bands[m].estimates(sample_time_s, ())[
+            "ripple.noise_power"].implausible() for m in masses):
+        kind = "pooled"
+    why = est["ripple.noise_power"].implausible()
+    if kind == "pooled" and why:
+        return RippleFit(None, {}, harmonics, sources, sample_time_s, why)
+    if kind == "pooled":
+        model = LoadModel("ripple.noise_power", UNITS[0], "pooled", tuple(masses[-1:]),
+                          (pooled.power,), ((pooled.power**2 * pooled.relvar,),), 1.96,
+                          knot_ci95=(est["ripple.noise_power"].ci95,), tests=tests)
+    else:
+        cis = tuple(bands[m].estimates(sample_time_s, ())["ripple.noise_power"].ci95
+                    for m in masses)
+        model = LoadModel("ripple.noise_power", UNITS[0], kind, tuple(masses), tuple(values),
+                          tuple(map(tuple, np.diag(var).tolist())), 1.96, knot_ci95=cis,
+                          tests=tests)
+    if len(masses) > 1:
+        model = dataclasses.replace(model, groups=tuple(
+            {"load_mass_kg": m, "value": bands[m].power,
+             "ci95": list(bands[m].estimates(sample_time_s, ())["ripple.noise_power"].ci95)}
+            for m in masses))
+    spectrum = {"welch_hz": pooled.f_hz.tolist(), "welch_nm2_per_hz": pooled.spectrum.tolist(),
+                "hold_time_s": pooled.hold_s, "harmonic_orders_tested": int(s.max_order)}
+    return RippleFit(model, bands, harmonics, sources, sample_time_s, spectrum=spectrum)

@@ -1,11 +1,16 @@
 """Identification of a day's recordings: which recording serves what, and the result.
 
 Friction and ripple come from every recording where the drum turns (friction sweeps,
-disturbances, operation), the buffer from braked-drum buffer excitations. A recording whose
-content contradicts its ``experiment`` (a braked excitation whose drum turns, a friction
-sweep whose drum never does, a hold that moves) is an error: it would be fitted wrongly.
+disturbances, operation), the buffer from braked-drum buffer excitations, each over the
+loads of the day. A recording whose content contradicts its ``experiment`` (a braked
+excitation whose drum turns, a friction sweep whose drum never does, a hold that moves) is
+an error: it would be fitted wrongly. A recording given twice (the same content, or the
+same rig and experiment over an overlapping log time) is used once and reported: counted
+twice it would narrow every interval by sqrt(2).
 """
 
+import hashlib
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +28,8 @@ from .friction import FrictionSettings, fit_friction, friction_torque, torque_ba
 from .result import IdentifiedRig
 from .ripple import RippleSettings, fit_ripple
 
-__all__ = ["IdentifyError", "IdentifySettings", "identify", "write_outputs"]
+__all__ = ["IdentifyError", "IdentifySettings", "identify", "unique_recordings",
+           "write_outputs"]
 
 ORDER = ("friction.coulomb_pos_nm", "friction.coulomb_neg_nm", "friction.viscous_nm_s_per_rad",
          "friction.stribeck_pos_nm", "friction.stribeck_neg_nm", "ripple.noise_power",
@@ -62,9 +68,54 @@ def _check(rec: Recording, turning: bool, still_drum: bool) -> None:
         raise IdentifyError(f"{name}: experiment is hold but the drum turns")
 
 
+def _content_digest(rec: Recording) -> str:
+    """sha256 of a recording's aligned signals and metadata: equal for copies of a file."""
+    h = hashlib.sha256(json.dumps([list(rec.data.columns), rec.metadata],
+                                  sort_keys=True).encode())
+    h.update(np.ascontiguousarray(rec.data.to_numpy()).tobytes())
+    return h.hexdigest()
+
+
+def unique_recordings(recs: list[Recording]) -> tuple[list[Recording], list[dict]]:
+    """The recordings with each given once, and the ones left out: a copy of another (the
+    same signals and metadata), or a recording of the same rig and experiment whose log
+    time overlaps a longer one's (the longer is kept)."""
+    digests = [_content_digest(r) for r in recs]
+    order = sorted(range(len(recs)), key=lambda i: -recs[i].duration_s)
+    kept: list[int] = []
+    dropped = []
+    for i in order:
+        r = recs[i]
+        end = r.start_time_ns + round(r.duration_s * 1e9)
+        for j in kept:
+            o = recs[j]
+            if digests[i] == digests[j]:
+                why = "the same content"
+            elif (o.rig.get("rig_id"), o.experiment) == (r.rig.get("rig_id"), r.experiment) \
+                    and r.start_time_ns < o.start_time_ns + round(o.duration_s * 1e9) \
+                    and o.start_time_ns < end:
+                why = (f"the same rig ({r.rig.get('rig_id')}) and experiment ({r.experiment}) "
+                       "over an overlapping log time")
+            else:
+                continue
+            dropped.append({"recording": str(r.path), "same_as": str(o.path), "why": why})
+            break
+        else:
+            kept.append(i)
+    return [recs[i] for i in sorted(kept)], dropped
+
+
 def identify(recs: list[Recording], motor: MotorParams, prior: FrictionParams,
-             ripple_sample_time_s: float, s: IdentifySettings) -> tuple[IdentifiedRig, dict]:
-    """Identify friction, ripple and buffer; also the fit data for the report's plots."""
+             ripple_sample_time_s: float, s: IdentifySettings, *,
+             spring_slope_n_per_rad_per_kg: float | None = None
+             ) -> tuple[IdentifiedRig, dict]:
+    """Identify friction, ripple and buffer over the loads of the day; also the fit data
+    for the report's plots. ``spring_slope_n_per_rad_per_kg``: the spring model's dK_h/dm
+    (g l_cy/l_c), which the stiffness's load dependence is compared with and carried by
+    outside the loads seen (None: no comparison, held)."""
+    if not recs:
+        raise IdentifyError("no recording to identify")
+    recs, duplicates = unique_recordings(recs)
     sliding, braked, used = [], [], {}
     for rec in recs:
         tb = torque_balance(rec, motor, s.friction)
@@ -80,19 +131,34 @@ def identify(recs: list[Recording], motor: MotorParams, prior: FrictionParams,
             used[rec.path.name] = "friction and ripple"
         else:
             used[rec.path.name] = "not used (the drum does not turn)"
-    friction, harmonic_fit = fit_friction(sliding, prior, s.friction, s.ripple.max_order)
-    ripple, harmonics, spectrum = fit_ripple(sliding, harmonic_fit, s.ripple,
-                                             ripple_sample_time_s)
-    buffer, load_kg, buffer_diag, buffer_trace = fit_buffer(braked, s.buffer)
-    params = {**friction, **ripple, **buffer}
+    friction = fit_friction(sliding, prior, s.friction, s.ripple.max_order)
+    ripple = fit_ripple(sliding, friction.harmonics, s.ripple, ripple_sample_time_s)
+    buffer = fit_buffer(braked, s.buffer, spring_slope_n_per_rad_per_kg)
+    loads = sorted({r.load_mass_kg for r in recs})
+
+    def at(mass_kg):
+        values = {**friction.at(mass_kg), **ripple.at(mass_kg), **buffer.at(mass_kg)}
+        return {k: values[k] for k in ORDER}
+
+    params = at(loads[-1])  # the reference load: the heaviest of the day
+    if buffer.load_mass_kg is not None:
+        params["buffer.stiffness_n_per_rad"] = buffer.at(buffer.load_mass_kg)[
+            "buffer.stiffness_n_per_rad"]
+    models = [*friction.models.values(), *([ripple.model] if ripple.model else []),
+              *([buffer.stiffness] if buffer.stiffness else [])]
     n_sliding = sum(b - a for d in sliding for a, b in d.segments)
-    diag = {"recordings": used, "sliding_samples": int(n_sliding), "buffer": buffer_diag,
+    diag = {"recordings": used, "duplicates": duplicates, "sliding_samples": int(n_sliding),
+            "buffer": buffer.diagnostics,
             "stribeck_velocity_rad_s": prior.stribeck_velocity_rad_s,
-            "ripple_hold_time_s": spectrum.get("hold_time_s")}
-    fit_data = {"sliding": sliding, "spectrum": spectrum, "friction": friction,
-                "buffer": buffer_trace,
+            "ripple_hold_time_s": ripple.spectrum.get("hold_time_s")}
+    fit_data = {"sliding": sliding, "spectrum": ripple.spectrum, "friction": friction,
+                "buffer": buffer.trace,
                 "stribeck_velocity_rad_s": prior.stribeck_velocity_rad_s}
-    return IdentifiedRig({k: params[k] for k in ORDER}, tuple(harmonics), load_kg, diag), fit_data
+    result = IdentifiedRig(params, tuple(ripple.harmonics), buffer.load_mass_kg, diag,
+                           reference_load_mass_kg=loads[-1],
+                           loads=tuple((m, at(m)) for m in loads),
+                           load_models={m.name: m.as_dict() for m in models if m.groups})
+    return result, fit_data
 
 
 def write_outputs(result: IdentifiedRig, fit_data: dict, out: Path) -> Path:
@@ -101,14 +167,14 @@ def write_outputs(result: IdentifiedRig, fit_data: dict, out: Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for d in fit_data["sliding"]:
+        at_load = fit_data["friction"].at(d.load_mass_kg)
         for a, b in d.segments:
             step = max(1, (b - a) // 2000)  # a light trace for plots, not for fitting
             w = d.omega_rad_s[a:b:step]
-            rows.append(pd.DataFrame({"source": d.source, "omega_rad_s": w,
-                                      "torque_nm": d.y_nm[a:b:step],
+            rows.append(pd.DataFrame({"source": d.source, "load_mass_kg": d.load_mass_kg,
+                                      "omega_rad_s": w, "torque_nm": d.y_nm[a:b:step],
                                       "fitted_nm": friction_torque(
-                                          w, fit_data["friction"],
-                                          fit_data["stribeck_velocity_rad_s"])}))
+                                          w, at_load, fit_data["stribeck_velocity_rad_s"])}))
     tables = {"friction_fit.csv": pd.concat(rows) if rows else pd.DataFrame()}
     spec = fit_data["spectrum"]
     if spec:

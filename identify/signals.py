@@ -3,8 +3,10 @@
 Derivatives come from Savitzky-Golay filters (a local cubic fitted around each sample):
 centred, so they do not lag. Regressions report coefficients with standard errors that
 allow for correlated residuals (the ripple is held for milliseconds, the filters smear):
-the residuals are summed over blocks of ``block`` consecutive samples (a cluster-robust,
-"sandwich" covariance).
+the residuals are summed over blocks of consecutive samples (a cluster-robust, "sandwich"
+covariance). A block is at least ``block`` samples and at least twice the residual's own
+correlation window (Sokal's: the smallest M with M >= 5 tau_int(M)), so a rig whose
+residual stays correlated for longer than ours gets longer blocks, not narrower intervals.
 """
 
 from dataclasses import dataclass
@@ -13,7 +15,7 @@ import numpy as np
 import scipy.signal
 import scipy.stats
 
-__all__ = ["Fit", "derivative", "fit_linear", "segments"]
+__all__ = ["Fit", "correlation_window", "derivative", "fit_linear", "segments"]
 
 
 def derivative(x: np.ndarray, dt_s: float, order: int, window_s: float) -> np.ndarray:
@@ -31,30 +33,56 @@ def segments(mask: np.ndarray, min_len: int) -> list[tuple[int, int]]:
 
 @dataclass(frozen=True, eq=False)
 class Fit:
-    """Coefficients, their covariance, the 95 % half widths, residuals."""
+    """Coefficients, their covariance, the 95 % half widths (``t95`` standard errors),
+    residuals, and the blocks the covariance was summed over (count and length, samples)."""
 
     coef: np.ndarray
     cov: np.ndarray
     half_width: np.ndarray
     residual: np.ndarray
     blocks: int
+    block: int
+    t95: float
+
+
+def correlation_window(r: np.ndarray, max_lag: int) -> int:
+    """Sokal's window of a series, samples: the smallest M with M >= 5 tau_int(M), where
+    tau_int(M) = 1/2 + sum_{k=1..M} rho_k (rho the autocorrelation); max_lag if none."""
+    x = r - r.mean()
+    n = len(x)
+    if n < 2 or not np.any(x):
+        return 1
+    size = 1 << (2 * n - 1).bit_length()
+    spec = np.fft.rfft(x, size)
+    acf = np.fft.irfft(spec * np.conj(spec), size)[:min(max_lag, n - 1) + 1]
+    tau = 0.5 + np.cumsum(acf[1:] / acf[0])
+    lags = np.arange(1, len(tau) + 1)
+    ok = lags >= 5 * tau
+    return int(lags[ok][0]) if ok.any() else max_lag
 
 
 def fit_linear(x: np.ndarray, y: np.ndarray, *, block: int, huber: float | None = None,
                lower: np.ndarray | None = None) -> Fit:
     """Least squares y ~ x @ coef, Huber-reweighted if ``huber`` (in units of y), with
-    coefficients clamped at ``lower`` (refit without a clamped column), block-robust CI."""
+    coefficients clamped at ``lower`` (refit with a clamped column held there), block-robust
+    CI (blocks of at least ``block`` samples and twice the residual's correlation window).
+
+    Solved by the normal equations: x'x once, and per Huber step only the few samples
+    whose weight is below 1 change it (x' W x = x'x - x_d' (1 - w_d) x_d).
+    """
     n, p = x.shape
+    xtx, xty = x.T @ x, x.T @ y
     w = np.ones(n)
     active = np.ones(p, bool)
     coef = np.zeros(p)
-    for _ in range(20 if huber else 1):
-        xs = x[:, active] * np.sqrt(w)[:, None]
-        c, *_ = np.linalg.lstsq(xs, y * np.sqrt(w), rcond=None)
-        coef[:] = 0.0
-        coef[active] = c
-        if lower is not None and np.any(coef < lower) and active.sum() > 1:
-            bad = np.argmin(coef - lower)
+    for _ in range(p + (20 if huber else 1)):  # a clamp or a Huber step each round
+        down = np.nonzero(w < 1.0)[0]
+        xd = x[down] * (1.0 - w[down])[:, None]
+        gram, rhs = xtx - xd.T @ x[down], xty - xd.T @ y[down]
+        rhs = rhs[active] - gram[np.ix_(active, ~active)] @ coef[~active]
+        coef[active] = np.linalg.lstsq(gram[np.ix_(active, active)], rhs, rcond=None)[0]
+        if lower is not None and active.sum() > 1 and np.any(coef[active] < lower[active]):
+            bad = np.argmin(np.where(active, coef - lower, np.inf))
             active[bad] = False
             coef[bad] = lower[bad]
             continue
@@ -66,15 +94,18 @@ def fit_linear(x: np.ndarray, y: np.ndarray, *, block: int, huber: float | None 
             break
         w = w_new
     r = y - x @ coef
-    xa = x[:, active] * w[:, None]
-    bread = np.linalg.inv(x[:, active].T @ xa)
-    nb = n // block
-    score = (xa[:nb * block] * r[:nb * block, None]).reshape(nb, block, -1).sum(axis=1)
-    if n > nb * block:
-        score = np.vstack([score, (xa[nb * block:] * r[nb * block:, None]).sum(axis=0)])
+    bread = np.linalg.inv(gram[np.ix_(active, active)])
+    block = max(block, 2 * correlation_window(r, max_lag=max(n // 20, 1)))
+    nb = max(n // block, 1)
+    v = w * r
+    m = nb * block
+    score = np.matmul(v[:m].reshape(nb, 1, block), x[:m].reshape(nb, block, p))[:, 0, :]
+    if n > m:
+        score = np.vstack([score, v[m:] @ x[m:]])
+    score = score[:, active]
     g = len(score)
     meat = score.T @ score * g / max(g - 1, 1)
     cov = np.zeros((p, p))
     cov[np.ix_(active, active)] = bread @ meat @ bread
-    t = scipy.stats.t.ppf(0.975, max(g - active.sum(), 1))
-    return Fit(coef, cov, t * np.sqrt(np.diag(cov)), r, g)
+    t = float(scipy.stats.t.ppf(0.975, max(g - active.sum(), 1)))
+    return Fit(coef, cov, t * np.sqrt(np.diag(cov)), r, g, block, t)

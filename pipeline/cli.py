@@ -124,13 +124,20 @@ def _identify(args) -> int:
     cfg = load_config(args.config)
     recs = [read_recording(path, cfg.recording) for path in args.recordings]
     result, fit_data = identify(recs, cfg.rig.motor, cfg.rig.friction,
-                                cfg.rig.ripple.sample_time_s, cfg.identify)
+                                cfg.rig.ripple.sample_time_s, cfg.identify,
+                                spring_slope_n_per_rad_per_kg=cfg.rig.spring_slope_n_per_rad_per_kg)
     path = write_outputs(result, fit_data, Path(args.out))
+    for dup in result.diagnostics["duplicates"]:
+        print(f"  left out {dup['recording']}: {dup['why']} as {dup['same_as']}")
     for name, est in result.parameters.items():
         ci = f"[{est.ci95[0]:.5g}, {est.ci95[1]:.5g}]" if est.ci95 else "-"
         flag = "" if est.identified else f"  NOT IDENTIFIED: {est.note}"
         value = "-" if est.value is None else f"{est.value:.5g}"
         print(f"  {name:32s} {value:>12s} {est.unit:10s} 95 % {ci}{flag}")
+    for name, model in result.load_models.items():
+        knots = ", ".join(f"{m:g} kg {v:.5g}" for m, v in zip(model["knots_kg"], model["values"],
+                                                              strict=True))
+        print(f"  {name} over the loads: {model['kind'].replace('_', ' ')} ({knots})")
     for h in result.ripple_harmonics:
         print(f"  ripple harmonic order {h['order']}: {h['amplitude_nm']:.4g} N m, phase "
               f"{h['phase_rad']:.3f} rad")

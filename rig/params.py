@@ -9,22 +9,32 @@ Everything is SI. The buffer constants follow section 3.1 of Cao et al. (2023):
 """
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from ._fields import param, validate
 from .errors import ConfigError
 
 __all__ = [
+    "LOAD_CURVE_PARAMETERS",
     "BufferGeometry",
     "BufferOverride",
     "FrictionParams",
     "Harmonic",
+    "LoadCurve",
     "MotorParams",
     "RigConfig",
     "RigParams",
     "RippleParams",
 ]
+
+LOAD_CURVE_PARAMETERS = ("friction.coulomb_pos_nm", "friction.coulomb_neg_nm",
+                         "friction.viscous_nm_s_per_rad", "friction.stribeck_pos_nm",
+                         "friction.stribeck_neg_nm", "ripple.noise_power",
+                         "buffer.stiffness_n_per_rad")
 
 @dataclass(frozen=True)
 class BufferGeometry:
@@ -104,6 +114,49 @@ class BufferOverride:
             raise ConfigError(
                 "[buffer.override] stiffness_n_per_rad and stiffness_load_mass_kg go together"
             )
+
+
+@dataclass(frozen=True)
+class LoadCurve:
+    """An identified parameter over the load (names as in lowg-identified/2): piecewise
+    linear through its knots (kg); outside them the end knot's value, carried by
+    ``outside_slope_per_kg`` (0: held; the buffer stiffness: the spring model's slope),
+    and held where carrying it would reach zero."""
+
+    name: str
+    knots_kg: tuple[float, ...] = param(lo=0.0, lo_open=True, hi=1000.0, unit="kg")
+    values: tuple[float, ...] = param(lo=0.0, hi=1e6)
+    outside_slope_per_kg: float = param(0.0, lo=0.0, hi=1e6)
+
+    def __post_init__(self) -> None:
+        validate(self, f"load_curves.{self.name}")
+        if self.name not in LOAD_CURVE_PARAMETERS:
+            raise ConfigError(f"[load_curves] {self.name!r} is not one of "
+                              f"{', '.join(LOAD_CURVE_PARAMETERS)}")
+        k = self.knots_kg
+        if not k or len(self.values) != len(k) or any(a >= b for a, b in itertools.pairwise(k)):
+            raise ConfigError(f"[load_curves.{self.name}] knots_kg {list(k)} and values "
+                              f"{list(self.values)}: one value per knot, knots increasing")
+
+    def at(self, mass_kg: float) -> float:
+        """The value at a load."""
+        inside = float(np.interp(mass_kg, self.knots_kg, self.values))
+        end = min(max(mass_kg, self.knots_kg[0]), self.knots_kg[-1])
+        carried = inside + self.outside_slope_per_kg * (mass_kg - end)
+        return carried if carried > 0 else inside
+
+    def describe(self, mass_kg: float) -> str:
+        """Where the value at a load comes from, in words."""
+        k = self.knots_kg
+        if mass_kg in k:
+            return f"at {mass_kg:g} kg, a load seen"
+        if k[0] < mass_kg < k[-1]:
+            i = int(np.searchsorted(k, mass_kg))
+            return f"between {k[i - 1]:g} and {k[i]:g} kg, loads seen"
+        end = k[0] if mass_kg < k[0] else k[-1]
+        if self.outside_slope_per_kg and self.at(mass_kg) != self.at(end):
+            return f"carried from {end:g} kg, the nearest load seen, by the spring model"
+        return f"held at {end:g} kg, the nearest load seen"
 
 
 @dataclass(frozen=True)
@@ -227,6 +280,7 @@ class RigConfig:
     mass_max_kg: float = param(lo=0.0, lo_open=True, hi=1000.0, unit="kg")
     buffer: BufferGeometry = None  # type: ignore[assignment]
     buffer_override: BufferOverride = BufferOverride()
+    load_curves: tuple[LoadCurve, ...] = ()  # identified values that depend on the load
     motor: MotorParams = None  # type: ignore[assignment]
     friction: FrictionParams = None  # type: ignore[assignment]
     ripple: RippleParams = None  # type: ignore[assignment]
@@ -241,9 +295,20 @@ class RigConfig:
             if getattr(self, name) is None:
                 raise ConfigError(f"[{name}] missing table")
 
+    @property
+    def spring_slope_n_per_rad_per_kg(self) -> float:
+        """dK_h/dm of the spring model, g l_cy/l_c: N/rad per kg of load."""
+        return self.gravity_m_s2 * self.buffer.stiffness_slope_n_per_rad_per_n
+
     def with_identified(self, values: dict[str, float], harmonics: tuple = (),
-                        buffer_load_mass_kg: float | None = None) -> "RigConfig":
-        """This rig with identified values (keys as in lowg-identified/1) put in."""
+                        load_curves: tuple[LoadCurve, ...] = ()) -> "RigConfig":
+        """This rig with identified values (keys as in lowg-identified/2) put in: ``values``
+        those that hold at every load (friction and ripple at the reference load, buffer
+        inertia and damping), ``load_curves`` those that depend on it (the stiffness
+        always: it holds at a load)."""
+        if "buffer.stiffness_n_per_rad" in values:
+            raise ConfigError("buffer.stiffness_n_per_rad holds at a load: give it as a "
+                              "load curve")
         f = {k.split(".", 1)[1]: v for k, v in values.items() if k.startswith("friction.")}
         ripple = self.ripple
         if "ripple.noise_power" in values:
@@ -252,32 +317,36 @@ class RigConfig:
             ripple = dataclasses.replace(ripple, harmonics=tuple(
                 Harmonic(int(h["order"]), h["amplitude_nm"], h["phase_rad"]) for h in harmonics))
         ov = self.buffer_override
-        b = {k.split(".", 1)[1]: v for k, v in values.items() if k.startswith("buffer.")}
-        if b:
-            stiffness = b.get("stiffness_n_per_rad")
-            ov = BufferOverride(b.get("inertia_kg_m", ov.inertia_kg_m),
-                                b.get("damping_n_s_per_rad", ov.damping_n_s_per_rad),
-                                stiffness if stiffness is not None else ov.stiffness_n_per_rad,
-                                buffer_load_mass_kg if stiffness is not None
-                                else ov.stiffness_load_mass_kg)
+        ov = dataclasses.replace(
+            ov, inertia_kg_m=values.get("buffer.inertia_kg_m", ov.inertia_kg_m),
+            damping_n_s_per_rad=values.get("buffer.damping_n_s_per_rad", ov.damping_n_s_per_rad))
         return dataclasses.replace(self, friction=dataclasses.replace(self.friction, **f),
-                                   ripple=ripple, buffer_override=ov)
+                                   ripple=ripple, buffer_override=ov,
+                                   load_curves=tuple(load_curves))
 
     def at_mass(self, mass_kg: float) -> RigParams:
-        """The plant holding a load of ``mass_kg`` (the spring seat set so T_p = m g)."""
+        """The plant holding a load of ``mass_kg`` (the spring seat set so T_p = m g), the
+        load curves' values at that load."""
         if not self.mass_min_kg <= mass_kg <= self.mass_max_kg:
             raise ConfigError(
                 f"{mass_kg=} is outside {self.mass_min_kg:g}..{self.mass_max_kg:g} kg"
             )
         geo, ov = self.buffer, self.buffer_override
         weight_n = mass_kg * self.gravity_m_s2
-        if ov.stiffness_n_per_rad is None:
+        curve = {c.name: c.at(mass_kg) for c in self.load_curves}
+        friction, ripple = self.friction, self.ripple
+        f = {k.split(".", 1)[1]: v for k, v in curve.items() if k.startswith("friction.")}
+        if f:
+            friction = dataclasses.replace(friction, **f)
+        if "ripple.noise_power" in curve:
+            ripple = dataclasses.replace(ripple, noise_power=curve["ripple.noise_power"])
+        if "buffer.stiffness_n_per_rad" in curve:
+            stiffness = curve["buffer.stiffness_n_per_rad"]
+        elif ov.stiffness_n_per_rad is None:
             stiffness = geo.stiffness_n_per_rad(weight_n)
         else:
             dm = mass_kg - ov.stiffness_load_mass_kg
-            stiffness = ov.stiffness_n_per_rad + (
-                self.gravity_m_s2 * geo.stiffness_slope_n_per_rad_per_n * dm
-            )
+            stiffness = ov.stiffness_n_per_rad + self.spring_slope_n_per_rad_per_kg * dm
             if stiffness <= 0.0:
                 raise ConfigError(
                     f"[buffer.override] stiffness carried to {mass_kg:g} kg is "
@@ -287,8 +356,8 @@ class RigConfig:
             mass_kg=mass_kg,
             gravity_m_s2=self.gravity_m_s2,
             motor=self.motor,
-            friction=self.friction,
-            ripple=self.ripple,
+            friction=friction,
+            ripple=ripple,
             rod_length_m=geo.rod_length_m,
             buffer_inertia_kg_m=ov.inertia_kg_m if ov.inertia_kg_m is not None
             else geo.inertia_kg_m,
