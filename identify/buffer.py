@@ -138,7 +138,7 @@ def fit_buffer(recs: list[Recording], s: BufferSettings,
         groups = tuple({"load_mass_kg": m, "value": float(v), "ci95": [float(v - h), float(v + h)]}
                        for m, v, h in zip(masses, fit.coef[sl], fit.half_width[sl], strict=True))
         slope, var, linear_p = fit_line(masses, fit.coef[sl], fit.cov[sl, sl])
-        half = fit.t95 * float(np.sqrt(var))
+        half = float(np.max(fit.t95[sl])) * float(np.sqrt(var))
         kind = "linear" if linear_p is None or linear_p >= ALPHA else "per_load"
         tests = {} if linear_p is None else {"linear_p": linear_p}
         extra = {"fitted_slope_per_kg": {"value": slope, "ci95": [slope - half, slope + half],
@@ -159,8 +159,8 @@ def fit_buffer(recs: list[Recording], s: BufferSettings,
     sl = slice(q, q + len(knots))
     model = LoadModel("buffer.stiffness_n_per_rad", UNITS["buffer.stiffness_n_per_rad"], kind,
                       knots, tuple(map(float, fit.coef[sl])),
-                      tuple(map(tuple, fit.cov[sl, sl].tolist())), fit.t95, outside, groups,
-                      tests, extra)
+                      tuple(map(tuple, fit.cov[sl, sl].tolist())), tuple(fit.t95[sl]), outside,
+                      groups, tests, extra)
     bad = next((e.implausible() for m in knots
                 if (e := model.estimate_at(m, srcs)).implausible()), None)
     note = f"not identified ({bad}); {KEPT}" if bad else ""

@@ -27,7 +27,7 @@ from rig.recording import Recording
 
 from .loads import LoadModel, choose_kind, kind_knots, load_basis
 from .result import Estimate
-from .signals import Fit, derivative, fit_linear, segments
+from .signals import Fit, correlation_window, derivative, fit_linear, segments
 
 __all__ = ["TERMS", "FrictionData", "FrictionFit", "FrictionSettings", "HarmonicFit",
            "fit_friction", "torque_balance"]
@@ -101,12 +101,19 @@ class HarmonicFit:
     cov: np.ndarray
     residual: np.ndarray  # y minus friction minus harmonics, on the stacked samples
     angle_rad: np.ndarray  # the stacked drum angle
+    unresolved: str = ""  # why the harmonics could not be fitted (no intervals then)
 
     def wave(self, i: int) -> np.ndarray:
         """Order i's fitted part of y on the stacked samples."""
         k = self.orders[i]
         return (self.coef[2 * i] * np.sin(k * self.angle_rad)
                 + self.coef[2 * i + 1] * np.cos(k * self.angle_rad))
+
+
+def unresolved_note(span_rad: float) -> str:
+    """Why values from sliding over ``span_rad`` get no interval."""
+    return (f"no interval: the sliding spans {span_rad / (2 * np.pi):.2g} drum revolutions, "
+            "under the 2 that tell an angle-locked ripple from friction and noise")
 
 
 def _regressors(omega: np.ndarray, ws: float) -> dict[str, np.ndarray]:
@@ -156,20 +163,30 @@ class FrictionFit:
         return {k: out.get(k) or self.unidentified[k] for k in TERMS}
 
 
-def _solve(x_terms: dict[str, np.ndarray], mass: np.ndarray, structure: dict[str, tuple],
-           target: np.ndarray, waves: list[np.ndarray], s: FrictionSettings, ts: float
+def _solve(x_terms: dict[str, np.ndarray], z_terms: dict[str, np.ndarray] | None,
+           mass: np.ndarray, structure: dict[str, tuple], target: np.ndarray,
+           waves: list[np.ndarray], s: FrictionSettings, ts: float
            ) -> tuple[Fit, dict[str, slice]]:
-    """One Huber fit of the terms over their knots (non-negative) and the harmonics."""
-    cols, where = [], {}
+    """One Huber fit of the terms over their knots (non-negative) and the harmonics, with
+    ``z_terms`` the terms' instruments (None: least squares)."""
+    where, cols, inst = {}, [], []
     for key, knots in structure.items():
         basis = load_basis(mass, knots)
         where[key] = slice(len(cols), len(cols) + basis.shape[1])
         cols += list((x_terms[key][:, None] * basis).T)
+        inst += list(((z_terms or x_terms)[key][:, None] * basis).T)
     p = len(cols)
     lower = np.concatenate([np.zeros(p), np.full(len(waves), -np.inf)])
     fit = fit_linear(np.column_stack(cols + waves), target, block=max(1, round(s.block_s / ts)),
-                     huber=s.huber_nm, lower=lower)
+                     huber=s.huber_nm, lower=lower,
+                     instruments=None if z_terms is None else np.column_stack(inst + waves))
     return fit, where
+
+
+def _lagged_speed(data: list[FrictionData], lag: int) -> np.ndarray:
+    """The drum speed ``lag`` samples earlier, on the stacked sliding samples."""
+    return np.concatenate([d.omega_rad_s[np.maximum(np.arange(a, b) - lag, 0)]
+                           for d in data for a, b in d.segments] or [[]])
 
 
 def _knot_estimates(fit: Fit, sl: slice, unit: str) -> list[Estimate]:
@@ -204,12 +221,26 @@ def fit_friction(data: list[FrictionData], prior: FrictionParams, s: FrictionSet
     fixed = {k: next((why[m][k] for m in loads), "no recording where the drum turns")
              for k in TERMS if not knots[k]}
     # Harmonics are fitted where the sliding samples span two drum revolutions or more:
-    # over a shorter stretch of angle, sines of different orders are nearly dependent
-    # (and the low ones look like the Coulomb terms).
+    # over a shorter stretch of angle, sines of neighbouring orders are nearly dependent
+    # (and the low ones look like the Coulomb terms). Below that, an angle-locked ripple
+    # cannot be told from friction: the values stand, without an interval.
     span = float(np.ptp(angle)) if len(angle) else 0.0
+    resolved = span >= 4 * np.pi or max_order == 0
     orders = np.arange(1, max_order + 1) if span >= 4 * np.pi else np.arange(0)
+    unresolved = "" if resolved else unresolved_note(span)
     waves = [f(k * angle) for k in orders for f in (np.sin, np.cos)]
     kinds = {k: "per_load" if len(knots[k]) > 1 else "pooled" for k in TERMS if k not in fixed}
+    z_terms = None
+    if kinds:  # instruments for the speed terms: the speed before the noise could move it
+        pooled = {k: kind_knots("pooled", knots[k]) for k in kinds}
+        target = y - sum((getattr(prior, k.split(".")[1]) * x_terms[k] for k in fixed),
+                         np.zeros_like(y))
+        first, _ = _solve(x_terms, None, mass, pooled, target, waves, s, ts)
+        lag = correlation_window(first.residual, max(len(y) // 20, 1)) + round(
+            s.derivative_window_s / ts)
+        z_terms = x_terms | {k: v for k, v in _regressors(_lagged_speed(data, lag), ws).items()
+                             if k in ("friction.viscous_nm_s_per_rad", "friction.stribeck_pos_nm",
+                                      "friction.stribeck_neg_nm")}
     groups: dict[str, tuple[dict, ...]] = {}
     tests: dict[str, dict] = {}
     fit = where = None
@@ -220,7 +251,7 @@ def fit_friction(data: list[FrictionData], prior: FrictionParams, s: FrictionSet
         target = y - sum((getattr(prior, k.split(".")[1]) * x_terms[k] for k in fixed),
                          np.zeros_like(y))
         structure = {k: kind_knots(kinds[k], knots[k]) for k in kinds}
-        fit, where = _solve(x_terms, mass, structure, target, waves, s, ts)
+        fit, where = _solve(x_terms, z_terms, mass, structure, target, waves, s, ts)
         if not chosen:  # the per-load fit: choose each term's model from it
             chosen = True
             for k in [k for k in kinds if kinds[k] == "per_load"]:
@@ -248,15 +279,17 @@ def fit_friction(data: list[FrictionData], prior: FrictionParams, s: FrictionSet
         sl = where[k]
         models[k] = LoadModel(k, TERMS[k], kinds[k], kind_knots(kinds[k], knots[k]),
                               tuple(map(float, fit.coef[sl])),
-                              tuple(map(tuple, fit.cov[sl, sl].tolist())), fit.t95,
-                              groups=groups.get(k, ()), tests=tests.get(k, {}))
+                              tuple(map(tuple, fit.cov[sl, sl].tolist())), tuple(fit.t95[sl]),
+                              groups=groups.get(k, ()), tests=tests.get(k, {}),
+                              no_interval=unresolved)
     unidentified = {k: Estimate(getattr(prior, k.split(".")[1]), None, TERMS[k], False,
                                 all_sources, f"not identified ({why_k}); {KEPT}")
                     for k, why_k in fixed.items()}
     harmonics = None
     if fit is not None:
         p = sum(sl.stop - sl.start for sl in where.values())
-        harmonics = HarmonicFit(orders, fit.coef[p:], fit.cov[p:, p:], fit.residual, angle)
+        harmonics = HarmonicFit(orders, fit.coef[p:], fit.cov[p:, p:], fit.residual, angle,
+                                unresolved)
     return FrictionFit(models, unidentified, harmonics, sources)
 
 

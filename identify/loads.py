@@ -82,8 +82,9 @@ def choose_kind(knots_kg: Sequence[float], values: np.ndarray, cov: np.ndarray, 
 @dataclass(frozen=True)
 class LoadModel:
     """One parameter over the load: its knots (kg), the values there with their covariance
-    and 95 % quantile, its slope outside the knots (0: held at the end knot; the buffer
-    stiffness: the spring model's), the per-load estimates it was chosen from, the tests."""
+    and 95 % quantiles (t, per knot), its slope outside the knots (0: held at the end knot;
+    the buffer stiffness: the spring model's), the per-load estimates it was chosen from,
+    the tests."""
 
     name: str
     unit: str
@@ -91,12 +92,13 @@ class LoadModel:
     knots_kg: tuple[float, ...]
     values: tuple[float, ...]
     cov: tuple[tuple[float, ...], ...]
-    t95: float
+    t95: tuple[float, ...]
     outside_slope_per_kg: float = 0.0
     groups: tuple[dict, ...] = ()
     tests: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)  # e.g. the spring model's comparison
     knot_ci95: tuple[tuple[float, float], ...] | None = None  # intervals not from cov and t95
+    no_interval: str = ""  # why the values are reported without interval (none if empty)
 
     def at(self, mass_kg: float) -> tuple[float, tuple[float, float]]:
         """The value and its 95 % interval at a load (outside the knots: the end knot's,
@@ -108,22 +110,27 @@ class LoadModel:
         if self.knot_ci95 is not None:
             lo, hi = phi @ np.array(self.knot_ci95)
             return v, (float(lo) + shift, float(hi) + shift)
-        h = self.t95 * float(np.sqrt(max(phi @ np.array(self.cov) @ phi, 0.0)))
+        h = float(phi @ np.array(self.t95)) * float(np.sqrt(max(phi @ np.array(self.cov) @ phi,
+                                                                0.0)))
         return v, (v - h, v + h)
 
-    def ci95(self) -> list[list[float]]:
-        """The 95 % interval of each knot's value."""
-        return [list(self.at(m)[1]) for m in self.knots_kg]
+    def ci95(self) -> list[list[float]] | None:
+        """The 95 % interval of each knot's value (None: reported without)."""
+        return None if self.no_interval else [list(self.at(m)[1]) for m in self.knots_kg]
 
     def coefficients(self) -> dict:
         """A linear model as c(m) = intercept + slope m, each with its 95 % interval."""
         if self.kind != "linear":
             return {}
         (m0, m1), (v0, v1) = self.knots_kg, self.values
+        if self.no_interval:
+            slope = (v1 - v0) / (m1 - m0)
+            return {"intercept": {"value": v0 - slope * m0, "unit": self.unit, "ci95": None},
+                    "slope_per_kg": {"value": slope, "unit": f"{self.unit}/kg", "ci95": None}}
         # [intercept, slope] = A [v0, v1]
         a = np.array([[m1, -m0], [-1.0, 1.0]]) / (m1 - m0)
         coef, cov = a @ np.array([v0, v1]), a @ np.array(self.cov) @ a.T
-        half = self.t95 * np.sqrt(np.maximum(np.diag(cov), 0.0))
+        half = max(self.t95) * np.sqrt(np.maximum(np.diag(cov), 0.0))
         return {"intercept": {"value": float(coef[0]), "unit": self.unit,
                               "ci95": [float(coef[0] - half[0]), float(coef[0] + half[0])]},
                 "slope_per_kg": {"value": float(coef[1]), "unit": f"{self.unit}/kg",
@@ -141,6 +148,8 @@ class LoadModel:
         """This model's value at a load, as an Estimate (with where it came from)."""
         v, ci = self.at(mass_kg)
         lo, hi = self.knots_kg[0], self.knots_kg[-1]
+        if self.no_interval:
+            return Estimate(v, None, self.unit, True, sources, self.no_interval)
         if self.kind == "pooled":
             note = f"pooled over the loads ({_kg(g['load_mass_kg'] for g in self.groups)})"
         elif lo <= mass_kg <= hi:

@@ -51,11 +51,12 @@ class Estimate:
 
     def implausible(self) -> str | None:
         """Why no physical rig has this value, or None: a friction, ripple or buffer
-        constant is positive, its 95 % interval stays above zero and is no wider than it."""
+        constant is positive, its 95 % interval (if it has one) stays above zero and is no
+        wider than it."""
         if not self.identified or self.value is None:
             return None
         if self.ci95 is None:
-            return "it has no interval"
+            return None if self.value > 0 else f"it came out {self.value:.4g} {self.unit}"
         (lo, hi), v = self.ci95, self.value
         if v <= 0 or lo <= 0:
             return f"it came out {v:.4g} {self.unit}, 95 % [{lo:.4g}, {hi:.4g}], not above zero"
@@ -142,10 +143,10 @@ def _load_model_problem(name: str, m) -> str | None:
         return f"knots_kg {knots!r} is not increasing loads, kg"
     if not (_numbers(values, len(knots)) and all(v > 0 for v in values)):
         return f"values {values!r} are not one positive number per knot"
-    if not (isinstance(ci, list) and len(ci) == len(knots)
+    if not (ci is None or (isinstance(ci, list) and len(ci) == len(knots)
             and all(_numbers(c, 2) and 0 < c[0] <= v <= c[1]
-                    for c, v in zip(ci, values, strict=True))):
-        return f"ci95 {ci!r} is not one positive [low, high] around each value"
+                    for c, v in zip(ci, values, strict=True)))):
+        return f"ci95 {ci!r} is not null or one positive [low, high] around each value"
     slope = m.get("outside_slope_per_kg", 0.0)
     if not (_number(slope) and slope >= 0):
         return f"outside_slope_per_kg {slope!r} is not a number >= 0"
@@ -226,7 +227,7 @@ def rig_with(rig: RigConfig, doc: dict, values: dict[str, float] | None = None) 
         if model["kind"] == "pooled" or name not in chosen:
             continue
         knot_values = model["values"]
-        if values and name in values:
+        if values and name in values and model["ci95"]:
             lo, hi = doc["parameters"][name]["ci95"]
             u = (values[name] - lo) / (hi - lo) if hi > lo else 0.5
             knot_values = [a + u * (b - a) for a, b in model["ci95"]]

@@ -141,22 +141,20 @@ class RippleFit:
                     "ripple.std_nm": Estimate(None, None, UNITS[1], False, srcs, note)}
         m = self.model
         if m.kind == "pooled":
-            band = self.bands[None]
+            out = self.bands[None].estimates(self.sample_time_s, srcs)
         elif mass_kg in self.bands:
-            band, srcs = self.bands[mass_kg], self.sources[mass_kg]
+            out = self.bands[mass_kg].estimates(self.sample_time_s, self.sources[mass_kg])
         else:  # between or outside the loads seen: the model's value, interval interpolated
             est = m.estimate_at(mass_kg, srcs)
-            v = est.value
-            std = [float(np.sqrt(x / self.sample_time_s)) for x in (v, *est.ci95)]
-            return {"ripple.noise_power": est,
-                    "ripple.std_nm": Estimate(std[0], (std[1], std[2]), UNITS[1], True, srcs,
-                                              est.note)}
-        out = band.estimates(self.sample_time_s, srcs)
-        if m.kind == "pooled" and len(self.bands) > 2:
-            out = {k: Estimate(e.value, e.ci95, e.unit, True, e.sources,
-                               "; ".join(x for x in (e.note, "pooled over the loads") if x))
-                   for k, e in out.items()}
-        return out
+            out = {"ripple.noise_power": est, "ripple.std_nm": Estimate(
+                float(np.sqrt(est.value / self.sample_time_s)), None if est.ci95 is None
+                else tuple(float(np.sqrt(x / self.sample_time_s)) for x in est.ci95),
+                UNITS[1], True, srcs, est.note)}
+        notes = ([m.no_interval] if m.no_interval else []) + (
+            ["pooled over the loads"] if m.kind == "pooled" and len(self.bands) > 2 else [])
+        return {k: Estimate(e.value, None if m.no_interval else e.ci95, e.unit, True, e.sources,
+                            "; ".join([e.note, *notes] if e.note else notes))
+                for k, e in out.items()}
 
 
 def fit_ripple(data: list[FrictionData], harmonic_fit: HarmonicFit | None, s: RippleSettings,
@@ -217,14 +215,16 @@ def fit_ripple(data: list[FrictionData], harmonic_fit: HarmonicFit | None, s: Ri
         return RippleFit(None, {}, harmonics, sources, sample_time_s, why)
     if kind == "pooled":
         model = LoadModel("ripple.noise_power", UNITS[0], "pooled", tuple(masses[-1:]),
-                          (pooled.power,), ((pooled.power**2 * pooled.relvar,),), 1.96,
+                          (pooled.power,), ((pooled.power**2 * pooled.relvar,),), (1.96,),
                           knot_ci95=(est["ripple.noise_power"].ci95,), tests=tests)
     else:
         cis = tuple(bands[m].estimates(sample_time_s, ())["ripple.noise_power"].ci95
                     for m in masses)
         model = LoadModel("ripple.noise_power", UNITS[0], kind, tuple(masses), tuple(values),
-                          tuple(map(tuple, np.diag(var).tolist())), 1.96, knot_ci95=cis,
+                          tuple(map(tuple, np.diag(var).tolist())), (1.96,) * len(masses),
+                          knot_ci95=cis,
                           tests=tests)
+    model = dataclasses.replace(model, no_interval=harmonic_fit.unresolved)
     if len(masses) > 1:
         model = dataclasses.replace(model, groups=tuple(
             {"load_mass_kg": m, "value": bands[m].power,

@@ -7,6 +7,13 @@ the residuals are summed over blocks of consecutive samples (a cluster-robust, "
 covariance). A block is at least ``block`` samples and at least twice the residual's own
 correlation window (Sokal's: the smallest M with M >= 5 tau_int(M)), so a rig whose
 residual stays correlated for longer than ours gets longer blocks, not narrower intervals.
+
+The 95 % quantile is Student's t on each coefficient's effective number of blocks,
+(sum a_g^2)^2 / sum a_g^4 with a_g the block's share of the coefficient's error (Carter,
+Schnepel and Steigerwald 2017): where a few blocks carry a coefficient (the buffer's
+inertia, from the chirp's fast end), its variance estimate rests on those few, and the
+interval widens accordingly; less one, and never more than the blocks less the
+coefficients.
 """
 
 from dataclasses import dataclass
@@ -33,8 +40,9 @@ def segments(mask: np.ndarray, min_len: int) -> list[tuple[int, int]]:
 
 @dataclass(frozen=True, eq=False)
 class Fit:
-    """Coefficients, their covariance, the 95 % half widths (``t95`` standard errors),
-    residuals, and the blocks the covariance was summed over (count and length, samples)."""
+    """Coefficients, their covariance, the 95 % half widths (``t95`` standard errors, per
+    coefficient), residuals, and the blocks the covariance was summed over (count and
+    length, samples)."""
 
     coef: np.ndarray
     cov: np.ndarray
@@ -42,7 +50,7 @@ class Fit:
     residual: np.ndarray
     blocks: int
     block: int
-    t95: float
+    t95: np.ndarray
 
 
 def correlation_window(r: np.ndarray, max_lag: int) -> int:
@@ -62,23 +70,26 @@ def correlation_window(r: np.ndarray, max_lag: int) -> int:
 
 
 def fit_linear(x: np.ndarray, y: np.ndarray, *, block: int, huber: float | None = None,
-               lower: np.ndarray | None = None) -> Fit:
+               lower: np.ndarray | None = None, instruments: np.ndarray | None = None) -> Fit:
     """Least squares y ~ x @ coef, Huber-reweighted if ``huber`` (in units of y), with
     coefficients clamped at ``lower`` (refit with a clamped column held there), block-robust
     CI (blocks of at least ``block`` samples and twice the residual's correlation window).
 
-    Solved by the normal equations: x'x once, and per Huber step only the few samples
-    whose weight is below 1 change it (x' W x = x'x - x_d' (1 - w_d) x_d).
+    ``instruments`` (shaped as x): instrumental variables, z' W (y - x coef) = 0, for
+    regressors the noise itself moves (the drum speed, which the ripple torque shakes).
+    Solved by the normal equations: z'x once, and per Huber step only the few samples
+    whose weight is below 1 change it (z' W x = z'x - z_d' (1 - w_d) x_d).
     """
+    z = x if instruments is None else instruments
     n, p = x.shape
-    xtx, xty = x.T @ x, x.T @ y
+    ztx, zty = z.T @ x, z.T @ y
     w = np.ones(n)
     active = np.ones(p, bool)
     coef = np.zeros(p)
     for _ in range(p + (20 if huber else 1)):  # a clamp or a Huber step each round
         down = np.nonzero(w < 1.0)[0]
-        xd = x[down] * (1.0 - w[down])[:, None]
-        gram, rhs = xtx - xd.T @ x[down], xty - xd.T @ y[down]
+        zd = z[down] * (1.0 - w[down])[:, None]
+        gram, rhs = ztx - zd.T @ x[down], zty - zd.T @ y[down]
         rhs = rhs[active] - gram[np.ix_(active, ~active)] @ coef[~active]
         coef[active] = np.linalg.lstsq(gram[np.ix_(active, active)], rhs, rcond=None)[0]
         if lower is not None and active.sum() > 1 and np.any(coef[active] < lower[active]):
@@ -99,13 +110,17 @@ def fit_linear(x: np.ndarray, y: np.ndarray, *, block: int, huber: float | None 
     nb = max(n // block, 1)
     v = w * r
     m = nb * block
-    score = np.matmul(v[:m].reshape(nb, 1, block), x[:m].reshape(nb, block, p))[:, 0, :]
+    score = np.matmul(v[:m].reshape(nb, 1, block), z[:m].reshape(nb, block, p))[:, 0, :]
     if n > m:
-        score = np.vstack([score, v[m:] @ x[m:]])
+        score = np.vstack([score, v[m:] @ z[m:]])
     score = score[:, active]
     g = len(score)
     meat = score.T @ score * g / max(g - 1, 1)
     cov = np.zeros((p, p))
-    cov[np.ix_(active, active)] = bread @ meat @ bread
-    t = float(scipy.stats.t.ppf(0.975, max(g - active.sum(), 1)))
+    cov[np.ix_(active, active)] = bread @ meat @ bread.T
+    share = (score @ bread.T) ** 2  # (blocks, active): each block's part of the variance
+    blocks_eff = share.sum(axis=0) ** 2 / np.maximum((share**2).sum(axis=0), 1e-300)
+    t = np.zeros(p)
+    t[active] = scipy.stats.t.ppf(0.975, np.clip(np.minimum(blocks_eff - 1, g - active.sum()),
+                                                 1, None))
     return Fit(coef, cov, t * np.sqrt(np.diag(cov)), r, g, block, t)

@@ -8,7 +8,7 @@ import pytest
 
 from identify import identify
 from pipeline.config import load_config
-from rig.experiments import simulate_experiment
+from rig.experiments import EPOCH_NS, simulate_experiment
 from rig.recording import read_recording
 
 DAY = {"friction_sweep": 60.0, "buffer_excitation": 30.0, "disturbance": 10.0}
@@ -21,10 +21,11 @@ def identify_day(tmp_path, overrides=(), seed=0, mass=50.0, day=DAY):
     for k, (experiment, duration) in enumerate(day.items()):
         path = tmp_path / f"{experiment}_{seed}.mcap"
         simulate_experiment(cfg.experiments(), experiment, mass, path, duration_s=duration,
-                            seed=1000 * seed + k)
+                            seed=1000 * seed + k, start_ns=EPOCH_NS + k * 3600 * 10**9)
         recs.append(read_recording(path, cfg.recording))
     result, _ = identify(recs, cfg.rig.motor, cfg.rig.friction, cfg.rig.ripple.sample_time_s,
-                         cfg.identify)
+                         cfg.identify,
+                         spring_slope_n_per_rad_per_kg=cfg.rig.spring_slope_n_per_rad_per_kg)
     truth = {}
     for r in recs:
         truth |= r.truth
