@@ -165,21 +165,25 @@ class FrictionFit:
 
 def _solve(x_terms: dict[str, np.ndarray], z_terms: dict[str, np.ndarray] | None,
            mass: np.ndarray, structure: dict[str, tuple], target: np.ndarray,
-           waves: list[np.ndarray], s: FrictionSettings, ts: float
-           ) -> tuple[Fit, dict[str, slice]]:
-    """One Huber fit of the terms over their knots (non-negative) and the harmonics, with
-    ``z_terms`` the terms' instruments (None: least squares)."""
-    where, cols, inst = {}, [], []
+           waves: np.ndarray, s: FrictionSettings, ts: float) -> tuple[Fit, dict[str, slice]]:
+    """One Huber fit of the terms over their knots (non-negative) and the harmonics
+    (``waves``, a column each), with ``z_terms`` the terms' instruments where they differ
+    from the terms (None: least squares)."""
+    where, cols = {}, []
     for key, knots in structure.items():
         basis = load_basis(mass, knots)
         where[key] = slice(len(cols), len(cols) + basis.shape[1])
         cols += list((x_terms[key][:, None] * basis).T)
-        inst += list(((z_terms or x_terms)[key][:, None] * basis).T)
     p = len(cols)
-    lower = np.concatenate([np.zeros(p), np.full(len(waves), -np.inf)])
-    fit = fit_linear(np.column_stack(cols + waves), target, block=max(1, round(s.block_s / ts)),
-                     huber=s.huber_nm, lower=lower,
-                     instruments=None if z_terms is None else np.column_stack(inst + waves))
+    x = np.hstack([np.column_stack(cols), waves])
+    z = None
+    if z_terms:
+        z = x.copy()
+        for key in structure.keys() & z_terms.keys():
+            z[:, where[key]] = z_terms[key][:, None] * load_basis(mass, structure[key])
+    lower = np.concatenate([np.zeros(p), np.full(waves.shape[1], -np.inf)])
+    fit = fit_linear(x, target, block=max(1, round(s.block_s / ts)), huber=s.huber_nm,
+                     lower=lower, instruments=z)
     return fit, where
 
 
@@ -228,7 +232,8 @@ def fit_friction(data: list[FrictionData], prior: FrictionParams, s: FrictionSet
     resolved = span >= 4 * np.pi or max_order == 0
     orders = np.arange(1, max_order + 1) if span >= 4 * np.pi else np.arange(0)
     unresolved = "" if resolved else unresolved_note(span)
-    waves = [f(k * angle) for k in orders for f in (np.sin, np.cos)]
+    waves = np.column_stack([f(k * angle) for k in orders for f in (np.sin, np.cos)]
+                            or np.zeros((len(y), 0)))
     kinds = {k: "per_load" if len(knots[k]) > 1 else "pooled" for k in TERMS if k not in fixed}
     z_terms = None
     if kinds:  # instruments for the speed terms: the speed before the noise could move it
@@ -238,9 +243,9 @@ def fit_friction(data: list[FrictionData], prior: FrictionParams, s: FrictionSet
         first, _ = _solve(x_terms, None, mass, pooled, target, waves, s, ts)
         lag = correlation_window(first.residual, max(len(y) // 20, 1)) + round(
             s.derivative_window_s / ts)
-        z_terms = x_terms | {k: v for k, v in _regressors(_lagged_speed(data, lag), ws).items()
-                             if k in ("friction.viscous_nm_s_per_rad", "friction.stribeck_pos_nm",
-                                      "friction.stribeck_neg_nm")}
+        z_terms = {k: v for k, v in _regressors(_lagged_speed(data, lag), ws).items()
+                   if k in ("friction.viscous_nm_s_per_rad", "friction.stribeck_pos_nm",
+                            "friction.stribeck_neg_nm")}
     groups: dict[str, tuple[dict, ...]] = {}
     tests: dict[str, dict] = {}
     fit = where = None

@@ -135,9 +135,8 @@ def _identify(args) -> int:
         value = "-" if est.value is None else f"{est.value:.5g}"
         print(f"  {name:32s} {value:>12s} {est.unit:10s} 95 % {ci}{flag}")
     for name, model in result.load_models.items():
-        knots = ", ".join(f"{m:g} kg {v:.5g}" for m, v in zip(model["knots_kg"], model["values"],
-                                                              strict=True))
-        print(f"  {name} over the loads: {model['kind'].replace('_', ' ')} ({knots})")
+        groups = ", ".join(f"{g['load_mass_kg']:g} kg {g['value']:.5g}" for g in model["groups"])
+        print(f"  {name} over the loads: {model['kind'].replace('_', ' ')} (each load: {groups})")
     for h in result.ripple_harmonics:
         print(f"  ripple harmonic order {h['order']}: {h['amplitude_nm']:.4g} N m, phase "
               f"{h['phase_rad']:.3f} rad")
