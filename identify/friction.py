@@ -35,6 +35,8 @@ __all__ = ["TERMS", "FrictionData", "FrictionFit", "FrictionSettings", "Harmonic
 TERMS = {"friction.coulomb_pos_nm": "N m", "friction.coulomb_neg_nm": "N m",
          "friction.viscous_nm_s_per_rad": "N m s/rad", "friction.stribeck_pos_nm": "N m",
          "friction.stribeck_neg_nm": "N m"}
+SPEED_TERMS = ("friction.viscous_nm_s_per_rad", "friction.stribeck_pos_nm",
+               "friction.stribeck_neg_nm")  # fitted with the earlier speed as instrument
 KEPT = "configured value kept"
 
 
@@ -229,23 +231,24 @@ def fit_friction(data: list[FrictionData], prior: FrictionParams, s: FrictionSet
     # (and the low ones look like the Coulomb terms). Below that, an angle-locked ripple
     # cannot be told from friction: the values stand, without an interval.
     span = float(np.ptp(angle)) if len(angle) else 0.0
-    resolved = span >= 4 * np.pi or max_order == 0
     orders = np.arange(1, max_order + 1) if span >= 4 * np.pi else np.arange(0)
-    unresolved = "" if resolved else unresolved_note(span)
-    waves = np.column_stack([f(k * angle) for k in orders for f in (np.sin, np.cos)]
-                            or np.zeros((len(y), 0)))
+    unresolved = "" if span >= 4 * np.pi or max_order == 0 else unresolved_note(span)
+    waves = (np.column_stack([f(k * angle) for k in orders for f in (np.sin, np.cos)])
+             if len(orders) else np.zeros((len(y), 0)))
     kinds = {k: "per_load" if len(knots[k]) > 1 else "pooled" for k in TERMS if k not in fixed}
+
+    def target() -> np.ndarray:  # the torque less the terms kept at their configured value
+        return y - sum((getattr(prior, k.split(".")[1]) * x_terms[k] for k in fixed),
+                       np.zeros_like(y))
+
     z_terms = None
     if kinds:  # instruments for the speed terms: the speed before the noise could move it
-        pooled = {k: kind_knots("pooled", knots[k]) for k in kinds}
-        target = y - sum((getattr(prior, k.split(".")[1]) * x_terms[k] for k in fixed),
-                         np.zeros_like(y))
-        first, _ = _solve(x_terms, None, mass, pooled, target, waves, s, ts)
+        first, _ = _solve(x_terms, None, mass, {k: knots[k][-1:] for k in kinds}, target(),
+                          waves, s, ts)
         lag = correlation_window(first.residual, max(len(y) // 20, 1)) + round(
             s.derivative_window_s / ts)
         z_terms = {k: v for k, v in _regressors(_lagged_speed(data, lag), ws).items()
-                   if k in ("friction.viscous_nm_s_per_rad", "friction.stribeck_pos_nm",
-                            "friction.stribeck_neg_nm")}
+                   if k in SPEED_TERMS}
     groups: dict[str, tuple[dict, ...]] = {}
     tests: dict[str, dict] = {}
     fit = where = None
@@ -253,10 +256,8 @@ def fit_friction(data: list[FrictionData], prior: FrictionParams, s: FrictionSet
     for _ in range(2 * len(TERMS) + 2):  # each round pools a term or fixes one
         if not kinds:
             break
-        target = y - sum((getattr(prior, k.split(".")[1]) * x_terms[k] for k in fixed),
-                         np.zeros_like(y))
         structure = {k: kind_knots(kinds[k], knots[k]) for k in kinds}
-        fit, where = _solve(x_terms, z_terms, mass, structure, target, waves, s, ts)
+        fit, where = _solve(x_terms, z_terms, mass, structure, target(), waves, s, ts)
         if not chosen:  # the per-load fit: choose each term's model from it
             chosen = True
             for k in [k for k in kinds if kinds[k] == "per_load"]:

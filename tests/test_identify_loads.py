@@ -218,6 +218,11 @@ def test_a_recording_given_twice_is_used_once(tmp_path):
         (dup,) = result.diagnostics["duplicates"]
         assert why in dup["why"]
         assert dup["same_as"] == str(a)
+    # Another experiment over the same log time (lowg simulate --experiment writes every
+    # file from one start time) is not a duplicate.
+    excitation = simulate_experiment(cfg.experiments(), "buffer_excitation", 30.0,
+                                     tmp_path / "c.mcap", duration_s=10.0, seed=3)
+    assert identify_paths([a, excitation]).diagnostics["duplicates"] == []
     run = subprocess.run([sys.executable, "-m", "pipeline.cli", "identify", str(a),
                           str(copy_of_a), "--out", str(tmp_path / "out")], capture_output=True,
                          text=True, check=False)
