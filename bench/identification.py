@@ -71,9 +71,7 @@ def simulate_day(sets_by_mass: dict[float, list[str]], durations: dict[str, floa
 def identify_recordings(recs: list):
     """The default config's identification of these recordings."""
     cfg = load_config()
-    return identify(recs, cfg.rig.motor, cfg.rig.friction, cfg.rig.ripple.sample_time_s,
-                    cfg.identify,
-                    spring_slope_n_per_rad_per_kg=cfg.rig.spring_slope_n_per_rad_per_kg)[0]
+    return identify(recs, cfg.rig, cfg.identify)[0]
 
 
 def cases() -> dict[str, tuple[dict[float, list[str]], dict[str, float]]]:

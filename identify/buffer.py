@@ -25,7 +25,7 @@ from rig.recording import Recording
 
 from .loads import ALPHA, LoadModel, fit_line, kind_knots, load_basis
 from .result import Estimate
-from .signals import fit_linear
+from .signals import first_order_lag, fit_linear
 
 __all__ = ["BufferFit", "BufferSettings", "fit_buffer"]
 
@@ -78,11 +78,15 @@ class BufferFit:
         return {**self.shared, k: est}
 
 
-def _filtered(r: Recording, s: BufferSettings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """[(L th)'', (L th)', L th], L F and the time of one excitation, filter start-up cut."""
+def _filtered(r: Recording, s: BufferSettings, force_lag_s: float
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """[(L G th)'', (L G th)', L G th], L F_m and the time of one excitation, filter
+    start-up cut; G the force sensor's lag, through which F_m = G F shows the buffer's
+    F = T_p + J_h th'' + eta_h th' + K_h th (so L F_m = T_p + J_h (L G th)'' + ...)."""
     ts = r.sample_time_s
     sos = scipy.signal.butter(4, s.filter_hz, fs=1 / ts, output="sos")
-    th = scipy.signal.sosfiltfilt(sos, r.data["rod_angle_rad"].to_numpy())
+    th = scipy.signal.sosfiltfilt(sos, first_order_lag(r.data["rod_angle_rad"].to_numpy(),
+                                                       force_lag_s, ts))
     d1 = np.gradient(th, ts)
     d2 = np.gradient(d1, ts)
     cut = round(2.0 / s.filter_hz / ts)  # the filter's start-up at both ends
@@ -99,17 +103,19 @@ def _unidentified(why: str, sources: dict) -> BufferFit:
 
 
 def fit_buffer(recs: list[Recording], s: BufferSettings,
-               spring_slope_n_per_rad_per_kg: float | None = None) -> BufferFit:
+               spring_slope_n_per_rad_per_kg: float | None = None, *,
+               force_lag_s: float = 0.0) -> BufferFit:
     """J_h and eta_h with 95 % intervals from every excitation of the day, K_h per load
     and over the loads, compared with the spring model's slope dK_h/dm (None: no
-    comparison, and held outside the loads seen)."""
+    comparison, and held outside the loads seen); the tension as read through the force
+    sensor's first-order lag ``force_lag_s``."""
     usable = [r for r in recs if r.data["rod_angle_rad"].std() >= s.min_rod_angle_std_rad]
     masses = sorted({r.load_mass_kg for r in usable})
     sources = {m: tuple(sorted(r.path.name for r in usable if r.load_mass_kg == m))
                for m in masses}
     if not usable or sum(len(r.data) for r in usable) < s.min_samples:
         return _unidentified("no braked-drum buffer excitation", sources)
-    parts = [_filtered(r, s) for r in usable]
+    parts = [_filtered(r, s, force_lag_s) for r in usable]
     x = np.vstack([p[0] for p in parts])
     f = np.concatenate([p[1] for p in parts])
     mass = np.concatenate([np.full(len(p[1]), r.load_mass_kg) for p, r in zip(parts, usable,

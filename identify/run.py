@@ -9,6 +9,7 @@ same rig and experiment over an overlapping log time) is used once and reported:
 twice it would narrow every interval by sqrt(2).
 """
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
@@ -17,16 +18,18 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rig import FrictionParams, MotorParams
+from rig import RigConfig
 from rig._fields import param, validate
 from rig.atomic import atomic_write
 from rig.errors import LowgError
 from rig.recording import Recording
 
 from .buffer import BufferSettings, fit_buffer
+from .delay import DelaySettings, fit_delay
 from .friction import FrictionSettings, fit_friction, friction_torque, torque_balance
 from .result import IdentifiedRig
 from .ripple import RippleSettings, fit_ripple
+from .signals import derivative
 
 __all__ = ["IdentifyError", "IdentifySettings", "identify", "unique_recordings",
            "write_outputs"]
@@ -49,10 +52,11 @@ class IdentifySettings:
     friction: FrictionSettings = None  # type: ignore[assignment]
     ripple: RippleSettings = None  # type: ignore[assignment]
     buffer: BufferSettings = None  # type: ignore[assignment]
+    delay: DelaySettings = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         validate(self, "identify")
-        for name in ("friction", "ripple", "buffer"):
+        for name in ("friction", "ripple", "buffer", "delay"):
             if getattr(self, name) is None:
                 raise IdentifyError(f"[identify.{name}] missing table")
 
@@ -105,20 +109,34 @@ def unique_recordings(recs: list[Recording]) -> tuple[list[Recording], list[dict
     return [recs[i] for i in sorted(kept)], dropped
 
 
-def identify(recs: list[Recording], motor: MotorParams, prior: FrictionParams,
-             ripple_sample_time_s: float, s: IdentifySettings, *,
-             spring_slope_n_per_rad_per_kg: float | None = None
+def force_sensor_undone(rec: Recording, lag_s: float, window_s: float) -> Recording:
+    """The recording with its tension read back through the force sensor's first-order
+    lag, F = F_m + T_f dF_m/dt (the derivative zero-lag, Savitzky-Golay over ``window_s``):
+    what the rig's tension was, not what its sensor showed. No lag: the recording as it is."""
+    if lag_s == 0 or "tension_n" not in rec.data:
+        return rec
+    f = rec.data["tension_n"].to_numpy()
+    tension = f + lag_s * derivative(f, rec.sample_time_s, 1, window_s)
+    return dataclasses.replace(rec, data=rec.data.assign(tension_n=tension))
+
+
+def identify(recs: list[Recording], rig: RigConfig, s: IdentifySettings
              ) -> tuple[IdentifiedRig, dict]:
-    """Identify friction, ripple and buffer over the loads of the day; also the fit data
-    for the report's plots. ``spring_slope_n_per_rad_per_kg``: the spring model's dK_h/dm
-    (g l_cy/l_c), which the stiffness's load dependence is compared with and carried by
-    outside the loads seen (None: no comparison, held)."""
+    """Identify friction, ripple and buffer over the loads of the day, and the loop's
+    delay; also the fit data for the report's plots. From ``rig`` (the configured rig):
+    the motor, the friction prior, the ripple's hold time, the force sensor's lag (undone
+    for the torque balance, modelled in the buffer's fit), the configured delay (kept
+    where the recordings cannot show it) and the spring model's dK_h/dm, which the
+    stiffness's load dependence is compared with and carried by outside the loads seen."""
     if not recs:
         raise IdentifyError("no recording to identify")
+    motor, prior = rig.motor, rig.friction
     recs, duplicates = unique_recordings(recs)
+    lag_s = rig.loop.force_sensor_lag_s
     sliding, braked, used = [], [], {}
     for rec in recs:
-        tb = torque_balance(rec, motor, s.friction)
+        tb = torque_balance(force_sensor_undone(rec, lag_s, s.friction.derivative_window_s),
+                            motor, s.friction)
         speed = np.abs(tb.omega_rad_s)
         still = bool(np.percentile(speed, 99) < s.still_rad_s)
         turning = bool(tb.segments)
@@ -132,15 +150,16 @@ def identify(recs: list[Recording], motor: MotorParams, prior: FrictionParams,
         else:
             used[rec.path.name] = "not used (the drum does not turn)"
     friction = fit_friction(sliding, prior, s.friction, s.ripple.max_order)
-    ripple = fit_ripple(sliding, friction.harmonics, s.ripple, ripple_sample_time_s)
-    buffer = fit_buffer(braked, s.buffer, spring_slope_n_per_rad_per_kg)
+    ripple = fit_ripple(sliding, friction.harmonics, s.ripple, rig.ripple.sample_time_s)
+    buffer = fit_buffer(braked, s.buffer, rig.spring_slope_n_per_rad_per_kg, force_lag_s=lag_s)
+    delay = fit_delay(recs, motor, rig.loop.delay_periods, s.delay)
     loads = sorted({r.load_mass_kg for r in recs})
 
     def at(mass_kg):
         values = {**friction.at(mass_kg), **ripple.at(mass_kg), **buffer.at(mass_kg)}
         return {k: values[k] for k in ORDER}
 
-    params = at(loads[-1])  # the reference load: the heaviest of the day
+    params = at(loads[-1]) | delay  # the reference load: the heaviest of the day
     if buffer.load_mass_kg is not None:
         params["buffer.stiffness_n_per_rad"] = buffer.at(buffer.load_mass_kg)[
             "buffer.stiffness_n_per_rad"]

@@ -22,13 +22,27 @@ import numpy as np
 import scipy.signal
 import scipy.stats
 
-__all__ = ["Fit", "correlation_window", "derivative", "fit_linear", "segments"]
+__all__ = ["Fit", "correlation_window", "derivative", "first_order_lag", "fit_linear",
+           "segments"]
 
 
 def derivative(x: np.ndarray, dt_s: float, order: int, window_s: float) -> np.ndarray:
     """The ``order``-th time derivative of x, Savitzky-Golay (cubic) over window_s."""
     n = max(5, round(window_s / dt_s) | 1)
     return scipy.signal.savgol_filter(x, n, 3, deriv=order, delta=dt_s, mode="interp")
+
+
+def first_order_lag(x: np.ndarray, lag_s: float, dt_s: float) -> np.ndarray:
+    """x through T y' = x - y, sampled exactly for x linear between its samples (first-order
+    hold): y(k+1) = a y(k) + b0 x(k) + b1 x(k+1), a = e^{-dt/T}. Starts at rest at x(0)."""
+    if lag_s == 0:
+        return np.asarray(x, dtype=float)
+    a = np.exp(-dt_s / lag_s)
+    c = lag_s / dt_s * (1 - a)
+    b0, b1 = c - a, 1 - c
+    x = np.asarray(x, dtype=float)
+    y = scipy.signal.lfilter([b1, b0], [1.0, -a], x - x[0]) + x[0]
+    return y
 
 
 def segments(mask: np.ndarray, min_len: int) -> list[tuple[int, int]]:

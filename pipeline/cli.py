@@ -130,9 +130,7 @@ def _identify(args) -> int:
 
     cfg = load_config(args.config)
     recs = [read_recording(path, cfg.recording) for path in args.recordings]
-    result, fit_data = identify(recs, cfg.rig.motor, cfg.rig.friction,
-                                cfg.rig.ripple.sample_time_s, cfg.identify,
-                                spring_slope_n_per_rad_per_kg=cfg.rig.spring_slope_n_per_rad_per_kg)
+    result, fit_data = identify(recs, cfg.rig, cfg.identify)
     path = write_outputs(result, fit_data, Path(args.out))
     for dup in result.diagnostics["duplicates"]:
         print(f"  left out {dup['recording']}: {dup['why']} as {dup['same_as']}")

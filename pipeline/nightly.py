@@ -212,9 +212,7 @@ def run_nightly(runs_dir: Path, *, logs: Path | None = None, config: Path | None
         day = Path(logs) if logs is not None else work / "day"
         with stages.stage("identify"):
             recs, inputs = _read_day(cfg, day, log)
-            result, fit_data = identify(
-                recs, cfg.rig.motor, cfg.rig.friction, cfg.rig.ripple.sample_time_s,
-                cfg.identify, spring_slope_n_per_rad_per_kg=cfg.rig.spring_slope_n_per_rad_per_kg)
+            result, fit_data = identify(recs, cfg.rig, cfg.identify)
             write_outputs(result, fit_data, work / "identify")
         identified = read_identified(work / "identify" / "identified.json")
         config_sha = file_sha256(cfg.path)

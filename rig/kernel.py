@@ -6,8 +6,9 @@ sensor lags of :func:`rig.linear.loop_state_space`), the tension output rows (``
 ``dd``), the noise draws and the scenario inputs. Per controller period T_s the controller
 samples the force sensor, computes a voltage, and the plant takes ``n_sub`` exact steps,
 each deciding stick or slip (Karnopp's rule). The voltage computed at t_k reaches the drive
-``delay`` later (whole periods and a plant step, :class:`rig.loop.LoopParams`), clipped at
-the drive's limit; until then the drive holds the one before.
+``delay`` later (:class:`rig.loop.LoopParams`), clipped at the drive's limit; until then the
+drive holds the one before. A delay that ends inside a plant step splits that step in two
+exact steps (``adf``, ``bdf``).
 
 - stuck: the drum stays while |K_T i - r F + tau_ripple| <= static friction of that sign;
 - sliding: Coulomb (+ Stribeck) friction of the sliding direction is held over the step,
@@ -27,8 +28,8 @@ import numpy as np
 # Plant scalars, pp[j, :]: the drum and its friction, then the loop (delay in whole periods
 # and the plant step it ends on, sensor lags on or off, the drive's voltage limit).
 (P_R, P_LA, P_TP, P_KT, P_B, P_FCP, P_FCN, P_SP, P_SN, P_WS, P_RIPTS, P_DELAY_N, P_DELAY_S,
- P_FLAG, P_ALAG, P_UMAX) = range(16)
-N_PLANT = 16
+ P_DELAY_SPLIT, P_FLAG, P_ALAG, P_UMAX) = range(17)
+N_PLANT = 17
 NX = 7  # plant states: rig.linear.STATE, then the force sensor and the accelerometer
 NU_HIST = 12  # computed voltages kept for the delay (up to 10 periods, see rig.loop)
 # Controller scalars, cp[j, :]
@@ -102,6 +103,13 @@ def _dot7(row, x):
 
 
 @numba.njit(cache=True, inline="always")
+def _advance(ad, bd, src, dst, volt, a, tau):
+    """One exact step: dst <- Ad src + Bd [U, a, tau]."""
+    for q in range(NX):
+        dst[q] = (_dot7(ad[q], src) + bd[q, 0] * volt + bd[q, 1] * a + bd[q, 2] * tau)
+
+
+@numba.njit(cache=True, inline="always")
 def _put(out, slot, j, s, k, value):
     if slot[s] >= 0:
         out[j, slot[s], k] = value
@@ -113,15 +121,16 @@ def _clamp(v, lo, hi):
 
 
 @numba.njit(cache=True)
-def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0, accel,
-             fref, ripple, fnoise, anoise, ts, n_sub, k_static, braked, div_n, slot, out,
-             diverged):
+def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0,
+             accel, jerk, fref, ripple, fnoise, anoise, ts, n_sub, k_static, braked, div_n,
+             slot, out, diverged):
     n = fref.shape[1]
     h = ts / n_sub
     r, la, tp, kt, visc = pp[j, P_R], pp[j, P_LA], pp[j, P_TP], pp[j, P_KT], pp[j, P_B]
     fcp, fcn, sp, sn, ws = pp[j, P_FCP], pp[j, P_FCN], pp[j, P_SP], pp[j, P_SN], pp[j, P_WS]
     rip_ts = pp[j, P_RIPTS]
     delay_n, delay_s = int(pp[j, P_DELAY_N]), int(pp[j, P_DELAY_S])
+    split = pp[j, P_DELAY_SPLIT]  # the delay ends inside plant step delay_s, this far into it
     force_lag, accel_lag, umax = pp[j, P_FLAG] > 0.0, pp[j, P_ALAG] > 0.0, pp[j, P_UMAX]
     n_rip = ripple.shape[1]
     has_friction = fcp > 0.0 or fcn > 0.0 or sp > 0.0 or sn > 0.0
@@ -157,10 +166,11 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
     ym = jac = 0.0
 
     for k in range(n):
-        a = accel[j, k]
+        a_start = accel[j, k] - 0.5 * ts * jerk[j, k]  # at t_k (the sample), m/s^2
         for s in range(n_sub):
             t = (k * n_sub + s) * h
-            if s == delay_s:  # the voltage computed delay_n periods ago reaches the drive
+            a = a_start + (s + 0.5) * h * jerk[j, k]  # held over the plant step
+            if s == delay_s and split == 0.0:  # the voltage of delay_n periods ago arrives
                 volt = u_hist[(k - delay_n) % NU_HIST] if k >= delay_n else u0[j]
             i_rip = int(t / rip_ts + 1e-9)
             tau_r = ripple[j, i_rip if i_rip < n_rip else n_rip - 1]
@@ -188,7 +198,7 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
                 if k > 0:  # inputs step at t_k: the sample sees the mean of both sides
                     force = 0.5 * (force + force_left)
                 force_m = (tp + x[5] if force_lag else force) + (fnoise[j, k] if has_fn else 0.0)
-                accel_m = (x[6] if accel_lag else a) + (anoise[j, k] if has_an else 0.0)
+                accel_m = (x[6] if accel_lag else a_start) + (anoise[j, k] if has_an else 0.0)
                 f_ref = fref[j, k]
                 if not math.isfinite(force) or (k >= k_static and abs(f_ref - force) > div_n):
                     diverged[j] = k
@@ -230,7 +240,7 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
                 # the controller's limit; a held open-loop voltage is applied as it is).
                 u_hist[k % NU_HIST] = u_prev if kind == KIND_OPEN else _clamp(u_prev, -umax,
                                                                               umax)
-                if delay_n == 0 and delay_s == 0:
+                if delay_n == 0 and delay_s == 0 and split == 0.0:
                     volt = u_hist[k % NU_HIST]
                 if stuck:
                     friction = -(kt * x[0] - r * force + tau_r)
@@ -251,7 +261,7 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
                 _put(out, slot, j, S_KD, k, kd * ts)
                 _put(out, slot, j, S_Y, k, x[3])
                 _put(out, slot, j, S_V, k, x[4])
-                _put(out, slot, j, S_A, k, a)
+                _put(out, slot, j, S_A, k, a_start)
                 _put(out, slot, j, S_AM, k, accel_m)
                 _put(out, slot, j, S_YM, k, ym)
                 _put(out, slot, j, S_JAC, k, jac)
@@ -259,10 +269,15 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
                 _put(out, slot, j, S_RIP, k, tau_r)
                 _put(out, slot, j, S_FRIC, k, friction)
 
-            # One exact step: x <- Ad x + Bd [U, a, tau].
-            for q in range(NX):
-                xn[q] = (_dot7(ad[j, mode, q], x) + bd[j, mode, q, 0] * volt
-                         + bd[j, mode, q, 1] * a + bd[j, mode, q, 2] * tau)
+            if s == delay_s and split > 0.0:
+                # The delayed voltage arrives inside this step: two exact steps, the first
+                # with the voltage held so far, the second with the one arriving.
+                _advance(adf[j, 0, mode], bdf[j, 0, mode], x, xn, volt, a, tau)
+                volt = u_hist[(k - delay_n) % NU_HIST] if k >= delay_n else u0[j]
+                _advance(adf[j, 1, mode], bdf[j, 1, mode], xn, x, volt, a, tau)
+                xn[:] = x
+            else:
+                _advance(ad[j, mode], bd[j, mode], x, xn, volt, a, tau)
             if not stuck and has_friction and xn[1] * direction < 0.0:
                 xn[1] = 0.0  # the drum stopped within the step
                 net = kt * xn[0] - r * (tp + _dot5(cc[j, 1], xn) + dd[j, 1, 1] * a) + tau_r
@@ -277,13 +292,16 @@ def _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u
 
 
 @numba.njit(cache=True, parallel=True)
-def run_batch(ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0, accel, fref,
-              ripple, fnoise, anoise, ts, n_sub, k_static, braked, div_n, slot, out, diverged):
-    """Simulate every candidate j; traces into out[j, slot[s], k], divergence step into diverged."""
+def run_batch(ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0,
+              accel, jerk, fref, ripple, fnoise, anoise, ts, n_sub, k_static, braked, div_n,
+              slot, out, diverged):
+    """Simulate every candidate j; traces into out[j, slot[s], k], divergence step into diverged.
+    adf, bdf: the two parts of the plant step a delay ends in (where it does not end on a
+    plant step)."""
     for j in numba.prange(pp.shape[0]):
-        _run_one(j, ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0, accel,
-                 fref, ripple, fnoise, anoise, ts, n_sub, k_static, braked, div_n, slot, out,
-                 diverged)
+        _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0,
+                 u0, accel, jerk, fref, ripple, fnoise, anoise, ts, n_sub, k_static, braked,
+                 div_n, slot, out, diverged)
 
 
 @numba.njit(cache=True, parallel=True)

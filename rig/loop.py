@@ -12,8 +12,8 @@ its integrator holds what was applied, anti-windup).
 
 The sensor lags are two more states of the plant, so every plant step stays an exact
 zero-order-hold step; a delay is a shift of the held voltage, and a fractional delay
-(a multiple of the plant step) switches the held voltage inside the period, at a plant step
-boundary. The simulator's kernel (``rig.kernel``) and the margins (``rig.margins``) both take
+switches the held voltage inside the period (splitting the plant step it falls in into two
+exact steps). The simulator's kernel (``rig.kernel``) and the margins (``rig.margins``) both take
 their matrices from :func:`rig.linear.loop_state_space`, so the two can never disagree about
 the loop.
 """
@@ -23,7 +23,6 @@ import math
 from dataclasses import dataclass
 
 from ._fields import param, validate
-from .errors import ConfigError
 
 __all__ = ["LoopParams"]
 
@@ -53,16 +52,13 @@ class LoopParams:
         """A copy with some fields changed."""
         return dataclasses.replace(self, **changes)
 
-    def delay_steps(self, substeps: int) -> tuple[int, int]:
-        """(whole periods n, plant step s) of the delay: period k's voltage is applied from
-        plant step s of period k + n on. The delay must fall on a plant step."""
+    def delay_steps(self, substeps: int) -> tuple[int, int, float]:
+        """(whole periods n, plant step s, fraction f) of the delay: period k's voltage is
+        applied from the fraction f of plant step s of period k + n on."""
         steps = self.delay_periods * substeps
-        if abs(steps - round(steps)) > 1e-9:
-            raise ConfigError(f"[loop] delay_periods = {self.delay_periods:g} is not a "
-                              f"multiple of 1/{substeps} (the plant step; "
-                              "[simulator] plant_substeps)")
-        n, s = divmod(round(steps), substeps)
-        return n, s
+        whole = round(steps) if abs(steps - round(steps)) < 1e-9 else math.floor(steps)
+        n, s = divmod(whole, substeps)
+        return n, s, max(0.0, steps - whole)
 
     def describe(self) -> str:
         """One line: delay, sensor lags, drive limit."""

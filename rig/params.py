@@ -323,8 +323,10 @@ class RigConfig:
         ov = dataclasses.replace(
             ov, inertia_kg_m=values.get("buffer.inertia_kg_m", ov.inertia_kg_m),
             damping_n_s_per_rad=values.get("buffer.damping_n_s_per_rad", ov.damping_n_s_per_rad))
+        loop = self.loop.replace(**{k.split(".", 1)[1]: v for k, v in values.items()
+                                    if k.startswith("loop.")})
         return dataclasses.replace(self, friction=dataclasses.replace(self.friction, **f),
-                                   ripple=ripple, buffer_override=ov,
+                                   ripple=ripple, buffer_override=ov, loop=loop,
                                    load_curves=tuple(load_curves))
 
     def at_mass(self, mass_kg: float) -> RigParams:

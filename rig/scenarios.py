@@ -36,6 +36,9 @@ __all__ = [
 class Component(Protocol):
     def accel(self, t: np.ndarray, rng: np.random.Generator) -> np.ndarray: ...
 
+    def jerk(self, t: np.ndarray) -> np.ndarray:
+        """d accel/dt, m/s^3, of the smooth part (0 for steps and held noise)."""
+
 
 def band_limited_noise(power: float, sample_time_s: float, t: np.ndarray,
                        rng: np.random.Generator) -> np.ndarray:
@@ -55,6 +58,9 @@ class AccelStep:
     def accel(self, t, rng):
         return np.where(t >= self.time_s, self.accel_m_s2, 0.0)
 
+    def jerk(self, t):
+        return np.zeros_like(t)
+
 
 @dataclass(frozen=True)
 class AccelSine:
@@ -69,6 +75,11 @@ class AccelSine:
         wave = self.amplitude_m_s2 * np.sin(2 * np.pi * self.frequency_hz * tau)
         return np.where(tau >= 0, wave, 0.0)
 
+    def jerk(self, t):
+        tau = t - self.start_s
+        w = 2 * np.pi * self.frequency_hz
+        return np.where(tau >= 0, self.amplitude_m_s2 * w * np.cos(w * tau), 0.0)
+
 
 @dataclass(frozen=True)
 class AccelNoise:
@@ -81,6 +92,9 @@ class AccelNoise:
     def accel(self, t, rng):
         noise = band_limited_noise(self.power, self.sample_time_s, t, rng)
         return np.where(t >= self.start_s, noise, 0.0)
+
+    def jerk(self, t):
+        return np.zeros_like(t)
 
 
 @dataclass(frozen=True)
@@ -99,6 +113,14 @@ class AccelSweep:
         phase = 2 * np.pi * (self.start_hz * tau + 0.5 * k * tau**2)
         inside = (tau >= 0) & (tau <= self.duration_s)
         return np.where(inside, self.amplitude_m_s2 * np.sin(phase), 0.0)
+
+    def jerk(self, t):
+        tau = t - self.start_s
+        k = (self.stop_hz - self.start_hz) / self.duration_s
+        phase = 2 * np.pi * (self.start_hz * tau + 0.5 * k * tau**2)
+        rate = 2 * np.pi * (self.start_hz + k * tau)
+        inside = (tau >= 0) & (tau <= self.duration_s)
+        return np.where(inside, self.amplitude_m_s2 * rate * np.cos(phase), 0.0)
 
 
 @dataclass(frozen=True)
@@ -135,6 +157,9 @@ class VelocityStaircase:
             a += np.where((t >= t0) & (t < t1), acc, 0.0)
         return a
 
+    def jerk(self, t):
+        return np.zeros_like(t)
+
 
 @dataclass(frozen=True)
 class PositionChirp:
@@ -151,6 +176,15 @@ class PositionChirp:
         rate = 2 * np.pi * (self.start_hz + k * t)
         a = self.amplitude_m * (np.cos(phase) * rate**2 + np.sin(phase) * 2 * np.pi * k)
         return np.where(t <= self.duration_s, a, 0.0)
+
+    def jerk(self, t):
+        k = (self.stop_hz - self.start_hz) / self.duration_s
+        phase = 2 * np.pi * (self.start_hz * t + 0.5 * k * t**2)
+        rate = 2 * np.pi * (self.start_hz + k * t)
+        dk = 2 * np.pi * k
+        j = self.amplitude_m * (-np.sin(phase) * rate**3 + np.cos(phase) * 2 * rate * dk
+                                + np.cos(phase) * rate * dk)
+        return np.where(t <= self.duration_s, j, 0.0)
 
 
 @dataclass(frozen=True)
@@ -189,6 +223,14 @@ class Scenario:
         for c in self.disturbances:
             a = a + c.accel(t, rng)
         return a
+
+    def load_jerk(self, t: np.ndarray) -> np.ndarray:
+        """d/dt of the load acceleration's smooth part at times t, m/s^3 (steps and held
+        noise are held: 0)."""
+        j = np.zeros_like(t)
+        for c in self.disturbances:
+            j = j + c.jerk(t)
+        return j
 
     def reference(self, t: np.ndarray, weight_n: float) -> np.ndarray:
         """The tension reference at times t, N."""

@@ -59,15 +59,21 @@ class SimResult:
 
 
 @functools.lru_cache(maxsize=256)
-def _plant_matrices(plant: RigParams, step_s: float):
+def _plant_matrices(plant: RigParams, step_s: float, split: float):
+    """Per mode (sliding, stuck): the plant step's (Ad, Bd), the tension rows, and the two
+    parts of a step split at ``split`` of it (zeros where no delay ends inside a step)."""
     nx = kernel.NX
     ad, bd, cc, dd = (np.empty((2, nx, nx)), np.empty((2, nx, 3)), np.empty((2, 5)),
                       np.empty((2, 3)))
+    adf, bdf = np.zeros((2, 2, nx, nx)), np.zeros((2, 2, nx, 3))
     for mode, stuck in enumerate((False, True)):
         a, b, c, d, _ = loop_state_space(plant, stuck=stuck)
         ad[mode], bd[mode] = discretise(a, b, step_s)
         cc[mode], dd[mode] = c[:5], d  # the tension depends on the drum states alone
-    return ad, bd, cc, dd
+        if split > 0.0:
+            for part, length in enumerate((split, 1.0 - split)):
+                adf[part, mode], bdf[part, mode] = discretise(a, b, length * step_s)
+    return ad, bd, adf, bdf, cc, dd
 
 
 def _controller_row(ctrl: Controller, plant: RigParams) -> np.ndarray:
@@ -169,6 +175,8 @@ def simulate(plants: RigParams | Sequence[RigParams],
     n_harm = max(len(p.ripple.harmonics) for p in plants)
     ad = np.empty((n_cand, 2, kernel.NX, kernel.NX))
     bd = np.empty((n_cand, 2, kernel.NX, 3))
+    adf = np.empty((n_cand, 2, 2, kernel.NX, kernel.NX))
+    bdf = np.empty((n_cand, 2, 2, kernel.NX, 3))
     cc = np.empty((n_cand, 2, 5))
     dd = np.empty((n_cand, 2, 3))
     pp = np.empty((n_cand, kernel.N_PLANT))
@@ -180,6 +188,7 @@ def simulate(plants: RigParams | Sequence[RigParams],
     x0 = np.zeros((n_cand, kernel.NX))
     u0 = np.zeros(n_cand)
     accel = np.empty((n_cand, n))
+    jerk = np.empty((n_cand, n))
     fref = np.empty((n_cand, n))
     n_rip = max(math.floor(t[-1] / p.ripple.sample_time_s + 1e-9) + 1 for p in plants)
     ripple = np.zeros((n_cand, n_rip))
@@ -188,16 +197,16 @@ def simulate(plants: RigParams | Sequence[RigParams],
     anoise = np.zeros((n_cand, n if noisy else 0))
 
     for j, (p, ctrl, seed) in enumerate(zip(plants, controllers, seeds_list, strict=True)):
-        ad[j], bd[j], cc[j], dd[j] = _plant_matrices(p, step)
+        loop = p.loop
+        delay_n, delay_s, split = loop.delay_steps(settings.plant_substeps)
+        ad[j], bd[j], adf[j], bdf[j], cc[j], dd[j] = _plant_matrices(p, step, split)
         m, f = p.motor, p.friction
         tp = p.weight_n if scenario.coordinates == "equilibrium" else 0.0
-        loop = p.loop
-        delay_n, delay_s = loop.delay_steps(settings.plant_substeps)
         pp[j] = (m.drum_radius_m, p.rod_length_m, tp, m.torque_constant_n_m_per_a,
                  f.viscous_nm_s_per_rad, f.coulomb_pos_nm, f.coulomb_neg_nm, f.stribeck_pos_nm,
                  f.stribeck_neg_nm, f.stribeck_velocity_rad_s, p.ripple.sample_time_s,
-                 delay_n, delay_s, loop.force_sensor_lag_s > 0, loop.accel_sensor_lag_s > 0,
-                 loop.voltage_limit_v)
+                 delay_n, delay_s, split, loop.force_sensor_lag_s > 0,
+                 loop.accel_sensor_lag_s > 0, loop.voltage_limit_v)
         for q, hm in enumerate(p.ripple.harmonics):
             harm[j, q] = (hm.order, hm.amplitude_nm, hm.phase_rad)
         cp[j] = _controller_row(ctrl, p)
@@ -213,6 +222,7 @@ def simulate(plants: RigParams | Sequence[RigParams],
                                               np.arange(n_rip) * p.ripple.sample_time_s,
                                               rng_ripple)
         accel[j] = scenario.load_accel(t_mid, rng_dist)
+        jerk[j] = scenario.load_jerk(t_mid)
         fref[j] = scenario.reference(t, p.weight_n)
         if noisy:
             fnoise[j], anoise[j] = sensors.in_loop_noise(n, rng_force, rng_accel)
@@ -220,9 +230,9 @@ def simulate(plants: RigParams | Sequence[RigParams],
     out = np.empty((n_cand, len(names), n))
     diverged = np.full(n_cand, -1, dtype=np.int64)
     k_static = round(scenario.static_until_s / ts)
-    kernel.run_batch(ad, bd, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0,
-                     np.ones(n_cand, dtype=np.bool_), u0, accel, fref, ripple, fnoise, anoise,
-                     ts, settings.plant_substeps, k_static, scenario.drum_braked,
+    kernel.run_batch(ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0,
+                     np.ones(n_cand, dtype=np.bool_), u0, accel, jerk, fref, ripple, fnoise,
+                     anoise, ts, settings.plant_substeps, k_static, scenario.drum_braked,
                      settings.divergence_error_n, slot, out, diverged)
     traces = {name: out[:, i, :] for i, name in enumerate(names)}
     return SimResult(t, traces, np.where(diverged >= 0, diverged * ts, np.nan), scenario)

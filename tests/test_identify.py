@@ -23,9 +23,7 @@ def identify_day(tmp_path, overrides=(), seed=0, mass=50.0, day=DAY):
         simulate_experiment(cfg.experiments(), experiment, mass, path, duration_s=duration,
                             seed=1000 * seed + k, start_ns=EPOCH_NS + k * 3600 * 10**9)
         recs.append(read_recording(path, cfg.recording))
-    result, _ = identify(recs, cfg.rig.motor, cfg.rig.friction, cfg.rig.ripple.sample_time_s,
-                         cfg.identify,
-                         spring_slope_n_per_rad_per_kg=cfg.rig.spring_slope_n_per_rad_per_kg)
+    result, _ = identify(recs, cfg.rig, cfg.identify)
     truth = {}
     for r in recs:
         truth |= r.truth
@@ -110,8 +108,12 @@ def test_intervals_cover_the_truth_in_17_of_20_seeds(tmp_path):
 def test_what_the_recordings_cannot_determine_is_reported_not_fitted(tmp_path):
     # A hold only: no friction, ripple or buffer from it; the configured values are kept
     # and marked. A sweep at one low speed each way: Coulomb, but not the viscous term.
+    # The loop's delay does show in a hold: the ripple keeps the voltage moving.
     result, _ = identify_day(tmp_path, day={"hold": 10.0})
     cfg = load_config()
+    delay = result.parameters.pop("loop.delay_periods")
+    assert delay.identified
+    assert delay.ci95[0] - 0.01 <= cfg.rig.loop.delay_periods <= delay.ci95[1] + 0.01
     for key, est in result.parameters.items():
         assert not est.identified, key
         assert est.ci95 is None
@@ -161,3 +163,41 @@ def test_stribeck_is_identified_where_the_drum_slides_slowly(tmp_path):
     result, _ = identify_day(tmp_path, seed=3, day={"friction_sweep": 60.0})
     assert not result.parameters["friction.stribeck_pos_nm"].identified
     assert "below 0.2 rad/s" in result.parameters["friction.stribeck_pos_nm"].note
+
+
+@pytest.mark.parametrize(("delay", "lag_s"), [(0.0, 0.0), (1.3, 0.001), (2.0, 0.002)])
+def test_the_loop_delay_is_identified_from_the_computed_voltage_and_the_current(
+        tmp_path, delay, lag_s):
+    # Issue 10, item 6: recordings of a rig with another delay (and force-sensor lag) than
+    # the configured one, identified with the default config: the delay's 95 % interval
+    # holds the truth and is narrower than a tenth of a period; the configured value does
+    # not leak in.
+    truth = load_config(overrides=[f"loop.delay_periods={delay}",
+                                   f"loop.force_sensor_lag_s={lag_s}"])
+    cfg = load_config()
+    recs = []
+    for k, (experiment, duration) in enumerate({"friction_sweep": 20.0,
+                                                "disturbance": 6.0}.items()):
+        path = tmp_path / f"{experiment}.mcap"
+        simulate_experiment(truth.experiments(), experiment, 30.0, path, duration_s=duration,
+                            seed=k, start_ns=EPOCH_NS + k * 3600 * 10**9)
+        recs.append(read_recording(path, cfg.recording))
+    result, _ = identify(recs, cfg.rig, cfg.identify)
+    est = result.parameters["loop.delay_periods"]
+    assert est.identified
+    assert est.ci95[0] - 1e-9 <= delay <= est.ci95[1] + 1e-9, est
+    assert est.ci95[1] - est.ci95[0] < 0.1
+    assert abs(est.value - delay) < 0.05
+    # ... and it is the delay the tables are then tuned and validated for.
+    from identify.result import rig_with
+
+    assert rig_with(cfg.rig, result.as_dict()).loop.delay_periods == est.value
+
+
+def test_without_the_computed_voltage_the_configured_delay_is_kept(tmp_path):
+    # A braked buffer excitation logs no /rig/controller: the delay cannot show.
+    result, _ = identify_day(tmp_path, day={"buffer_excitation": 10.0})
+    est = result.parameters["loop.delay_periods"]
+    assert not est.identified
+    assert est.value == load_config().rig.loop.delay_periods
+    assert "/rig/controller u_v" in est.note

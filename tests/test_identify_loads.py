@@ -46,9 +46,7 @@ def simulate_day(folder, sets_by_mass, durations=DURATIONS, seed=0):
 def identify_paths(paths, cfg=None):
     cfg = cfg or load_config()
     recs = [read_recording(p, cfg.recording) for p in paths]
-    result, _ = identify(recs, cfg.rig.motor, cfg.rig.friction, cfg.rig.ripple.sample_time_s,
-                         cfg.identify,
-                         spring_slope_n_per_rad_per_kg=cfg.rig.spring_slope_n_per_rad_per_kg)
+    result, _ = identify(recs, cfg.rig, cfg.identify)
     return result
 
 

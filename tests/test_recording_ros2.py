@@ -263,7 +263,7 @@ def test_a_day_of_ros2_bags_identifies_as_its_json_recordings(cfg, ros2_day):
         assert b.experiment == j.experiment
         assert b.load_mass_kg == 50.0
         assert b.sources["load_mass_kg"] == "rig_info /rig/info"
-    args = (cfg.rig.motor, cfg.rig.friction, cfg.rig.ripple.sample_time_s, cfg.identify)
+    args = (cfg.rig, cfg.identify)
     ref, _ = identify(json_recs, *args)
     got, _ = identify(bag_recs, *args)
     truth = {k: v for r in json_recs for k, v in r.truth.items()}

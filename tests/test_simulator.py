@@ -69,12 +69,14 @@ def test_pid_step_matches_independent_discrete_loop(cfg, loop):
     np.testing.assert_allclose(r["tension_measured_n"][0], forces, atol=1e-6)
 
 
-def test_a_fractional_delay_switches_the_held_voltage_inside_the_period(cfg):
-    # 1.25 periods: the kernel's plant steps against the sampled loop of rig.margins
-    # (Phi, B1, B2 of the delay's two parts), closed by the same PI: equal to 1e-6 N.
+@pytest.mark.parametrize("delay", [1.25, 0.37, 1.8125])
+def test_a_fractional_delay_switches_the_held_voltage_inside_the_period(cfg, delay):
+    # On a plant step (1.25) and inside one (0.37, 1.8125 periods: the step split in two):
+    # the kernel's plant steps against the sampled loop of rig.margins (Phi, B1, B2 of the
+    # delay's two parts in one period), closed by the same PI: equal to 1e-6 N.
     from rig.margins import LoopModel
 
-    loop = LoopParams(1.25, 0.0, 0.0, np.inf)
+    loop = LoopParams(delay, 0.0, 0.0, np.inf)
     p = cfg.rig.at_mass(30.0).replace(friction=FrictionParams.none(), ripple=RippleParams.none(),
                                       loop=loop)
     gains = dataclasses.replace(cfg.controller.pid, kd_v_s_per_nm=0.0)
@@ -82,7 +84,9 @@ def test_a_fractional_delay_switches_the_held_voltage_inside_the_period(cfg):
     r = simulate(p, ctrl, cfg.scenarios.reference_step(1.0), settings=cfg.simulator)
     m = LoopModel(p, ctrl.sample_time_s)
     kp, ki, _ = gains.incremental(ctrl.sample_time_s)
-    x, u, e1, applied = np.zeros(len(m.c)), 0.0, 0.0, [0.0, 0.0, 0.0]  # u(k-2), u(k-1), u(k)
+    n = int(delay)
+    x, u, e1 = np.zeros(len(m.c)), 0.0, 0.0
+    applied = [0.0] * (n + 2)  # u(k - n - 1) .. u(k)
     forces = []
     for _ in range(len(r.time_s)):
         force = m.c @ x
@@ -91,7 +95,7 @@ def test_a_fractional_delay_switches_the_held_voltage_inside_the_period(cfg):
         u += kp * (e - e1) + ki * e
         e1 = e
         applied = [*applied[1:], u]
-        x = m.phi @ x + m.b1 * applied[0] + m.b2 * applied[1]
+        x = m.phi @ x + m.b1 * applied[0] + m.b2 * applied[1]  # u(k - n - 1), u(k - n)
     np.testing.assert_allclose(r["tension_n"][0], forces, atol=1e-6)
 
 
@@ -228,13 +232,19 @@ def test_preload_beyond_static_friction_is_rejected(cfg):
 def test_braked_drum_tension_is_the_buffer_alone(cfg, jh, eta, kh):
     # Drum braked: F = T_p - (J_h a + eta_h v + K_h y)/l_a exactly (eq. 13 with
     # theta = -y/l_a), for any buffer constants; the chirp of the buffer excitation. The
-    # acceleration is held per period, so a sample sees the mean of the two periods'.
+    # acceleration is held per plant step (its value and slope at the period's middle), so a
+    # sample sees the mean of the last step's before it and the first step's after it.
     rig = dataclasses.replace(cfg.rig, buffer_override=BufferOverride(jh, eta, kh, 30.0))
     p = rig.at_mass(30.0)
-    r = simulate(p, cfg.controller.open_loop(), cfg.scenarios.buffer_excitation(10.0),
-                 settings=cfg.simulator)
-    a, v, y = (r[s][0] for s in ("load_accel_m_s2", "load_velocity_m_s", "load_position_m"))
-    a_sample = 0.5 * (a + np.concatenate([a[:1], a[:-1]]))
+    sc = cfg.scenarios.buffer_excitation(10.0)
+    r = simulate(p, cfg.controller.open_loop(), sc, settings=cfg.simulator)
+    v, y = (r[s][0] for s in ("load_velocity_m_s", "load_position_m"))
+    ts, n_sub = cfg.controller.sample_time_s, cfg.simulator.plant_substeps
+    mid = r.time_s + 0.5 * ts
+    a_mid, jerk = sc.load_accel(mid, np.random.default_rng(0)), sc.load_jerk(mid)
+    first = a_mid + (0.5 / n_sub - 0.5) * ts * jerk  # the first plant step of each period
+    last = a_mid + (0.5 - 0.5 / n_sub) * ts * jerk
+    a_sample = 0.5 * (first + np.concatenate([first[:1], last[:-1]]))
     expected = p.weight_n - (jh * a_sample + eta * v + kh * y) / p.rod_length_m
     np.testing.assert_allclose(r["tension_n"][0], expected, atol=1e-9)
     assert r["drum_velocity_rad_s"][0].max() == 0.0
