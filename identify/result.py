@@ -22,6 +22,7 @@ __all__ = ["FORMAT", "FORMATS_READ", "KINDS", "Estimate", "IdentifiedRig", "chec
            "rig_with"]
 
 FORMAT = "lowg-identified/2"
+ZERO_ALLOWED = ("loop.delay_periods",)  # parameters a rig may have at zero
 FORMATS_READ = ("lowg-identified/1", FORMAT)
 KINDS = ("pooled", "linear", "per_load")  # load models (identify.loads)
 
@@ -50,12 +51,16 @@ class Estimate:
         """Whether the interval holds ``truth``."""
         return self.ci95 is not None and self.ci95[0] <= truth <= self.ci95[1]
 
-    def implausible(self) -> str | None:
+    def implausible(self, *, zero_allowed: bool = False) -> str | None:
         """Why no physical rig has this value, or None: a friction, ripple or buffer
         constant is positive, its 95 % interval (if it has one) stays above zero and is no
-        wider than it."""
+        wider than it; a quantity that may be zero (``zero_allowed``: the loop's delay) is
+        not negative, nor is its interval."""
         if not self.identified or self.value is None:
             return None
+        if zero_allowed:
+            low = min(self.value, self.ci95[0] if self.ci95 else self.value)
+            return None if low >= 0 else f"it came out {self.value:.4g} {self.unit}, below zero"
         if self.ci95 is None:
             return None if self.value > 0 else f"it came out {self.value:.4g} {self.unit}"
         (lo, hi), v = self.ci95, self.value
@@ -213,7 +218,7 @@ def model_parameters(doc: dict) -> dict[str, dict]:
     return {k: v for k, v in doc["parameters"].items()
             if v.get("identified") and k != "ripple.std_nm" and Estimate(
                 v["value"], tuple(v["ci95"]) if v.get("ci95") else None, v.get("unit", ""),
-                True).implausible() is None}
+                True).implausible(zero_allowed=k in ZERO_ALLOWED) is None}
 
 
 def rig_with(rig: RigConfig, doc: dict, values: dict[str, float] | None = None) -> RigConfig:
