@@ -1,0 +1,114 @@
+"""The gain table reader (tune/table.py): a complete, intact table or one line naming the
+file and the key (issue 15, item 2)."""
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from rig.errors import LowgError
+from tune.export import content_sha256, write_gains
+from tune.run import UNITS
+from tune.schedule import GainSchedule
+from tune.table import COLUMNS, GainsError, read_gains
+
+LOADS = (10.0, 20.0, 30.0, 40.0, 50.0)
+TS = 0.001
+
+
+@pytest.fixture(scope="module")
+def table(tmp_path_factory):
+    """A gains.json as tune.export writes it: every column of UNITS, seeded values."""
+    rng = np.random.default_rng(15)
+    schedule = GainSchedule(np.array(LOADS), {k: rng.uniform(0.1, 10.0, len(LOADS))
+                                              for k in UNITS}, dict(UNITS))
+    out = tmp_path_factory.mktemp("table")
+    doc = write_gains(schedule, TS, out, provenance={"inputs": []})
+    return out / "gains.json", doc
+
+
+def _write(tmp_path, doc, rehash=True):
+    if rehash:  # each defect refused on its own, not only by the hash
+        doc["content_sha256"] = content_sha256(doc)
+    path = tmp_path / "gains.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_the_exported_table_reads_back_whole(table):
+    path, doc = table
+    assert read_gains(path, loads_kg=LOADS, sample_time_s=TS) == doc
+    assert list(doc["units"]) == list(COLUMNS)
+
+
+def _rows(doc, keep):
+    doc["rows"] = [r for r in doc["rows"] if r["mass_kg"] in keep]
+
+
+def _set(key, value, row=0):
+    def change(doc):
+        doc["rows"][row][key] = value
+    return change
+
+
+@pytest.mark.parametrize(("defect", "message"), [
+    (lambda d: d.update(rows=[]), r"rows is not a non-empty list \(one row per load\)"),
+    (lambda d: _rows(d, (10.0, 20.0)), r"rows are for \[10, 20\] kg, the configured loads are "
+                                       r"\[10, 20, 30, 40, 50\] kg \(\[tune\] loads_kg"),
+    (lambda d: _rows(d, (30.0,)), r"rows are for \[30\] kg, the configured loads are"),
+    (lambda d: _rows(d, (10.0, 20.0, 30.0, 40.0)), r"rows are for \[10, 20, 30, 40\] kg"),
+    (lambda d: d["rows"].insert(1, dict(d["rows"][0])),
+     r"rows\[1\].mass_kg 10 kg is not above the row before \(10 kg\)"),
+    (lambda d: d["rows"].reverse(), r"rows\[1\].mass_kg 40 kg is not above the row before"),
+    (lambda d: d.update(sample_time_s=0.1),
+     r"sample_time_s 0.1 s is not the controller's 0.001 s \(\[controller\] sample_time_s\)"),
+    (lambda d: d.update(sample_time_s="0.001"), r"sample_time_s '0.001' is not a positive"),
+    (_set("kp_v_per_nm", "5"), r"rows\[0\].kp_v_per_nm '5' is not a finite number"),
+    (_set("ki_v_per_nm_s", True, 2), r"rows\[2\].ki_v_per_nm_s True is not a finite number"),
+    (_set("k_p", 5.0), r"rows\[0\].k_p is not a column of the table's units"),
+    (lambda d: d.update(format="lowg-gains/0"), r"not a lowg-gains/1 table"),
+    (lambda d: d["units"].pop("eta_p"), r"units has no eta_p \(a column of every table\)"),
+    (lambda d: d["units"].update(kp_v_per_nm="V/N"),
+     r"units.kp_v_per_nm is 'V/N', lowg writes 'V/\(N m\)'"),
+])
+def test_an_incomplete_table_is_refused_naming_the_key(table, tmp_path, defect, message):
+    doc = copy.deepcopy(table[1])
+    defect(doc)
+    path = _write(tmp_path, doc)
+    with pytest.raises(GainsError, match=f"^{path}: {message}") as info:
+        read_gains(path, loads_kg=LOADS, sample_time_s=TS)
+    assert "\n" not in str(info.value)
+
+
+def test_every_column_of_the_export_is_required_in_every_row(table, tmp_path):
+    # The required fields are the export's columns (tune.run.UNITS), not a second list.
+    for name in COLUMNS:
+        doc = copy.deepcopy(table[1])
+        del doc["rows"][3][name]
+        path = _write(tmp_path, doc)
+        with pytest.raises(GainsError, match=rf"rows\[3\] has no {name}$"):
+            read_gains(path, loads_kg=LOADS, sample_time_s=TS)
+
+
+def test_an_edited_table_no_longer_matches_its_hash(table, tmp_path):
+    doc = copy.deepcopy(table[1])
+    doc["rows"][1]["kp_v_per_nm"] = 40.0  # issue 11: a hand-edited k_p
+    path = _write(tmp_path, doc, rehash=False)
+    with pytest.raises(GainsError, match=r"content_sha256 does not match the table's content"):
+        read_gains(path)
+    doc.pop("rows")
+    path = _write(tmp_path, doc, rehash=False)
+    with pytest.raises(GainsError, match=rf"^{path}: has no rows$"):
+        read_gains(path)
+
+
+def test_a_table_that_is_not_strict_json_is_refused(table, tmp_path):
+    text = table[0].read_text()
+    path = tmp_path / "gains.json"
+    path.write_text(text.replace(f"{table[1]['rows'][0]['kp_v_per_nm']!r}", "NaN", 1))
+    with pytest.raises(LowgError, match=r"cannot be read as JSON \(NaN is not a "):
+        read_gains(path)
+    path.write_text(text[: len(text) // 2])
+    with pytest.raises(LowgError, match=r"cannot be read as JSON"):
+        read_gains(path)
