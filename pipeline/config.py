@@ -1,5 +1,8 @@
 """Loading the rig configuration (data/rig.toml) into typed, validated objects."""
 
+import copy
+import functools
+import itertools
 import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -68,25 +71,54 @@ class LowgConfig:
 
 
 def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -> LowgConfig:
-    """Read and validate a rig config; errors name the file and the key.
+    """Read and validate a rig config; errors name the file (or the ``--set`` that caused
+    them) and the key.
 
     ``overrides`` are ``table.key=value`` strings (TOML values) applied before validation,
     e.g. ``friction.coulomb_pos_nm=1.5``.
     """
     path = Path(path) if path is not None else DEFAULT_RIG_CONFIG
+    doc = _read_toml(path)
+    try:
+        return _from_document(path, _overridden(doc, overrides))
+    except LowgError as exc:
+        raise ConfigError(f"{_culprit(path, doc, overrides, str(exc))}: {exc}") from None
+
+
+def _read_toml(path: Path) -> dict:
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a folder, not a config file")
     try:
         with path.open("rb") as fh:
-            doc = tomllib.load(fh)
+            return tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such config file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be read ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a TOML text file (not UTF-8 text)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    try:
-        for item in overrides:
-            _override(doc, item)
-        return _from_document(path, doc)
-    except LowgError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
+
+
+def _overridden(doc: dict, overrides: Sequence[str]) -> dict:
+    """A copy of ``doc`` with the overrides applied, in order."""
+    doc = copy.deepcopy(doc)
+    for item in overrides:
+        _override(doc, item)
+    return doc
+
+
+def _culprit(path: Path, doc: dict, overrides: Sequence[str], message: str) -> str:
+    """What to blame for an error: the first ``--set`` after which the config gives it,
+    or the file when the file alone does."""
+    for k in range(len(overrides) + 1):
+        try:
+            _from_document(path, _overridden(doc, overrides[:k]))
+        except LowgError as exc:
+            if str(exc) == message:
+                return f"--set {overrides[k - 1]}" if k else str(path)
+    return str(path)
 
 
 def _override(doc: dict, item: str) -> None:
@@ -124,7 +156,7 @@ def _from_document(path: Path, doc: dict) -> LowgConfig:
     unknown = sorted(set(sim_table) - {"plant_substeps", "divergence_error_n"})
     if unknown:
         raise ConfigError(f"[simulator] unknown key {unknown[0]!r}")
-    return LowgConfig(
+    cfg = LowgConfig(
         path=path,
         rig=rig,
         controller=controller,
@@ -137,3 +169,54 @@ def _from_document(path: Path, doc: dict) -> LowgConfig:
         validate=build(ValidateSettings, doc["validate"], "validate"),
         nightly=build(NightlySettings, doc["nightly"], "nightly"),
     )
+    _check_loads(cfg)
+    _check_signals(cfg.recording)
+    return cfg
+
+
+def _kg(masses) -> str:
+    return "[" + ", ".join(f"{m:g}" for m in masses) + "]"
+
+
+def _check_loads(cfg: LowgConfig) -> None:
+    """The tuned loads make a complete table: at least two, none twice, from the rig's
+    smallest load ([rig] mass_min_kg) to at least the largest judged one ([validate]
+    max_load_kg, where the 0.2 % criterion applies), within the rig's range."""
+    loads, rig = sorted(cfg.tune.loads_kg), cfg.rig
+    name = f"[tune] loads_kg = {_kg(cfg.tune.loads_kg)}"
+    if len(loads) < 2:
+        raise ConfigError(f"{name} needs at least two loads (the table is a schedule over "
+                          f"load from {rig.mass_min_kg:g} kg to {cfg.validate.max_load_kg:g} kg)")
+    twice = sorted({a for a, b in itertools.pairwise(loads) if a == b})
+    if twice:
+        raise ConfigError(f"{name} has {twice[0]:g} kg twice (one row per load)")
+    if loads[0] != rig.mass_min_kg:
+        raise ConfigError(f"{name} starts at {loads[0]:g} kg: the table must start at the "
+                          f"rig's smallest load, [rig] mass_min_kg = {rig.mass_min_kg:g} kg")
+    if loads[-1] < cfg.validate.max_load_kg:
+        raise ConfigError(f"{name} ends at {loads[-1]:g} kg, below [validate] max_load_kg = "
+                          f"{cfg.validate.max_load_kg:g} kg: the largest load's criterion would "
+                          "never be judged")
+    if loads[-1] > rig.mass_max_kg:
+        raise ConfigError(f"{name} goes above [rig] mass_max_kg = {rig.mass_max_kg:g} kg")
+
+
+@functools.cache
+def _lowg_signals() -> tuple[str, ...]:
+    """The signals lowg's stages read by name: those the shipped data/rig.toml maps as
+    required (a config may map them to other topics, fields and scales)."""
+    with DEFAULT_RIG_CONFIG.open("rb") as fh:
+        signals = tomllib.load(fh)["recording"]["signals"]
+    return tuple(s["name"] for s in signals if s.get("required", True))
+
+
+def _check_signals(recording: RecordingConfig) -> None:
+    names = [s.name for s in recording.signals]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ConfigError(f"[recording] signals maps {twice[0]} twice")
+    required = {s.name for s in recording.signals if s.required}
+    missing = [n for n in _lowg_signals() if n not in required]
+    if missing:
+        raise ConfigError(f"[recording] signals does not map {missing[0]} as required (lowg "
+                          f"reads {', '.join(_lowg_signals())}; data/rig.toml maps each)")

@@ -43,8 +43,8 @@ class ValidateSettings:
     paper_s: float = param(lo=3.5, hi=1e4, unit="s")
     step_s: float = param(lo=0.5, hi=1e4, unit="s")
     average_s: float = param(lo=0.0, hi=1.0, unit="s")
-    monte_carlo_n: int = param(lo=0, hi=10**5)
-    min_pass_rate: float = param(lo=0.0, hi=1.0)
+    monte_carlo_n: int = param(lo=16, hi=10**5)  # floors: docs/nightly.md, "Safety floors"
+    min_pass_rate: float = param(lo=0.9, hi=1.0)
     seed: int = param(lo=0, hi=2**63)
 
     def __post_init__(self) -> None:

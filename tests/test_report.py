@@ -30,7 +30,7 @@ SMALL = ["tune.loads_kg=[10.0, 50.0]", "tune.aco_ants=6", "tune.aco_iterations=2
          "tune.excitation_s=2.0", "tune.validation_s=4.0", "tune.objective_seeds=1",
          "tune.n_jobs=1", "tune.grid_ki_v_per_nm_s=[300.0, 2700.0]",
          "tune.grid_kd_v_s_per_nm=[0.0]", "tune.grid_eta_p=[0.0, 30.0]", "tune.grid_eta_i=[5.0]",
-         "tune.grid_eta_d=[100.0]", "tune.grid_dead_zone_n=[0.3]", "validate.monte_carlo_n=2"]
+         "tune.grid_eta_d=[100.0]", "tune.grid_dead_zone_n=[0.3]"]
 
 
 def _write_json(path: Path, doc) -> None:
