@@ -32,7 +32,12 @@ ORDER = ("friction.coulomb_pos_nm", "friction.coulomb_neg_nm", "friction.viscous
 
 
 class IdentifyError(LowgError, ValueError):
-    """The recordings cannot be identified as given (one line, names the file)."""
+    """The recordings cannot be identified as given (one line, names the file; ``path``:
+    the recording at fault, when one is)."""
+
+    def __init__(self, message: str, path: Path | None = None) -> None:
+        super().__init__(message)
+        self.path = path
 
 
 @dataclass(frozen=True)
@@ -55,11 +60,11 @@ def _check(rec: Recording, turning: bool, still_drum: bool) -> None:
     name, exp = rec.path, rec.experiment
     if exp == "buffer_excitation" and not still_drum:
         raise IdentifyError(f"{name}: experiment is buffer_excitation but the drum turns "
-                            "(a braked drum does not)")
+                            "(a braked drum does not)", name)
     if exp == "friction_sweep" and not turning:
-        raise IdentifyError(f"{name}: experiment is friction_sweep but the drum never turns")
+        raise IdentifyError(f"{name}: experiment is friction_sweep but the drum never turns", name)
     if exp == "hold" and turning:
-        raise IdentifyError(f"{name}: experiment is hold but the drum turns")
+        raise IdentifyError(f"{name}: experiment is hold but the drum turns", name)
 
 
 def identify(recs: list[Recording], motor: MotorParams, prior: FrictionParams,

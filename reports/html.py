@@ -2,11 +2,13 @@
 
 ``render_report(run_dir)`` reads only the run folder (docs/nightly.md) and writes
 ``run_dir/report.html`` atomically, plotly.js embedded once, every plot interactive. Any
-piece that is absent (a file, or a null in a document) is shown as "not available".
+piece that is absent (a file, or a null in a document) is shown as "not available"; a
+damaged one (not strict JSON, another format, a truncated traces.npz) is a LowgError naming
+the file.
 """
 
 import html
-import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +18,8 @@ from plotly.offline import get_plotlyjs
 from plotly.subplots import make_subplots
 
 from rig.atomic import atomic_write
+from rig.errors import LowgError
+from rig.jsonio import read_json
 
 __all__ = ["render_report"]
 
@@ -86,10 +90,10 @@ class _Report:
 
     def __init__(self, run_dir: Path) -> None:
         self.dir = run_dir
-        self.run = _json(run_dir / "run.json") or {}
-        self.validation = _json(run_dir / "validate" / "validation.json")
-        self.identified = _json(run_dir / "identify" / "identified.json")
-        self.gains = _json(run_dir / "tune" / "gains.json")
+        self.run = _json(run_dir / "run.json", "lowg-run/1") or {}
+        self.validation = _json(run_dir / "validate" / "validation.json", "lowg-validation/1")
+        self.identified = _json(run_dir / "identify" / "identified.json", "lowg-identified/1")
+        self.gains = _json(run_dir / "tune" / "gains.json", "lowg-gains/1")
         self.context = _json(run_dir / "context.json") or {}
         self.n_figures = 0
 
@@ -109,11 +113,12 @@ class _Report:
         parts = [f'<p class="verdict"><span class="{"pass" if ok else "fail"}">'
                  f'{"PASSED" if ok else "FAILED"}</span>: the new gain table was '
                  f'{"deployed" if v.get("deployed") else "not deployed"}.</p>']
-        unreadable = [f"{i.get('path')}: {i.get('error', 'not read')}"
-                      for i in self.run.get("inputs", []) if not i.get("read", True)]
+        left_out = [f"{i.get('path')}: {i.get('error', 'not read')}"
+                    for i in self.run.get("inputs", []) if not i.get("used", i.get("read", True))]
         for name, items in (("Failures", v.get("failures")),
                             ("Parameters the day could not identify", v.get("unidentified")),
-                            ("Drift", v.get("drift")), ("Unreadable recordings", unreadable)):
+                            ("Drift", v.get("drift")), ("Recordings left out", left_out),
+                            ("Runs folder: found and repaired", self.run.get("recovered"))):
             parts.append(_bullets(name, items))
         # The report cannot show its own rendering time (run.json has it): leaving it out
         # keeps a re-render (lowg report RUN) byte-identical.
@@ -208,11 +213,14 @@ class _Report:
         if not path.is_file():
             return {}
         cases: dict = {}
-        with np.load(path, allow_pickle=False) as npz:
-            for key in npz.files:
-                mass, scenario, controller, signal = key.split("/")
-                cases.setdefault((mass, scenario), {}).setdefault(controller, {})[signal] = \
-                    npz[key]
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                for key in npz.files:
+                    mass, scenario, controller, signal = key.split("/")
+                    cases.setdefault((mass, scenario), {}).setdefault(controller, {})[
+                        signal] = npz[key]
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            raise LowgError(f"{path}: cannot be read as validation traces ({exc})") from None
         return dict(sorted(cases.items(),
                            key=lambda kv: (float(kv[0][0].removesuffix("kg")), kv[0][1])))
 
@@ -357,9 +365,15 @@ class _Report:
         return "\n".join(parts)
 
 
-def _json(path: Path):
-    """A JSON file's content; None if the file is absent."""
-    return json.loads(path.read_text()) if path.is_file() else None
+def _json(path: Path, fmt: str | None = None):
+    """A strict JSON object's content (of format ``fmt`` when given); None if the file is
+    absent, a LowgError naming it if it is damaged."""
+    if not path.is_file():
+        return None
+    doc = read_json(path)
+    if not isinstance(doc, dict) or (fmt is not None and doc.get("format") != fmt):
+        raise LowgError(f"{path}: not a {fmt or 'JSON object'} file")
+    return doc
 
 
 def _csv(path: Path) -> pd.DataFrame | None:

@@ -1,26 +1,21 @@
 """The nightly job end to end on a small configuration: deploy on a pass, keep the deployed
-table on a failure, name unreadable recordings, survive kill -9."""
+table on a failure, name unreadable and mislabelled recordings, say where its inputs are.
+Kills, damaged runs folders, concurrent runs and bad input: tests/test_faults.py."""
 
 import json
-import os
 import shutil
-import signal
-import sqlite3
 import subprocess
 import sys
-import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from pipeline.nightly import load_history, run_nightly
+from pipeline.config import load_config
+from pipeline.nightly import run_nightly
+from pipeline.runs import open_runs, read_history
 from rig import LowgError
-
-SMALL = ["tune.loads_kg=[10.0, 50.0]", "tune.aco_ants=6", "tune.aco_iterations=2",
-         "tune.excitation_s=2.0", "tune.objective_seeds=1", "tune.screen_keep=2",
-         "tune.grid_kp_v_per_nm=[3.5, 5.0]", "tune.grid_ki_v_per_nm_s=[300.0, 2700.0]",
-         "tune.grid_kd_v_s_per_nm=[0.0]", "tune.grid_eta_p=[0.0, 30.0]", "tune.grid_eta_i=[0.0]",
-         "tune.grid_eta_d=[0.0]", "tune.grid_dead_zone_n=[0.3]", "validate.monte_carlo_n=2"]
+from rig.recording import read_topics, write_recording
 
 
 def _tree_bytes(folder: Path) -> dict[str, bytes]:
@@ -28,10 +23,10 @@ def _tree_bytes(folder: Path) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def first(tmp_path_factory):
+def first(tmp_path_factory, small):
     """A first nightly on the simulated day (the README's demo, small)."""
     runs = tmp_path_factory.mktemp("runs")
-    code, run = run_nightly(runs, overrides=SMALL)
+    code, run = run_nightly(runs, overrides=small)
     return runs, code, run
 
 
@@ -43,12 +38,19 @@ def test_a_passing_night_deploys_its_table_and_records_the_run(first):
     assert doc["verdict"]["passed"]
     assert doc["verdict"]["deployed"]
     assert set(doc["stages"]) == {"simulate", "identify", "tune", "validate", "report"}
-    assert all(i["read"] for i in doc["inputs"])
+    assert all(i["read"] and i["used"] for i in doc["inputs"])
     assert len(doc["inputs"]) == 4
+    assert doc["recovered"] == []
+    # Issue 15, item 9: a simulated day's inputs are named where they are now, in the run
+    # folder (not in the .partial folder it was made in), in run.json and gains.json alike.
+    provenance = json.loads((run / "tune" / "gains.json").read_text())["provenance"]
+    for entry in (*doc["inputs"], *provenance["inputs"]):
+        assert Path(entry["path"]).parent == run / "day"
+        assert Path(entry["path"]).is_file()
     assert (run / "report.html").stat().st_size > 100_000
     assert _tree_bytes(runs / "deployed") == {n: (run / "tune" / n).read_bytes()
                                               for n in ("gains.csv", "gains.h", "gains.json")}
-    history = load_history(runs)
+    history = read_history(runs)
     assert [h["run_id"] for h in history] == [run.name]
     assert history[0]["passed"]
     assert not list(runs.glob("*.partial"))
@@ -65,13 +67,15 @@ def test_lowg_report_re_renders_a_run_without_recomputing(first, tmp_path):
     assert bad.stderr.strip() == f"lowg: error: {tmp_path}: not a run folder (no run.json)"
 
 
-def test_a_failing_night_deploys_nothing_and_names_the_case(first):
+def test_a_failing_night_deploys_nothing_and_names_the_case(first, small, tmp_path):
     # Issue 6, item 2: criteria set impossibly tight: exit 1, deployed table byte-identical,
     # the report naming the failing case.
-    runs, _, run = first
+    runs = tmp_path / "runs"
+    shutil.copytree(first[0], runs, symlinks=True)
+    run = first[2]
     before = _tree_bytes(runs / "deployed")
     code, failed = run_nightly(runs, logs=run / "day",
-                               overrides=[*SMALL, "validate.fluctuation_n=0.01"])
+                               overrides=[*small, "validate.fluctuation_n=0.01"])
     assert code == 1
     assert _tree_bytes(runs / "deployed") == before
     verdict = json.loads((failed / "run.json").read_text())["verdict"]
@@ -79,64 +83,81 @@ def test_a_failing_night_deploys_nothing_and_names_the_case(first):
     assert not verdict["deployed"]
     assert "10 kg, paper: peak error" in verdict["failures"][0]
     assert "10 kg, paper: peak error" in (failed / "report.html").read_text()
-    assert [h["passed"] for h in load_history(runs)] == [True, False]
+    assert [h["passed"] for h in read_history(runs)] == [True, False]
 
 
-def test_an_unreadable_recording_is_named_and_left_out(first, tmp_path):
+def test_an_unreadable_recording_is_named_and_left_out(first, small, tmp_path, capsys):
     _, _, run = first
     logs = tmp_path / "logs"
     shutil.copytree(run / "day", logs)
     (logs / "broken.mcap").write_bytes(b"not an mcap file")
-    code, night = run_nightly(tmp_path / "runs", logs=logs, overrides=SMALL)
+    code, night = run_nightly(tmp_path / "runs", logs=logs, overrides=small)
     assert code == 0
     inputs = json.loads((night / "run.json").read_text())["inputs"]
     broken = [i for i in inputs if not i["read"]]
     assert [Path(i["path"]).name for i in broken] == ["broken.mcap"]
     assert "broken.mcap" in (night / "report.html").read_text()
+    warnings = capsys.readouterr().err.splitlines()
+    assert len(warnings) == 1
+    assert warnings[0].startswith(f"lowg: warning: {logs / 'broken.mcap'}: left out: ")
     for p in logs.glob("*_30kg.mcap"):
         p.write_bytes(b"\x89MCAP0\r\n truncated")
     with pytest.raises(LowgError, match=r"none of the 5 recordings can be read"):
-        run_nightly(tmp_path / "runs", logs=logs, overrides=SMALL)
+        run_nightly(tmp_path / "runs", logs=logs, overrides=small)
+    # The bad-input night is kept as .failed, its log ending with the error (issue 15,
+    # item 9); nothing is left .partial.
+    failed = sorted((tmp_path / "runs").glob("*.failed"))
+    assert len(failed) == 1
+    assert not list((tmp_path / "runs").glob("*.partial"))
+    assert (failed[0] / "log.txt").read_text().splitlines()[-1].endswith(
+        "none of the 5 recordings can be read (first: " + broken[0]["error"] + ")")
+
+
+def test_a_mislabelled_recording_is_named_and_left_out(first, small, tmp_path, capsys):
+    # Issue 15, item 9: a disturbance recording labelled "hold" (its drum turns) is left
+    # out of the night, as an unreadable one is, instead of aborting it.
+    cfg = load_config()
+    _, _, run = first
+    logs = tmp_path / "logs"
+    shutil.copytree(run / "day", logs)
+    raw = read_topics(logs / "disturbance_30kg.mcap", cfg.recording.fields())
+    topics = {t: (d.log_time_ns, {f: v for f, v in d.values.items() if not np.all(np.isnan(v))})
+              for t, d in raw.topics.items()}
+    wrong = write_recording(logs / "wrong_hold.mcap", topics,
+                            {**raw.metadata["rig"], "experiment": "hold"})
+    code, night = run_nightly(tmp_path / "runs", logs=logs, overrides=small)
+    assert code == 0
+    inputs = {Path(i["path"]).name: i for i in
+              json.loads((night / "run.json").read_text())["inputs"]}
+    assert inputs["wrong_hold.mcap"]["read"]
+    assert not inputs["wrong_hold.mcap"]["used"]
+    assert inputs["wrong_hold.mcap"]["error"] == f"{wrong}: experiment is hold but the drum turns"
+    assert all(i["used"] for name, i in inputs.items() if name != "wrong_hold.mcap")
+    identified = json.loads((night / "identify" / "identified.json").read_text())
+    assert "wrong_hold.mcap" not in identified["diagnostics"]["recordings"]
+    assert capsys.readouterr().err == (f"lowg: warning: {wrong}: left out: {wrong}: experiment "
+                                       "is hold but the drum turns\n")
+    assert "wrong_hold.mcap" in (night / "report.html").read_text()
+
+
+def test_run_ids_are_unique_within_a_second(tmp_path):
+    # Issue 15, item 3: two runs of the same inputs in the same second get distinct ids.
+    with open_runs(tmp_path) as runs:
+        first = runs.run_id("20261214T051500Z", "1a2b3c4d")
+        (tmp_path / first).mkdir()
+        second = runs.run_id("20261214T051500Z", "1a2b3c4d")
+        (tmp_path / second).mkdir()
+        third = runs.run_id("20261214T051500Z", "1a2b3c4d")
+    assert (first, second, third) == ("20261214T051500Z-1a2b3c4d", "20261214T051500Z-1a2b3c4d-2",
+                                      "20261214T051500Z-1a2b3c4d-3")
 
 
 def _lowg(*args: str) -> list[str]:
     return [sys.executable, "-m", "pipeline.cli", *args]
 
 
-@pytest.mark.parametrize("after_s", [2.0, 5.0, 8.5])
-def test_kill_9_leaves_the_deployed_table_and_history_intact(first, tmp_path, after_s):
-    # Issue 6, item 3: kill -9 at several points of a run; then the next run succeeds.
-    runs = tmp_path / "runs"
-    shutil.copytree(first[0], runs, symlinks=True)
-    before = _tree_bytes(runs / "deployed")
-    n_before = len(load_history(runs))
-    args = _lowg("nightly", "--runs", str(runs), "--logs", str(first[2] / "day"), "--quiet",
-                 *(a for s in SMALL for a in ("--set", s)))
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    time.sleep(after_s)
-    if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    # The deployed table is whole: the one before, or (killed after deploying) the table
-    # of a finished run whose validation passed.
-    now = _tree_bytes(runs / "deployed")
-    if now != before:
-        source = runs / os.readlink(runs / "deployed").removeprefix("deployed-")
-        assert json.loads((source / "run.json").read_text())["verdict"]["passed"]
-        assert now == _tree_bytes(source / "tune")
-    with sqlite3.connect(runs / "history.sqlite") as con:
-        assert con.execute("PRAGMA integrity_check").fetchone() == ("ok",)
-    con.close()
-    assert len(load_history(runs)) in (n_before, n_before + 1)
-    done = subprocess.run(args, capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    assert len(load_history(runs)) >= n_before + 1
-    latest = load_history(runs)[-1]["run_id"]
-    assert (runs / "deployed" / "gains.json").read_bytes() == \
-        (runs / latest / "tune" / "gains.json").read_bytes()
-
-
-def test_a_night_without_a_buffer_excitation_does_not_break_the_next_night(first, tmp_path):
+def test_a_night_without_a_buffer_excitation_does_not_break_the_next_night(first, small,
+                                                                            tmp_path):
     # Issue 15, item 1: a day with only a friction sweep identifies no buffer and no
     # trouble; its identified.json is strict JSON (null, not NaN), and the complete day
     # after it succeeds on the same runs folder.
@@ -145,7 +166,7 @@ def test_a_night_without_a_buffer_excitation_does_not_break_the_next_night(first
     sweep_only.mkdir()
     shutil.copy(run / "day" / "friction_sweep_30kg.mcap", sweep_only)
     runs = tmp_path / "runs"
-    code, night = run_nightly(runs, logs=sweep_only, overrides=SMALL)
+    code, night = run_nightly(runs, logs=sweep_only, overrides=small)
     assert code == 0
     text = (night / "identify" / "identified.json").read_text()
     assert "NaN" not in text
@@ -153,7 +174,7 @@ def test_a_night_without_a_buffer_excitation_does_not_break_the_next_night(first
     assert buffer["value"] is None
     assert not buffer["identified"]
     assert "no braked-drum buffer excitation" in buffer["note"]
-    code, second = run_nightly(runs, logs=run / "day", overrides=SMALL)
+    code, second = run_nightly(runs, logs=run / "day", overrides=small)
     assert code == 0
     context = json.loads((second / "context.json").read_text())
     assert context["previous_identified"]["parameters"]["buffer.damping_n_s_per_rad"][
@@ -162,7 +183,7 @@ def test_a_night_without_a_buffer_excitation_does_not_break_the_next_night(first
     # the damaged comparison is left out and logged, the night goes on.
     old = second / "identify" / "identified.json"
     old.write_text(old.read_text().replace('"value": 0.', '"value": NaN, "was": 0.', 1))
-    code, third = run_nightly(runs, logs=run / "day", overrides=SMALL)
+    code, third = run_nightly(runs, logs=run / "day", overrides=small)
     assert code == 0
     assert json.loads((third / "context.json").read_text())["previous_identified"] is None
     assert "cannot be read as JSON" in (third / "log.txt").read_text()
