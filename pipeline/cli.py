@@ -1,8 +1,8 @@
 """The lowg command line: thin subcommands that call one library function each."""
 
 import argparse
-import json
 import sys
+import traceback
 from pathlib import Path
 
 from rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
@@ -11,9 +11,13 @@ from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS
 from rig.jsonio import dumps
 
 from .config import load_config
+from .outputs import out_file, out_folder
 from .progress import Bar
 
-__all__ = ["main"]
+__all__ = ["EXIT_INTERNAL", "EXIT_INTERRUPTED", "main"]
+
+EXIT_INTERNAL = 3  # a killed worker, a task past its limit, a bug (docs/nightly.md)
+EXIT_INTERRUPTED = 130  # SIGINT, as a shell reports it (128 + 2)
 
 
 def _model(args) -> int:
@@ -72,18 +76,16 @@ def _simulate(args) -> int:
     cfg = load_config(args.config, args.set)
     setup = cfg.experiments()
     if args.day:
-        masses = [float(m) for m in args.masses.split(",")]
-        day = Path(args.day)
         for k, (mass, experiment) in enumerate(
-                (m, e) for m in masses for e in DEFAULT_DURATIONS_S):
-            out = day / f"{experiment}_{mass:g}kg.mcap"
+                (m, e) for m in args.masses for e in DEFAULT_DURATIONS_S):
+            out = args.day / f"{experiment}_{mass:g}kg.mcap"
             simulate_experiment(setup, experiment, mass, out, duration_s=args.duration,
                                 seed=args.seed + k, start_ns=EPOCH_NS + k * 3600 * 10**9)
             print(out)
         return 0
     if not (args.experiment and args.mass is not None and args.out):
         raise LowgError("simulate needs --experiment, --mass and --out, or --day DIR")
-    print(simulate_experiment(setup, args.experiment, args.mass, Path(args.out),
+    print(simulate_experiment(setup, args.experiment, args.mass, args.out,
                               duration_s=args.duration, seed=args.seed))
     return 0
 
@@ -125,7 +127,7 @@ def _identify(args) -> int:
     recs = [read_recording(path, cfg.recording) for path in args.recordings]
     result, fit_data = identify(recs, cfg.rig.motor, cfg.rig.friction,
                                 cfg.rig.ripple.sample_time_s, cfg.identify)
-    path = write_outputs(result, fit_data, Path(args.out))
+    path = write_outputs(result, fit_data, args.out)
     for name, est in result.parameters.items():
         ci = f"[{est.ci95[0]:.5g}, {est.ci95[1]:.5g}]" if est.ci95 else "-"
         flag = "" if est.identified else f"  NOT IDENTIFIED: {est.note}"
@@ -153,7 +155,7 @@ def _tune(args) -> int:
     with Bar("tune", quiet=args.quiet) as bar:
         schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
                               n_jobs=args.jobs, scheduler=args.scheduler, progress=bar)
-    doc = write_gains(schedule, cfg.controller.sample_time_s, Path(args.out), provenance={
+    doc = write_gains(schedule, cfg.controller.sample_time_s, args.out, provenance={
         "inputs": inputs, "config": str(cfg.path), "config_sha256": file_sha256(cfg.path),
         "seed": cfg.tune.seed})
     for row in doc["rows"]:
@@ -162,16 +164,17 @@ def _tune(args) -> int:
               f"{row['score_n_s']:.3f} N s (PID {row['score_pid_n_s']:.3f}, PID+FF "
               f"{row['score_pid_ff_n_s']:.3f}, default RBF-PID "
               f"{row['score_default_rbf_pid_n_s']:.3f})")
-    print(Path(args.out) / "gains.json", doc["content_sha256"])
+    print(args.out / "gains.json", doc["content_sha256"])
     return 0
 
 
 def _nightly(args) -> int:
     from .nightly import run_nightly
+    from .runs import read_run
 
-    code, run = run_nightly(Path(args.runs), logs=Path(args.logs) if args.logs else None,
+    code, run = run_nightly(args.runs, logs=Path(args.logs) if args.logs else None,
                             config=args.config, overrides=args.set, quiet=args.quiet)
-    doc = json.loads((run / "run.json").read_text())
+    doc = read_run(run / "run.json")
     for failure in doc["verdict"]["failures"]:
         print(f"  FAILED {failure}")
     for name in doc["verdict"]["unidentified"]:
@@ -186,23 +189,20 @@ def _nightly(args) -> int:
 def _validate(args) -> int:
     from identify.result import read_identified, rig_with
     from reports.validate import validate_gains
+    from tune.table import read_gains
 
     from .nightly import write_validation
 
     cfg = load_config(args.config)
     identified = read_identified(Path(args.identified))
-    try:
-        gains = json.loads(Path(args.gains).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise LowgError(f"{args.gains}: cannot be read as JSON ({exc})") from None
-    if not isinstance(gains, dict) or gains.get("format") != "lowg-gains/1":
-        raise LowgError(f"{args.gains}: not a lowg-gains/1 file")
+    gains = read_gains(args.gains, loads_kg=cfg.tune.loads_kg,
+                       sample_time_s=cfg.controller.sample_time_s)
     doc, traces = validate_gains(gains, rig_with(cfg.rig, identified), identified,
                                  cfg.controller, cfg.scenarios, cfg.simulator, cfg.validate)
-    write_validation(Path(args.out), doc, traces)
+    write_validation(args.out, doc, traces)
     for failure in doc["failures"]:
         print(f"  FAILED {failure}")
-    print(Path(args.out) / "validation.json", "passed" if doc["passed"] else "failed")
+    print(args.out / "validation.json", "passed" if doc["passed"] else "failed")
     return 0 if doc["passed"] else 1
 
 
@@ -220,6 +220,33 @@ def _positive_int(text: str) -> int:
     if not text.isdigit() or int(text) < 1:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of at least 1")
     return int(text)
+
+
+def _seed(text: str) -> int:
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of at least 0")
+    return int(text)
+
+
+def _masses(text: str) -> list[float]:
+    try:
+        return [float(m) for m in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not comma-separated masses in kg, "
+                                         "e.g. 10,30,50") from None
+
+
+def _checked(check):
+    """An argparse type from an output check: its LowgError as a usage error."""
+    def convert(text: str) -> Path:
+        try:
+            return check(text)
+        except LowgError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    return convert
+
+
+_folder, _file = _checked(out_folder), _checked(out_file)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -246,12 +273,14 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--experiment", choices=list(DEFAULT_DURATIONS_S))
     s.add_argument("--mass", type=float, help="load mass, kg")
     s.add_argument("--duration", type=float, help="s (default per experiment)")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=_seed, default=0)
     s.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="override a config value, e.g. friction.coulomb_pos_nm=1.5")
-    s.add_argument("--out", help="the .mcap file to write")
-    s.add_argument("--day", metavar="DIR", help="one recording per experiment and mass")
-    s.add_argument("--masses", default="10,30,50", help="with --day: kg, comma-separated")
+    s.add_argument("--out", type=_file, help="the .mcap file to write")
+    s.add_argument("--day", type=_folder, metavar="DIR",
+                   help="one recording per experiment and mass")
+    s.add_argument("--masses", type=_masses, default="10,30,50",
+                   help="with --day: kg, comma-separated")
     s.add_argument("--config", help="rig config (default data/rig.toml)")
     s.set_defaults(run=_simulate)
     i = sub.add_parser("inspect", help="check a recording and say what it holds")
@@ -262,7 +291,7 @@ def _parser() -> argparse.ArgumentParser:
     i.set_defaults(run=_inspect)
     d = sub.add_parser("identify", help="friction, ripple and buffer from recordings")
     d.add_argument("recordings", nargs="+", metavar="REC.mcap")
-    d.add_argument("--out", required=True, metavar="DIR")
+    d.add_argument("--out", type=_folder, required=True, metavar="DIR")
     d.add_argument("--config", help="rig config (default data/rig.toml)")
     d.set_defaults(run=_identify)
     t = sub.add_parser("tune", help="RBF-PID gain schedule over load, exported")
@@ -273,12 +302,13 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--scheduler", metavar="ADDRESS",
                    help="run the tasks on this Dask cluster, e.g. tcp://10.0.0.5:8786")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
-    t.add_argument("--out", required=True, metavar="DIR")
+    t.add_argument("--out", type=_folder, required=True, metavar="DIR")
     t.add_argument("--config", help="rig config (default data/rig.toml)")
     t.set_defaults(run=_tune)
     n = sub.add_parser("nightly", help="identify, tune, validate, report, deploy")
     n.add_argument("--logs", metavar="DIR", help="the day's recordings (default: simulate one)")
-    n.add_argument("--runs", default="runs", metavar="RUNS", help="run folders (default runs)")
+    n.add_argument("--runs", type=_folder, default="runs", metavar="RUNS",
+                   help="run folders (default runs)")
     n.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="override a config value")
     n.add_argument("--quiet", action="store_true", help="no progress on the terminal")
@@ -287,7 +317,7 @@ def _parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="validate a gain table on the identified plant")
     v.add_argument("--gains", required=True, metavar="gains.json")
     v.add_argument("--identified", required=True, metavar="identified.json")
-    v.add_argument("--out", required=True, metavar="DIR")
+    v.add_argument("--out", type=_folder, required=True, metavar="DIR")
     v.add_argument("--config", help="rig config (default data/rig.toml)")
     v.set_defaults(run=_validate)
     p = sub.add_parser("report", help="re-render a run folder's report, computing nothing")
@@ -297,13 +327,23 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one subcommand; a LowgError becomes one line on stderr and its exit code."""
+    """Run one subcommand. A LowgError becomes one line on stderr and its exit code (2 bad
+    input, 3 internal failure, 75 runs folder busy); SIGINT one line and 130; anything else
+    is a bug: its traceback, then one line, and 3."""
     args = _parser().parse_args(argv)
     try:
         return args.run(args)
     except LowgError as exc:
         print(f"lowg: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except KeyboardInterrupt:
+        print("lowg: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as exc:  # a bug: say so, and not with the exit status of a verdict
+        traceback.print_exc()
+        print(f"lowg: internal error (a bug in lowg): {type(exc).__name__}: {exc}",
+              file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ __all__ = ["Progress", "Task", "TaskError", "Workers"]
 class TaskError(LowgError, RuntimeError):
     """A task killed its worker or ran past its time limit (names the task)."""
 
-    exit_code = 1
+    exit_code = 3  # internal failure (docs/nightly.md, exit statuses)
 
 
 @dataclass(frozen=True)
