@@ -1,0 +1,497 @@
+"""The fault-injection suite (issue 15, "Must show" 1): kill -9 and SIGINT at each step of a
+nightly, concurrent nightlies, damaged runs folders, and the bad input of issue 15 item 6.
+Every case ends with one line and its documented exit status (docs/nightly.md), no
+traceback, and a following nightly that succeeds on a consistent runs folder. Damaged
+recordings: tests/test_recording_errors.py.
+
+Kills are driven by the nightly's own hook: LOWG_KILL_AT=<step>[:<signal>] makes it send
+itself the signal (default SIGKILL) when it reaches the step (pipeline/runs.py).
+"""
+
+import contextlib
+import json
+import os
+import re
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import closing
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.nightly import run_nightly
+from pipeline.runs import KILL_ENV, TABLE_FILES, history_row, read_history, read_run
+
+
+@pytest.fixture(scope="module")
+def tiny(small):
+    """The small nightly smaller still: one grid point, in this process (no workers)."""
+    return [*small, "tune.n_jobs=1", "tune.aco_ants=2", "tune.aco_iterations=1",
+            "tune.excitation_s=0.5", "tune.validation_s=3.5", "tune.screen_keep=1",
+            "tune.grid_kp_v_per_nm=[5.0]", "tune.grid_ki_v_per_nm_s=[2700.0]",
+            "tune.grid_eta_p=[0.0]", "validate.paper_s=3.5", "validate.step_s=1.0"]
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory, tiny):
+    """A runs folder after one passed, deployed nightly on a simulated day; its day."""
+    runs = tmp_path_factory.mktemp("base") / "runs"
+    code, run = run_nightly(runs, overrides=tiny)
+    assert code == 0
+    return runs, run / "day"
+
+
+@pytest.fixture
+def runs(base, tmp_path) -> Path:
+    """A copy of the base runs folder, for one case to damage."""
+    shutil.copytree(base[0], tmp_path / "runs", symlinks=True)
+    return tmp_path / "runs"
+
+
+def _start(*args: str, kill_at: str | None = None) -> tuple[subprocess.Popen, list]:
+    """``lowg ARGS`` in a process group of its own, its output into files: the workers of a
+    killed nightly (orphans until loky's idle timeout) hold no pipe of ours open, and
+    :func:`_wait` ends them with it."""
+    env = {**os.environ, KILL_ENV: kill_at} if kill_at else None
+    files = [tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")]
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", *args], stdout=files[0],
+                            stderr=files[1], env=env, start_new_session=True)
+    return proc, files
+
+
+def _wait(started: tuple[subprocess.Popen, list]) -> subprocess.CompletedProcess:
+    """The exit status and output of a process from :func:`_start`, once it has ended."""
+    proc, files = started
+    code = proc.wait(timeout=900)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    texts = []
+    for fh in files:
+        fh.seek(0)
+        texts.append(fh.read())
+        fh.close()
+    return subprocess.CompletedProcess(proc.args, code, *texts)
+
+
+def _lowg(*args: str, kill_at: str | None = None) -> subprocess.CompletedProcess:
+    return _wait(_start(*args, kill_at=kill_at))
+
+
+def _nightly(runs: Path, logs: Path | None, tiny: list[str]) -> list[str]:
+    sets = [a for s in tiny for a in ("--set", s)]
+    return ["nightly", "--runs", str(runs), "--quiet", *sets,
+            *(("--logs", str(logs)) if logs else ())]
+
+
+def _one_line(done: subprocess.CompletedProcess, code: int, line: str) -> None:
+    """Exit ``code``, no traceback, stderr one line starting with ``line``."""
+    assert done.returncode == code, done.stderr
+    assert "Traceback" not in done.stderr
+    assert len(done.stderr.splitlines()) == 1, done.stderr
+    assert done.stderr.startswith(line), done.stderr
+
+
+def _tree_bytes(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def _finished(runs: Path) -> list[Path]:
+    return sorted(p for p in runs.iterdir() if p.is_dir() and not p.is_symlink()
+                  and not p.suffix and not p.name.startswith("deployed"))
+
+
+def _night(runs: Path, logs: Path, tiny: list[str], capsys) -> tuple[Path, list[str]]:
+    """The following nightly, in this process: it passes; its warnings (one line each)."""
+    capsys.readouterr()
+    code, night = run_nightly(runs, logs=logs, overrides=tiny)
+    assert code == 0
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return night, err.splitlines()
+
+
+def _consistent(runs: Path) -> None:
+    """What is recorded is what happened: one history row per finished run folder, equal to
+    what its files say; the deployed table whole, a passed run's, recorded as deployed;
+    nothing half-done left; every finished run has its report."""
+    assert not list(runs.glob("*.partial"))
+    assert not list(runs.glob(".deployed-*"))
+    with closing(sqlite3.connect(runs / "history.sqlite")) as con:
+        assert con.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+    history = {h["run_id"]: h for h in read_history(runs)}
+    finished = _finished(runs)
+    assert sorted(history) == [f.name for f in finished]
+    for folder in finished:
+        assert history[folder.name] == history_row(folder)
+        assert (folder / "report.html").is_file()
+    target = runs / os.readlink(runs / "deployed")
+    source = runs / target.name.removeprefix("deployed-")
+    verdict = read_run(source / "run.json")["verdict"]
+    assert verdict["passed"]
+    assert verdict["deployed"]
+    assert _tree_bytes(target) == {n: (source / "tune" / n).read_bytes() for n in TABLE_FILES}
+    tables = list(runs.glob("deployed-*"))
+    assert target in tables
+    assert len(tables) <= 2  # the deployed table and the one before it
+
+
+# -- kill -9 and SIGINT at each step --------------------------------------------------------
+
+# What the next nightly finds after a kill at each step, and says (one line each).
+KILLED = {
+    "simulate": "a nightly killed at work (log.txt says how far it got), kept as",
+    "identify": "a nightly killed at work (log.txt says how far it got), kept as",
+    "tune": "a nightly killed at work (log.txt says how far it got), kept as",
+    "validate": "a nightly killed at work (log.txt says how far it got), kept as",
+    "finished": "missing from the history (killed before it was recorded): recorded now",
+    "copied": "a table copied by a killed deploy and never deployed, removed",
+    "linked": "its deployment was not recorded (killed while deploying): recorded now",
+    "recorded": "its deployment was not recorded (killed while deploying): recorded now",
+    "report": "no report.html (killed before rendering it): rendered now",
+}
+COMMITTED = ("finished", "copied", "linked", "recorded", "report")  # killed after the rename
+
+
+@pytest.mark.parametrize("step", list(KILLED))
+def test_kill_9_at_each_step_and_the_next_night_succeeds(runs, base, tiny, capsys, step):
+    before = _tree_bytes(runs / "deployed")
+    n_runs = len(read_history(runs))
+    logs = None if step == "simulate" else base[1]
+    done = _lowg(*_nightly(runs, logs, tiny), kill_at=step)
+    assert done.returncode == -signal.SIGKILL
+    assert "Traceback" not in done.stderr
+    # Right after the kill: the deployed table is whole (the one before, or the table of a
+    # finished run that passed), the history intact.
+    now = _tree_bytes(runs / "deployed")
+    if now != before:
+        source = runs / os.readlink(runs / "deployed").removeprefix("deployed-")
+        assert read_run(source / "run.json")["verdict"]["passed"]
+        assert now == _tree_bytes(source / "tune")
+    assert len(read_history(runs)) in (n_runs, n_runs + 1)
+    night, warnings = _night(runs, base[1], tiny, capsys)
+    assert any(KILLED[step] in w for w in warnings), warnings
+    assert all(w.startswith("lowg: warning: ") for w in warnings)
+    _consistent(runs)
+    assert len(read_history(runs)) == n_runs + 1 + (step in COMMITTED)
+    assert os.readlink(runs / "deployed") == f"deployed-{night.name}"
+    failed = list(runs.glob("*.failed"))
+    assert len(failed) == (step not in COMMITTED)
+    if failed:  # the killed run's log says where it stopped
+        assert (failed[0] / "log.txt").read_text().splitlines()[-1].startswith("killed: found")
+
+
+@pytest.mark.parametrize("step", ["tune", "recorded"])
+def test_sigint_is_one_line_exit_130_and_leaves_nothing_half_done(runs, base, tiny, capsys,
+                                                                  step):
+    # At "tune" the run stops and is kept as .failed with the reason in its log; at
+    # "recorded", inside the commit, SIGINT waits for the commit to end: the run is
+    # deployed and recorded, and only its report is missing (the next night renders it).
+    before = _tree_bytes(runs / "deployed")
+    n_runs = len(read_history(runs))
+    done = _lowg(*_nightly(runs, base[1], tiny), kill_at=f"{step}:INT")
+    _one_line(done, 130, "lowg: interrupted")
+    assert not list(runs.glob("*.partial"))
+    if step == "tune":
+        assert _tree_bytes(runs / "deployed") == before
+        assert len(read_history(runs)) == n_runs
+        (failed,) = runs.glob("*.failed")
+        assert (failed / "log.txt").read_text().splitlines()[-1].endswith(
+            "ERROR interrupted (SIGINT)")
+    else:
+        latest = read_history(runs)[-1]
+        assert latest["deployed"]
+        assert read_run(runs / latest["run_id"] / "run.json")["verdict"]["deployed"]
+        assert os.readlink(runs / "deployed") == f"deployed-{latest['run_id']}"
+        assert not (runs / latest["run_id"] / "report.html").exists()
+    _, warnings = _night(runs, base[1], tiny, capsys)
+    if step == "recorded":
+        assert any("no report.html (killed before rendering it)" in w for w in warnings)
+    _consistent(runs)
+
+
+def test_ctrl_c_during_the_tuning_ends_the_workers_too(runs, base, tiny, capsys):
+    # Ctrl-C as a terminal sends it: SIGINT to the whole process group, while the tuning's
+    # two worker processes run; one line, 130, no process left, the next night succeeds.
+    slow = [*tiny, "tune.n_jobs=2", "tune.aco_ants=20", "tune.aco_iterations=4"]
+    started = _start(*_nightly(runs, base[1], slow))
+    deadline = time.monotonic() + 300
+    while not any("tune: started" in p.read_text() for p in runs.glob("*.partial/log.txt")):
+        assert started[0].poll() is None
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    time.sleep(0.5)
+    os.killpg(started[0].pid, signal.SIGINT)
+    started[0].wait(timeout=120)
+    deadline = time.monotonic() + 60
+    while _group(started[0].pid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = _group(started[0].pid)  # the workers end with it, not loky's idle timeout later
+    _one_line(_wait(started), 130, "lowg: interrupted")
+    assert not left
+    (failed,) = runs.glob("*.failed")
+    assert (failed / "log.txt").read_text().rstrip().endswith("ERROR interrupted (SIGINT)")
+    _night(runs, base[1], tiny, capsys)
+    _consistent(runs)
+
+
+def _group(pgid: int) -> list[str]:
+    """The command lines of the processes still in process group ``pgid``."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError):
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if int(fields[2]) == pgid and fields[0] != "Z":
+                out.append((stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode())
+    return out
+
+
+def _stopped(pid: int) -> bool:
+    with open(f"/proc/{pid}/stat") as fh:
+        return fh.read().rsplit(")", 1)[1].split()[0] == "T"
+
+
+def test_two_nightlies_at_once_one_runs_the_other_is_refused(runs, base, tiny):
+    # Issue 15, item 3 / issue 11: the first holds the runs folder (stopped at its
+    # validation by the hook); the second exits 75 with one line and leaves nothing; the
+    # first then finishes and is the only new run.
+    n_runs = len(read_history(runs))
+    first = _start(*_nightly(runs, base[1], tiny), kill_at="validate:STOP")
+    pid = first[0].pid
+    try:
+        deadline = time.monotonic() + 300
+        while not _stopped(pid):
+            assert first[0].poll() is None
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        names = sorted(p.name for p in runs.iterdir())
+        second = _lowg(*_nightly(runs, base[1], tiny))
+        _one_line(second, 75, f"lowg: error: {runs}: another nightly is running on this runs "
+                              f"folder (pid {pid} on ")
+        assert second.stderr.rstrip().endswith("try again when it has ended")
+        assert sorted(p.name for p in runs.iterdir()) == names
+    finally:
+        os.kill(pid, signal.SIGCONT)
+        done = _wait(first)
+    assert done.returncode == 0, done.stderr
+    _consistent(runs)
+    assert len(read_history(runs)) == n_runs + 1
+
+
+# -- a damaged runs folder ------------------------------------------------------------------
+
+def _random_history(runs: Path) -> None:
+    (runs / "history.sqlite").write_bytes(np.random.default_rng(15).bytes(12288))
+
+
+def _truncated_table(runs: Path) -> None:
+    path = runs / "deployed" / "gains.json"
+    path.write_bytes(path.read_bytes()[:1000])
+
+
+def _edited_table(runs: Path) -> None:
+    path = runs / "deployed" / "gains.json"
+    doc = json.loads(path.read_text())
+    doc["rows"][0]["kp_v_per_nm"] = 40.0
+    path.write_text(json.dumps(doc))
+
+
+def _folder_for_link(runs: Path) -> None:
+    target = runs / os.readlink(runs / "deployed")
+    (runs / "deployed").unlink()
+    shutil.copytree(target, runs / "deployed")
+
+
+def _dangling_link(runs: Path) -> None:
+    shutil.rmtree(runs / os.readlink(runs / "deployed"))
+
+
+def _damaged_run_and_history(runs: Path) -> None:
+    (run,) = _finished(runs)
+    (run / "run.json").write_text((run / "run.json").read_text()[:200])
+    _random_history(runs)
+
+
+DAMAGED = {  # damage: what the night says (a regular expression over its warnings)
+    "history of random bytes": (_random_history, r"history\.sqlite: damaged \(file is not a "
+                                r"database\): moved to history\.sqlite\.damaged-\d{8}T\d{6}Z, "
+                                r"the history rebuilt from the run folders"),
+    "deployed table truncated": (_truncated_table, r"deployed/gains\.json: cannot be read as "
+                                 r"JSON .*: the deployed table is damaged; the controller keeps"),
+    "deployed table hand-edited": (_edited_table, r"deployed/gains\.json: content_sha256 does "
+                                   r"not match the table's content .*: the deployed table is "
+                                   r"damaged"),
+    "deployed a real folder": (_folder_for_link, r"deployed is a folder, not the link lowg "
+                               r"deploys(.|\n)*deployed was not the link lowg deploys: moved to "
+                               r"deployed\.replaced-\d{8}T\d{6}Z and replaced by tonight's "
+                               r"table"),
+    "deployed link dangling": (_dangling_link, r"deployed points to deployed-\S+, which does "
+                               r"not exist: no table is deployed until a night passes"),
+    "a run folder and the history damaged": (_damaged_run_and_history, r"run\.json: cannot be "
+                                             r"read as JSON .*: the run folder cannot be "
+                                             r"recorded, moved to \S+\.damaged"),
+}
+
+
+@pytest.mark.parametrize("case", list(DAMAGED))
+def test_a_damaged_runs_folder_is_named_and_never_blocks_a_night(runs, base, tiny, capsys,
+                                                                   case):
+    # Issue 15, item 4: the damaged piece is named in one line and moved aside (the
+    # deployed table only when a passing night replaces it); the night passes and deploys,
+    # and the night after it finds nothing to say.
+    damage, said = DAMAGED[case]
+    damage(runs)
+    night, warnings = _night(runs, base[1], tiny, capsys)
+    assert re.search(said, "\n".join(warnings)), warnings
+    assert json.loads((night / "run.json").read_text())["recovered"] == [
+        w.removeprefix("lowg: warning: ") for w in warnings]
+    _consistent(runs)
+    if "table" in case:
+        context = json.loads((night / "context.json").read_text())
+        assert context["deployed_before"] is None  # the damaged table is not compared
+    assert _night(runs, base[1], tiny, capsys)[1] == []
+    _consistent(runs)
+
+
+# -- bad input: one line, exit 2 ------------------------------------------------------------
+
+def _truncate(path: Path) -> Path:
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    return path
+
+
+def _run_copy(tmp: Path, runs: Path, name: str) -> tuple[Path, Path]:
+    """A copy of the base run folder with ``name`` in it truncated."""
+    (run,) = _finished(runs)
+    copy = tmp / run.name
+    shutil.copytree(run, copy)
+    return copy, _truncate(copy / name)
+
+
+def _gains(tmp: Path, runs: Path, change) -> list[str]:
+    (run,) = _finished(runs)
+    doc = json.loads((run / "tune" / "gains.json").read_text())
+    change(doc)
+    (tmp / "gains.json").write_text(json.dumps(doc))
+    return ["validate", "--gains", str(tmp / "gains.json"), "--identified",
+            str(run / "identify" / "identified.json"), "--out", str(tmp / "validated")]
+
+
+def _bad_input(tmp: Path, runs: Path, case: str) -> tuple[list[str], str]:
+    """The command line of a bad-input case and the start of its error line."""
+    afile = tmp / "afile"
+    afile.write_text("not a folder")
+    (run,) = _finished(runs)
+    rec = str(run / "day" / "hold_30kg.mcap")
+    night = ["nightly", "--runs", str(tmp / "new_runs"), "--quiet", "--set"]
+    if case == "config a folder":
+        return ["model", "--mass", "30", "--config", str(tmp)], f"{tmp}: is a folder"
+    if case == "config a binary file":
+        (tmp / "rig.toml").write_bytes(np.random.default_rng(6).bytes(300))
+        return (["model", "--mass", "30", "--config", str(tmp / "rig.toml")],
+                f"{tmp / 'rig.toml'}: not a TOML text file")
+    outs = {"simulate": ["simulate", "--experiment", "hold", "--mass", "30", "--out"],
+            "identify": ["identify", rec, "--out"], "nightly": ["nightly", "--runs"],
+            "validate": _gains(tmp, runs, lambda d: None)[:-1]}
+    for command, args in outs.items():
+        if case == f"{command} output under a file":
+            return ([*args, str(afile / "out")],
+                    f"argument --{args[-1][2:]}: {afile / 'out'}: cannot be written, {afile} is "
+                    "a file, not a folder")
+    if case == "nightly --logs a missing folder":
+        return ([*night[:-1], "--logs", str(tmp / "nowhere")],
+                f"{tmp / 'nowhere'}: no such folder of recordings")
+    if case == "simulate --out a folder":
+        return ([*outs["simulate"], str(tmp)], f"argument --out: {tmp}: is a folder, not a file")
+    if case == "simulate --masses 30,abc":
+        return (["simulate", "--day", str(tmp / "day"), "--masses", "30,abc"],
+                "argument --masses: '30,abc' is not comma-separated masses in kg")
+    if case == "simulate --seed -1":
+        return ([*outs["simulate"], str(tmp / "x.mcap"), "--seed", "-1"],
+                "argument --seed: '-1' is not a whole number of at least 0")
+    sets = {"no loads": ("tune.loads_kg=[]", "[tune] loads_kg = [] needs at least two loads"),
+            "no signals": ("recording.signals=[]", "[recording] signals does not map tension_n "
+                                                   "as required"),
+            "a load twice": ("tune.loads_kg=[30,30]", "[tune] loads_kg = [30, 30] has 30 kg "
+                                                      "twice"),
+            "the largest load left out": ("tune.loads_kg=[10,40]", "[tune] loads_kg = [10, 40] "
+                                          "ends at 40 kg, below [validate] max_load_kg = 50 kg"),
+            "no robustness check": ("validate.monte_carlo_n=0", "[validate] monte_carlo_n = 0 "
+                                                                "is outside 16..100000"),
+            "a lax pass rate": ("validate.min_pass_rate=0.5", "[validate] min_pass_rate = 0.5 "
+                                                              "is outside 0.9..1"),
+            "a bad value": ("friction.coulomb_pos_nm=-1", "[friction] coulomb_pos_nm = -1.0 is "
+                                                          "outside 0..1000 N m")}
+    if case.startswith("--set: "):
+        item, message = sets[case.removeprefix("--set: ")]
+        return [*night, item], f"--set {item}: {message}"  # the override named, not the file
+    if case == "a gains row missing a key":
+        return (_gains(tmp, runs, lambda d: d["rows"][1].pop("eta_i")),
+                f"{tmp / 'gains.json'}: rows[1] has no eta_i")
+    if case == "gains without rows":
+        return (_gains(tmp, runs, lambda d: d.pop("rows")), f"{tmp / 'gains.json'}: has no rows")
+    name = case.removeprefix("report on a truncated ")
+    inside = {"traces.npz": "validate/traces.npz", "validation.json": "validate/validation.json"}
+    copy, path = _run_copy(tmp, runs, inside.get(name, name))
+    what = "cannot be read as validation traces" if name == "traces.npz" else \
+        "cannot be read as JSON"
+    return ["report", str(copy)], f"{path}: {what}"
+
+
+BAD_INPUT = ["config a folder", "config a binary file", "simulate output under a file",
+             "identify output under a file", "validate output under a file",
+             "nightly output under a file", "nightly --logs a missing folder",
+             "simulate --out a folder", "simulate --masses 30,abc",
+             "simulate --seed -1", "--set: no loads", "--set: no signals", "--set: a load twice",
+             "--set: the largest load left out", "--set: no robustness check",
+             "--set: a lax pass rate", "--set: a bad value", "a gains row missing a key",
+             "gains without rows", "report on a truncated run.json",
+             "report on a truncated validation.json", "report on a truncated context.json",
+             "report on a truncated traces.npz"]
+
+
+@pytest.mark.parametrize("case", BAD_INPUT)
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(base, tmp_path, case):
+    args, message = _bad_input(tmp_path, base[0], case)
+    before = sorted(tmp_path.rglob("*"))
+    done = _lowg(*args)
+    _one_line(done, 2, f"lowg: error: {message}")
+    assert sorted(tmp_path.rglob("*")) == before  # nothing written, not even a runs folder
+
+
+def test_a_bad_input_night_is_kept_with_its_error_and_the_next_night_succeeds(runs, base,
+                                                                            tiny, capsys,
+                                                                            tmp_path):
+    # Issue 15, item 9: the error is the last line of the kept log.txt.
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    (logs / "broken.mcap").write_bytes(b"\x89MCAP0\r\n cut")
+    done = _lowg(*_nightly(runs, logs, tiny))
+    assert done.returncode == 2
+    assert "Traceback" not in done.stderr
+    error = done.stderr.splitlines()[-1]
+    assert error.startswith(f"lowg: error: {logs}: none of the 1 recordings can be read")
+    assert done.stderr.splitlines()[:-1] == [  # the warning of the recording left out
+        f"lowg: warning: {logs / 'broken.mcap'}: left out: " + error.split("(first: ")[1][:-1]]
+    (failed,) = runs.glob("*.failed")
+    assert (failed / "log.txt").read_text().splitlines()[-1].endswith(
+        error.removeprefix("lowg: error: "))
+    assert _night(runs, base[1], tiny, capsys)[1] == []
+    _consistent(runs)
+
+
+def test_a_task_past_its_time_limit_is_an_internal_failure_exit_3(runs, base, tiny, capsys):
+    # A colony far too large for task_timeout_s = 1 s: the task is named, exit 3 (not 1,
+    # "validation failed"); the next night succeeds.
+    slow = [*tiny, "tune.n_jobs=2", "tune.task_timeout_s=1", "tune.aco_ants=400",
+            "tune.aco_iterations=100", "tune.excitation_s=60"]
+    done = _lowg(*_nightly(runs, base[1], slow))
+    _one_line(done, 3, "lowg: error: the task load 10 kg: RBF start by the ant colony")
+    assert "ran past task_timeout_s = 1 s" in done.stderr
+    _night(runs, base[1], tiny, capsys)
+    _consistent(runs)
