@@ -79,8 +79,9 @@ def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -
     """
     path = Path(path) if path is not None else DEFAULT_RIG_CONFIG
     doc = _read_toml(path)
+    overridden = _overridden(doc, overrides)  # its errors name the --set alone
     try:
-        return _from_document(path, _overridden(doc, overrides))
+        return _from_document(path, overridden)
     except LowgError as exc:
         raise ConfigError(f"{_culprit(path, doc, overrides, str(exc))}: {exc}") from None
 
