@@ -243,33 +243,17 @@ class Runs:
     # -- recovery on opening ---------------------------------------------------------
 
     def _recover(self) -> None:
-        for p in sorted(self.path.glob(".deployed-*")):
-            if p.is_dir() and not p.is_symlink():
-                shutil.rmtree(p)
-            else:
-                p.unlink()
-            self.recovered.append(f"{p}: left by a killed deploy, removed")
-        for work in sorted(self.path.glob("*.partial")):
-            with (work / "log.txt").open("a") as fh:
-                fh.write(f"killed: found unfinished by the nightly of {self._stamp}\n")
-            self.recovered.append(f"{work}: a nightly killed at work (log.txt says how far it "
-                                  f"got), kept as {self.fail(work).name}")
-        try:
-            recorded = {h["run_id"]: h for h in self.history()}
-        except LowgError as exc:
-            aside = self._free(f"history.sqlite.damaged-{self._stamp}", ("", "-journal"))
-            for suffix in ("", "-journal"):
-                if (self.path / f"history.sqlite{suffix}").exists():
-                    os.replace(self.path / f"history.sqlite{suffix}", self.path / (aside + suffix))
-            self.recovered.append(f"{exc}: moved to {aside}, the history rebuilt from the run "
-                                  "folders")
-            recorded = {}
+        self._remove_deploy_leftovers()
+        self._close_killed_runs()
+        recorded, rebuild = self._checked_history()
         deployed_run = self._deployed_run()
-        for folder in sorted(p for p in self.path.iterdir()
-                             if p.is_dir() and _RUN_ID.fullmatch(p.name)):
-            if folder.name in recorded and folder.name != deployed_run:
-                continue
-            self._reconcile(folder, recorded.get(folder.name), folder.name == deployed_run)
+        n = sum(self._reconcile(folder, recorded.get(folder.name), folder.name == deployed_run,
+                                quiet=rebuild is not None)
+                for folder in self._finished()
+                if folder.name not in recorded or folder.name == deployed_run)
+        if rebuild is not None:
+            self.recovered.append(f"{rebuild}, the history rebuilt from the run folders "
+                                  f"({n} recorded)")
         self._check_deployed_table()
         never = {f"deployed-{h['run_id']}" for h in self.history() if not h["deployed"]}
         for old in sorted(self.path.glob("deployed-*")):  # of a run recorded as not deployed
@@ -279,16 +263,50 @@ class Runs:
                                       "deployed, removed")
         self._render_missing_reports()
 
+    def _finished(self) -> list[Path]:
+        return sorted(p for p in self.path.iterdir() if p.is_dir() and _RUN_ID.fullmatch(p.name))
+
+    def _remove_deploy_leftovers(self) -> None:
+        for p in sorted(self.path.glob(".deployed-*")):
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+            self.recovered.append(f"{p}: left by a killed deploy, removed")
+
+    def _close_killed_runs(self) -> None:
+        for work in sorted(self.path.glob("*.partial")):
+            with (work / "log.txt").open("a") as fh:
+                fh.write(f"killed: found unfinished by the nightly of {self._stamp}\n")
+            self.recovered.append(f"{work}: a nightly killed at work (log.txt says how far it "
+                                  f"got), kept as {self.fail(work).name}")
+
+    def _checked_history(self) -> tuple[dict[str, dict], str | None]:
+        """The recorded runs by id, and why the history must be rebuilt (None: it need not):
+        damaged (then moved aside), or missing beside finished run folders."""
+        db = self.path / "history.sqlite"
+        try:
+            if not db.exists() and self._finished():
+                return {}, f"{db}: missing"
+            return {h["run_id"]: h for h in self.history()}, None
+        except LowgError as exc:
+            aside = self._free(f"history.sqlite.damaged-{self._stamp}", ("", "-journal"))
+            for suffix in ("", "-journal"):
+                if (self.path / f"history.sqlite{suffix}").exists():
+                    os.replace(self.path / f"history.sqlite{suffix}", self.path / (aside + suffix))
+            return {}, f"{exc}: moved to {aside}"
+
     def _deployed_run(self) -> str | None:
         """The run whose table ``deployed`` points to (None if it is not such a link)."""
         if not self.link.is_symlink():
             return None
         return os.readlink(self.link).removeprefix("deployed-")
 
-    def _reconcile(self, folder: Path, row: dict | None, is_deployed: bool) -> None:
+    def _reconcile(self, folder: Path, row: dict | None, is_deployed: bool, *,
+                   quiet: bool) -> bool:
         """Record a finished run the history lacks, and complete the record (history row
         and run.json) of the run whose table is deployed; a folder that cannot be read is
-        moved aside."""
+        moved aside. Whether a row was recorded; ``quiet``: no line for it (a rebuild)."""
         try:
             found = history_row(folder, deployed=True if is_deployed else None)
             run = read_run(folder / "run.json")
@@ -301,22 +319,22 @@ class Runs:
             os.replace(folder, aside)
             self.recovered.append(f"{exc}: the run folder cannot be recorded, moved to "
                                   f"{aside.name}")
-            return
+            return False
         if row is not None and row["deployed"] == found["deployed"]:
-            return
+            return False
         self._record(found)
-        self.recovered.append(f"{folder}: " + ("its deployment was not recorded (killed while "
-                                               "deploying): recorded now" if is_deployed else
-                                               "missing from the history (killed before it was "
-                                               "recorded): recorded now"))
+        if not quiet:
+            self.recovered.append(f"{folder}: " + (
+                "its deployment was not recorded (killed while deploying): recorded now"
+                if is_deployed else
+                "missing from the history (killed before it was recorded): recorded now"))
+        return True
 
     def _render_missing_reports(self) -> None:
         """The report of a finished run killed before rendering it."""
         from reports.html import render_report
 
-        for folder in sorted(p for p in self.path.iterdir()
-                             if p.is_dir() and _RUN_ID.fullmatch(p.name)
-                             and not (p / "report.html").exists()):
+        for folder in (p for p in self._finished() if not (p / "report.html").exists()):
             try:
                 render_report(folder)
             except LowgError as exc:

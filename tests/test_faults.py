@@ -9,6 +9,7 @@ itself the signal (default SIGKILL) when it reaches the step (pipeline/runs.py).
 """
 
 import contextlib
+import html
 import json
 import os
 import re
@@ -320,7 +321,10 @@ def _damaged_run_and_history(runs: Path) -> None:
 DAMAGED = {  # damage: what the night says (a regular expression over its warnings)
     "history of random bytes": (_random_history, r"history\.sqlite: damaged \(file is not a "
                                 r"database\): moved to history\.sqlite\.damaged-\d{8}T\d{6}Z, "
-                                r"the history rebuilt from the run folders"),
+                                r"the history rebuilt from the run folders \(1 recorded\)"),
+    "history deleted": (lambda runs: (runs / "history.sqlite").unlink(),
+                        r"history\.sqlite: missing, the history rebuilt from the run folders "
+                        r"\(1 recorded\)"),
     "deployed table truncated": (_truncated_table, r"deployed/gains\.json: cannot be read as "
                                  r"JSON .*: the deployed table is damaged; the controller keeps"),
     "deployed table hand-edited": (_edited_table, r"deployed/gains\.json: content_sha256 does "
@@ -348,8 +352,9 @@ def test_a_damaged_runs_folder_is_named_and_never_blocks_a_night(runs, base, tin
     damage(runs)
     night, warnings = _night(runs, base[1], tiny, capsys)
     assert re.search(said, "\n".join(warnings)), warnings
-    assert json.loads((night / "run.json").read_text())["recovered"] == [
-        w.removeprefix("lowg: warning: ") for w in warnings]
+    recovered = json.loads((night / "run.json").read_text())["recovered"]
+    assert recovered == [w.removeprefix("lowg: warning: ") for w in warnings]
+    assert html.escape(recovered[0]) in (night / "report.html").read_text()
     _consistent(runs)
     if "table" in case:
         context = json.loads((night / "context.json").read_text())
@@ -427,6 +432,8 @@ def _bad_input(tmp: Path, runs: Path, case: str) -> tuple[list[str], str]:
                                                               "is outside 0.9..1"),
             "a bad value": ("friction.coulomb_pos_nm=-1", "[friction] coulomb_pos_nm = -1.0 is "
                                                           "outside 0..1000 N m")}
+    if case == "--set: not TABLE.KEY=VALUE":
+        return [*night, "tune"], "--set 'tune' is not TABLE.KEY=VALUE"
     if case.startswith("--set: "):
         item, message = sets[case.removeprefix("--set: ")]
         return [*night, item], f"--set {item}: {message}"  # the override named, not the file
@@ -447,7 +454,8 @@ BAD_INPUT = ["config a folder", "config a binary file", "simulate output under a
              "identify output under a file", "validate output under a file",
              "nightly output under a file", "nightly --logs a missing folder",
              "simulate --out a folder", "simulate --masses 30,abc",
-             "simulate --seed -1", "--set: no loads", "--set: no signals", "--set: a load twice",
+             "simulate --seed -1", "--set: not TABLE.KEY=VALUE", "--set: no loads",
+             "--set: no signals", "--set: a load twice",
              "--set: the largest load left out", "--set: no robustness check",
              "--set: a lax pass rate", "--set: a bad value", "a gains row missing a key",
              "gains without rows", "report on a truncated run.json",
