@@ -156,6 +156,24 @@ def _identify_day(cfg: LowgConfig, recs: list, inputs: list[dict], log: logging.
                 raise LowgError(f"no recording of the day can be used (last: {exc})") from None
 
 
+def _context(cfg: LowgConfig, runs: Runs, work: Path, now: dict, log: logging.Logger
+             ) -> list[dict]:
+    """Write context.json, what the report shows beside tonight's run (``now``: its
+    history entry); return the drift flags."""
+    history = runs.history()
+    drift = _drift(now["parameters"], history, cfg.nightly.drift_fraction,
+                   cfg.nightly.drift_runs)
+    last_passed = next((h for h in reversed(history) if h["passed"]), None)
+    previous = (runs.path / last_passed["folder"] / "identify" / "identified.json"
+                if last_passed else None)
+    write_json(work / "context.json", {
+        "history": [{k: h[k] for k in now} for h in history] + [now],
+        "previous_identified": _earlier(previous, read_identified, log),
+        "deployed_before": runs.deployed_table,
+        "drift": drift})
+    return drift
+
+
 def _logger(path: Path) -> logging.Logger:
     log = logging.getLogger(f"lowg.nightly.{path.parent.name}")
     log.setLevel(logging.INFO)
@@ -232,20 +250,10 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
         validation, traces = validate_gains(gains, rig, identified, cfg.controller,
                                             cfg.scenarios, cfg.simulator, cfg.validate)
         write_validation(work / "validate", validation, traces)
-    history = runs.history()
-    params = identified_values(identified)
-    drift = _drift(params, history, cfg.nightly.drift_fraction, cfg.nightly.drift_runs)
-    last_passed = next((h for h in reversed(history) if h["passed"]), None)
-    previous = (runs.path / last_passed["folder"] / "identify" / "identified.json"
-                if last_passed else None)
     passed = bool(validation["passed"])
-    write_json(work / "context.json", {
-        "history": [{k: h[k] for k in ("run_id", "created_at", "passed", "parameters")}
-                    for h in history] + [{"run_id": run_id, "created_at": created.isoformat(),
-                                          "passed": passed, "parameters": params}],
-        "previous_identified": _earlier(previous, read_identified, log),
-        "deployed_before": runs.deployed_table,
-        "drift": drift})
+    drift = _context(cfg, runs, work, {"run_id": run_id, "created_at": created.isoformat(),
+                                       "passed": passed,
+                                       "parameters": identified_values(identified)}, log)
     run = {"format": RUN_FORMAT, "run_id": run_id, "created_at": created.isoformat(),
            "logs": str(logs) if logs is not None else None, "inputs": inputs,
            "config": str(cfg.path), "config_sha256": config_sha, "overrides": overrides,

@@ -198,12 +198,11 @@ class Runs:
     # -- the steps -------------------------------------------------------------------
 
     def _free(self, stem: str, suffixes: tuple[str, ...], taken: set[str] = frozenset()) -> str:
-        for n in itertools.count(1):
-            name = stem if n == 1 else f"{stem}-{n}"
-            if name not in taken and not any(os.path.lexists(self.path / (name + s))
-                                             for s in suffixes):
-                return name
-        raise AssertionError("unreachable")
+        """``stem``, or ``stem-2``, ``stem-3``...: the first name no entry (with any of the
+        suffixes) and nothing in ``taken`` has."""
+        names = (stem if n == 1 else f"{stem}-{n}" for n in itertools.count(1))
+        return next(name for name in names if name not in taken and not any(
+            os.path.lexists(self.path / (name + s)) for s in suffixes))
 
     def _deploy(self, folder: Path) -> None:
         """Copy the table to deployed-<id>/, then swap the ``deployed`` symlink in one
