@@ -1,8 +1,12 @@
 """The lowg command line: thin subcommands that call one library function each."""
 
+import _thread
 import argparse
+import signal
 import sys
+import threading
 import traceback
+from multiprocessing import resource_tracker
 from pathlib import Path
 
 from rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
@@ -326,11 +330,34 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _sigint_to_main_thread() -> None:
+    """Ctrl-C as KeyboardInterrupt in this process's main thread only. SIGINT is blocked
+    before any worker process or thread exists, so the tuning's workers (which inherit the
+    mask, even through exec) never print a traceback of their own when the terminal sends
+    it to the whole process group; a watcher thread takes each SIGINT and interrupts the
+    main thread, which ends the workers as before.
+
+    The stdlib's resource tracker is started first: starting it unblocks SIGINT in the
+    calling thread (multiprocessing/resource_tracker.py, SIG_UNBLOCK after its spawn), which
+    would undo the block when loky starts it with the workers.
+    """
+    resource_tracker.ensure_running()
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+    def watch() -> None:
+        while True:
+            signal.sigwait({signal.SIGINT})
+            _thread.interrupt_main(signal.SIGINT)
+
+    threading.Thread(target=watch, name="lowg-sigint", daemon=True).start()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand. A LowgError becomes one line on stderr and its exit code (2 bad
     input, 3 internal failure, 75 runs folder busy); SIGINT one line and 130; anything else
     is a bug: its traceback, then one line, and 3."""
     args = _parser().parse_args(argv)
+    _sigint_to_main_thread()
     try:
         return args.run(args)
     except LowgError as exc:
