@@ -1,8 +1,12 @@
 """The lowg command line: thin subcommands that call one library function each."""
 
+import _thread
 import argparse
-import json
+import signal
 import sys
+import threading
+import traceback
+from multiprocessing import resource_tracker
 from pathlib import Path
 
 from rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
@@ -11,9 +15,13 @@ from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS
 from rig.jsonio import dumps
 
 from .config import load_config
+from .outputs import out_file, out_folder
 from .progress import Bar
 
-__all__ = ["main"]
+__all__ = ["EXIT_INTERNAL", "EXIT_INTERRUPTED", "main"]
+
+EXIT_INTERNAL = 3  # a killed worker, a task past its limit, a bug (docs/nightly.md)
+EXIT_INTERRUPTED = 130  # SIGINT, as a shell reports it (128 + 2)
 
 
 def _model(args) -> int:
@@ -72,18 +80,16 @@ def _simulate(args) -> int:
     cfg = load_config(args.config, args.set)
     setup = cfg.experiments()
     if args.day:
-        masses = [float(m) for m in args.masses.split(",")]
-        day = Path(args.day)
         for k, (mass, experiment) in enumerate(
-                (m, e) for m in masses for e in DEFAULT_DURATIONS_S):
-            out = day / f"{experiment}_{mass:g}kg.mcap"
+                (m, e) for m in args.masses for e in DEFAULT_DURATIONS_S):
+            out = args.day / f"{experiment}_{mass:g}kg.mcap"
             simulate_experiment(setup, experiment, mass, out, duration_s=args.duration,
                                 seed=args.seed + k, start_ns=EPOCH_NS + k * 3600 * 10**9)
             print(out)
         return 0
     if not (args.experiment and args.mass is not None and args.out):
         raise LowgError("simulate needs --experiment, --mass and --out, or --day DIR")
-    print(simulate_experiment(setup, args.experiment, args.mass, Path(args.out),
+    print(simulate_experiment(setup, args.experiment, args.mass, args.out,
                               duration_s=args.duration, seed=args.seed))
     return 0
 
@@ -131,7 +137,7 @@ def _identify(args) -> int:
     cfg = load_config(args.config)
     recs = [read_recording(path, cfg.recording) for path in args.recordings]
     result, fit_data = identify(recs, cfg.rig, cfg.identify)
-    path = write_outputs(result, fit_data, Path(args.out))
+    path = write_outputs(result, fit_data, args.out)
     for dup in result.diagnostics["duplicates"]:
         print(f"  left out {dup['recording']}: {dup['why']} as {dup['same_as']}")
     for name, est in result.parameters.items():
@@ -167,8 +173,8 @@ def _tune(args) -> int:
                               cfg.margins, cfg.stress, cfg.validate.criteria(),
                               relative_ci=relative_half_widths(identified), n_jobs=args.jobs,
                               scheduler=args.scheduler, progress=bar)
-    doc = write_gains(schedule, Path(args.out), rig=rig, controller=cfg.controller,
-                      run_id=None, provenance={"inputs": inputs, "config": str(cfg.path),
+    doc = write_gains(schedule, args.out, rig=rig, controller=cfg.controller, run_id=None,
+                      provenance={"inputs": inputs, "config": str(cfg.path),
                                   "config_sha256": file_sha256(cfg.path), "seed": cfg.tune.seed})
     for row in doc["rows"]:
         print(f"  {row['mass_kg']:5g} kg: kp {row['kp_v_per_nm']:.3g} ki {row['ki_v_per_nm_s']:.3g}"
@@ -180,16 +186,17 @@ def _tune(args) -> int:
               f"{row['score_pid_ff_n_s']:.3f}, default RBF-PID "
               f"{row['score_default_rbf_pid_n_s']:.3f}), worst stress case "
               f"{row['score_worst_case_n_s']:.3f}")
-    print(Path(args.out) / "gains.json", doc["content_sha256"])
+    print(args.out / "gains.json", doc["content_sha256"])
     return 0
 
 
 def _nightly(args) -> int:
     from .nightly import run_nightly
+    from .runs import read_run
 
-    code, run = run_nightly(Path(args.runs), logs=Path(args.logs) if args.logs else None,
+    code, run = run_nightly(args.runs, logs=Path(args.logs) if args.logs else None,
                             config=args.config, overrides=args.set, quiet=args.quiet)
-    doc = json.loads((run / "run.json").read_text())
+    doc = read_run(run / "run.json")
     for failure in doc["verdict"]["failures"]:
         print(f"  FAILED {failure}")
     for name in doc["verdict"]["unidentified"]:
@@ -204,31 +211,27 @@ def _nightly(args) -> int:
 def _validate(args) -> int:
     from identify.result import read_identified, rig_with
     from reports.validate import validate_gains
-    from tune.export import FORMAT as GAINS_FORMAT
+    from tune.table import read_gains
 
     from .nightly import write_validation
 
     cfg = load_config(args.config)
     identified = read_identified(Path(args.identified))
-    try:
-        gains = json.loads(Path(args.gains).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise LowgError(f"{args.gains}: cannot be read as JSON ({exc})") from None
-    if not isinstance(gains, dict) or gains.get("format") != GAINS_FORMAT:
-        raise LowgError(f"{args.gains}: not a {GAINS_FORMAT} file")
+    gains = read_gains(args.gains, loads_kg=cfg.tune.loads_kg,
+                       sample_time_s=cfg.controller.sample_time_s)
     doc, traces = validate_gains(gains, rig_with(cfg.rig, identified), identified,
                                  cfg.controller, cfg.scenarios, cfg.simulator, cfg.validate,
                                  cfg.margins, cfg.stress)
-    write_validation(Path(args.out), doc, traces)
+    write_validation(args.out, doc, traces)
     for failure in doc["failures"]:
         print(f"  FAILED {failure}")
-    print(Path(args.out) / "validation.json", "passed" if doc["passed"] else "failed")
+    print(args.out / "validation.json", "passed" if doc["passed"] else "failed")
     return 0 if doc["passed"] else 1
 
 
 def _firmware(args) -> int:
-    from tune.export import read_gains
     from tune.firmware import write_firmware
+    from tune.table import read_gains
 
     cfg = load_config(args.config)
     doc = read_gains(Path(args.gains))
@@ -256,6 +259,33 @@ def _positive_int(text: str) -> int:
     return int(text)
 
 
+def _seed(text: str) -> int:
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of at least 0")
+    return int(text)
+
+
+def _masses(text: str) -> list[float]:
+    try:
+        return [float(m) for m in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not comma-separated masses in kg, "
+                                         "e.g. 10,30,50") from None
+
+
+def _checked(check):
+    """An argparse type from an output check: its LowgError as a usage error."""
+    def convert(text: str) -> Path:
+        try:
+            return check(text)
+        except LowgError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    return convert
+
+
+_folder, _file = _checked(out_folder), _checked(out_file)
+
+
 class _Parser(argparse.ArgumentParser):
     """Usage mistakes as one line, like every other user mistake."""
 
@@ -280,12 +310,14 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--experiment", choices=list(DEFAULT_DURATIONS_S))
     s.add_argument("--mass", type=float, help="load mass, kg")
     s.add_argument("--duration", type=float, help="s (default per experiment)")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=_seed, default=0)
     s.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="override a config value, e.g. friction.coulomb_pos_nm=1.5")
-    s.add_argument("--out", help="the .mcap file to write")
-    s.add_argument("--day", metavar="DIR", help="one recording per experiment and mass")
-    s.add_argument("--masses", default="10,30,50", help="with --day: kg, comma-separated")
+    s.add_argument("--out", type=_file, help="the .mcap file to write")
+    s.add_argument("--day", type=_folder, metavar="DIR",
+                   help="one recording per experiment and mass")
+    s.add_argument("--masses", type=_masses, default="10,30,50",
+                   help="with --day: kg, comma-separated")
     s.add_argument("--config", help="rig config (default data/rig.toml)")
     s.set_defaults(run=_simulate)
     i = sub.add_parser("inspect", help="check a recording and say what it holds")
@@ -296,7 +328,7 @@ def _parser() -> argparse.ArgumentParser:
     i.set_defaults(run=_inspect)
     d = sub.add_parser("identify", help="friction, ripple and buffer from recordings")
     d.add_argument("recordings", nargs="+", metavar="REC", help=".mcap files or rosbag2 folders")
-    d.add_argument("--out", required=True, metavar="DIR")
+    d.add_argument("--out", type=_folder, required=True, metavar="DIR")
     d.add_argument("--config", help="rig config (default data/rig.toml)")
     d.set_defaults(run=_identify)
     t = sub.add_parser("tune", help="RBF-PID gain schedule over load, exported")
@@ -307,12 +339,13 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--scheduler", metavar="ADDRESS",
                    help="run the tasks on this Dask cluster, e.g. tcp://10.0.0.5:8786")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
-    t.add_argument("--out", required=True, metavar="DIR")
+    t.add_argument("--out", type=_folder, required=True, metavar="DIR")
     t.add_argument("--config", help="rig config (default data/rig.toml)")
     t.set_defaults(run=_tune)
     n = sub.add_parser("nightly", help="identify, tune, validate, report, deploy")
     n.add_argument("--logs", metavar="DIR", help="the day's recordings (default: simulate one)")
-    n.add_argument("--runs", default="runs", metavar="RUNS", help="run folders (default runs)")
+    n.add_argument("--runs", type=_folder, default="runs", metavar="RUNS",
+                   help="run folders (default runs)")
     n.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="override a config value")
     n.add_argument("--quiet", action="store_true", help="no progress on the terminal")
@@ -321,7 +354,7 @@ def _parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="validate a gain table on the identified plant")
     v.add_argument("--gains", required=True, metavar="gains.json")
     v.add_argument("--identified", required=True, metavar="identified.json")
-    v.add_argument("--out", required=True, metavar="DIR")
+    v.add_argument("--out", type=_folder, required=True, metavar="DIR")
     v.add_argument("--config", help="rig config (default data/rig.toml)")
     v.set_defaults(run=_validate)
     f = sub.add_parser("firmware", help="the C header, reference controller and golden "
@@ -338,14 +371,47 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _sigint_to_main_thread() -> None:
+    """Ctrl-C as KeyboardInterrupt in this process's main thread only. SIGINT is blocked
+    before any worker process or thread exists, so the tuning's workers (which inherit the
+    mask, even through exec) never print a traceback of their own when the terminal sends
+    it to the whole process group; a watcher thread takes each SIGINT and interrupts the
+    main thread, which ends the workers as before.
+
+    The stdlib's resource tracker is started first: starting it unblocks SIGINT in the
+    calling thread (multiprocessing/resource_tracker.py, SIG_UNBLOCK after its spawn), which
+    would undo the block when loky starts it with the workers.
+    """
+    resource_tracker.ensure_running()
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+    def watch() -> None:
+        while True:
+            signal.sigwait({signal.SIGINT})
+            _thread.interrupt_main(signal.SIGINT)
+
+    threading.Thread(target=watch, name="lowg-sigint", daemon=True).start()
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run one subcommand; a LowgError becomes one line on stderr and its exit code."""
+    """Run one subcommand. A LowgError becomes one line on stderr and its exit code (2 bad
+    input, 3 internal failure, 75 runs folder busy); SIGINT one line and 130; anything else
+    is a bug: its traceback, then one line, and 3."""
     args = _parser().parse_args(argv)
+    _sigint_to_main_thread()
     try:
         return args.run(args)
     except LowgError as exc:
         print(f"lowg: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except KeyboardInterrupt:
+        print("lowg: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as exc:  # a bug: say so, and not with the exit status of a verdict
+        traceback.print_exc()
+        print(f"lowg: internal error (a bug in lowg): {type(exc).__name__}: {exc}",
+              file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

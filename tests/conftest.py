@@ -69,3 +69,13 @@ def hand_schedule(cfg):
         return GainSchedule.from_rows(rows, UNITS, {}, 0.0)
 
     return make
+
+
+@pytest.fixture(scope="session")
+def small():
+    """--set overrides of a small nightly that still runs every stage (seconds)."""
+    return ["tune.loads_kg=[10.0, 50.0]", "tune.aco_ants=6", "tune.aco_iterations=2",
+            "tune.excitation_s=2.0", "tune.objective_seeds=1", "tune.screen_keep=2",
+            "tune.grid_kp_fraction=[0.75, 1.0]", "tune.grid_integral_corner_rad_s=[50.0, 100.0]",
+            "tune.grid_derivative_time_s=[0.00015]", "tune.grid_eta_p=[0.0, 30.0]",
+            "tune.grid_eta_i=[0.0]", "tune.grid_eta_d=[0.0]", "tune.grid_dead_zone_n=[0.3]"]

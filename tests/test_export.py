@@ -18,15 +18,14 @@ from tune.export import (
     FORMAT,
     ROW_UNITS,
     RULE_VALUES,
-    GainsError,
     content_sha256,
     controller_of_row,
     gain_table,
-    read_gains,
     row_at,
     write_gains,
 )
 from tune.firmware.header import gains_header
+from tune.table import GainsError, read_gains
 
 RUN_ID = "20261215T000000Z-0badcafe"
 
@@ -192,14 +191,14 @@ def test_a_bad_table_is_one_line_naming_file_and_key(written, tmp_path):
     doc = written[1]
     cases = {
         "v1": ({**doc, "format": "lowg-gains/1"}, "not a lowg-gains/2 table"),
-        "missing": ({k: v for k, v in doc.items() if k != "loop"}, "no key 'loop'"),
+        "missing": ({k: v for k, v in doc.items() if k != "loop"}, "has no loop"),
         "edited": ({**doc, "rows": [{**doc["rows"][0], "kp_v_per_nm": 9.0}, *doc["rows"][1:]]},
                    "content_sha256 does not match"),
         "rule": ({**doc, "controller": {**doc["controller"], "dead_zone_rule": "x"}},
-                 "controller.dead_zone_rule = 'x' is not one of literal, counter"),
+                 "controller.dead_zone_rule 'x' is not one of literal, counter"),
         "width": ({**doc, "rows": [{**doc["rows"][0], "rbf_width_0": -1.0}, *doc["rows"][1:]]},
                   r"rows\[0\] \(10 kg\): RBF widths"),
-        "order": ({**doc, "rows": doc["rows"][::-1]}, "do not increase"),
+        "order": ({**doc, "rows": doc["rows"][::-1]}, "masses must strictly increase"),
     }
     for name, (bad, message) in cases.items():
         path = tmp_path / f"{name}.json"
@@ -211,7 +210,7 @@ def test_a_bad_table_is_one_line_naming_file_and_key(written, tmp_path):
                          capture_output=True, text=True, check=False)
     assert run.returncode == 2
     assert run.stderr == (f"lowg: error: {tmp_path / 'edited.json'}: content_sha256 does not "
-                          "match the content (edited?)\n")
+                          "match the table's content (edited after export?)\n")
     assert not (tmp_path / "fw").exists()
 
 

@@ -18,7 +18,6 @@ changes it. Every file is written atomically.
 
 import dataclasses
 import hashlib
-import itertools
 import json
 import math
 from collections.abc import Mapping
@@ -29,26 +28,42 @@ from pathlib import Path
 import numpy as np
 
 from rig import (
+    ConfigError,
     Controller,
     ControllerConfig,
     FeedForward,
     LearningSettings,
     LoopParams,
-    LowgError,
     PIDGains,
     RBFNet,
     RigConfig,
 )
 from rig.atomic import atomic_write
 from rig.controllers import HIDDEN, INPUTS
-from rig.jsonio import dumps, read_json
+from rig.jsonio import dumps
 
 from .schedule import GainSchedule
 
-__all__ = ["CONTENT_KEYS", "CONTROLLER_COLUMNS", "CONTROLLER_KEYS", "FORMAT",
-           "FORMAT_VERSION", "LOOP_KEYS", "ROW_UNITS", "RULES", "RULE_VALUES", "TUNER_COLUMNS",
-           "GainsError", "content_sha256", "controller_of_row", "file_sha256", "gain_table",
-           "loop_of", "read_gains", "row_at", "write_gains"]
+__all__ = [
+    "CONTENT_KEYS",
+    "CONTROLLER_COLUMNS",
+    "CONTROLLER_KEYS",
+    "FORMAT",
+    "FORMAT_VERSION",
+    "LEARNING",
+    "LOOP_KEYS",
+    "ROW_UNITS",
+    "RULES",
+    "RULE_VALUES",
+    "TUNER_COLUMNS",
+    "content_sha256",
+    "controller_of_row",
+    "file_sha256",
+    "gain_table",
+    "loop_of",
+    "row_at",
+    "write_gains",
+]
 
 FORMAT_VERSION = 2
 FORMAT = f"lowg-gains/{FORMAT_VERSION}"
@@ -107,10 +122,7 @@ RULES = {
                      "and the integrator holds what was clipped (anti-windup)",
 }
 CONTENT_KEYS = ("format", "rig_id", "run_id", "controller", "rules", "loop", "units", "rows")
-
-
-class GainsError(LowgError, ValueError):
-    """A gain table that is not a whole, consistent lowg-gains/2 document."""
+LEARNING = ("adaptive", "fixed")  # a row's learning: some rate above zero, or all zero
 
 
 def file_sha256(path: Path) -> str:
@@ -143,10 +155,10 @@ def gain_table(schedule: GainSchedule, rig: RigConfig, controller: ControllerCon
                                         if k != "mass_kg"}}
             for i, m in enumerate(schedule.masses_kg)]
     for r in rows:  # a row whose rates are all zero is a fixed-gain PID with feed-forward
-        r["learning"] = "adaptive" if r["eta_p"] or r["eta_i"] or r["eta_d"] else "fixed"
+        r["learning"] = LEARNING[0] if r["eta_p"] or r["eta_i"] or r["eta_d"] else LEARNING[1]
     ls = controller.rbf_pid
     if ls is None:
-        raise GainsError("[controller.rbf_pid] missing table")
+        raise ConfigError("[controller.rbf_pid] missing table")
     doc = {"format": FORMAT, "rig_id": rig.rig_id, "run_id": run_id,
            "controller": {"sample_time_s": controller.sample_time_s,
                           "drum_radius_m": rig.motor.drum_radius_m,
@@ -202,53 +214,6 @@ def write_gains(schedule: GainSchedule, out: Path, *, rig: RigConfig,
 
 def _is_number(v: object) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def read_gains(path: Path) -> dict:
-    """The lowg-gains/2 document in ``path``, checked whole: its format, the shared
-    constants, the loop, every controller column of every row (finite numbers, loads
-    increasing) and its content_sha256. A GainsError naming the file and key otherwise."""
-    doc = read_json(path)
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        found = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
-        raise GainsError(f"{path}: not a {FORMAT} table (format {found!r})")
-    for key in (*CONTENT_KEYS, "content_sha256"):
-        if key not in doc:
-            raise GainsError(f"{path}: no key {key!r}")
-    ctrl, loop, rows = doc["controller"], doc["loop"], doc["rows"]
-    if not isinstance(ctrl, dict):
-        raise GainsError(f"{path}: controller is not an object")
-    for key in CONTROLLER_KEYS:
-        v = ctrl.get(key)
-        if not _is_number(v) or (key == "dead_zone_samples" and not isinstance(v, int)):
-            raise GainsError(f"{path}: controller.{key} = {v!r} is not a finite number"
-                             + (" of samples" if key == "dead_zone_samples" else ""))
-    for key, legal in RULE_VALUES.items():
-        if ctrl.get(key) not in legal:
-            raise GainsError(f"{path}: controller.{key} = {ctrl.get(key)!r} is not one of "
-                             f"{', '.join(legal)}")
-    for key in LOOP_KEYS:
-        v = loop.get(key, "missing") if isinstance(loop, dict) else "missing"
-        if not (_is_number(v) or (v is None and key == "voltage_limit_v")):
-            raise GainsError(f"{path}: loop.{key} = {v!r} is not a number")
-    if not isinstance(rows, list) or not rows:
-        raise GainsError(f"{path}: rows is not a non-empty list")
-    for i, row in enumerate(rows):
-        for key in CONTROLLER_COLUMNS:
-            v = row.get(key) if isinstance(row, dict) else None
-            if not _is_number(v):
-                raise GainsError(f"{path}: rows[{i}].{key} = {v!r} is not a finite number")
-    masses = [r["mass_kg"] for r in rows]
-    if any(b <= a for a, b in itertools.pairwise(masses)):
-        raise GainsError(f"{path}: rows' mass_kg {masses} do not increase")
-    for i, row in enumerate(rows):  # the ranges of the controller's own settings
-        try:
-            controller_of_row(doc, row)
-        except LowgError as exc:
-            raise GainsError(f"{path}: rows[{i}] ({row['mass_kg']:g} kg): {exc}") from None
-    if content_sha256(doc) != doc["content_sha256"]:
-        raise GainsError(f"{path}: content_sha256 does not match the content (edited?)")
-    return doc
 
 
 def loop_of(doc: Mapping) -> LoopParams:

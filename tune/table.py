@@ -1,0 +1,141 @@
+"""The one reader of a gain table (gains.json, lowg-gains/2): complete and intact, or refused.
+
+Every consumer of a gains.json (``lowg validate``, the nightly's validation stage and its
+view of the deployed table, ``lowg firmware``) reads it here. What a table must hold comes
+from the single definition of its schema in :mod:`tune.export` (the shared ``controller``
+constants and rules, the ``loop``, every row column with its unit), so a column is required
+the day it is exported.
+"""
+
+import itertools
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+from rig.errors import LowgError
+from rig.jsonio import read_json
+
+from .export import (
+    CONTENT_KEYS,
+    CONTROLLER_KEYS,
+    FORMAT,
+    LEARNING,
+    LOOP_KEYS,
+    ROW_UNITS,
+    RULE_VALUES,
+    content_sha256,
+    controller_of_row,
+)
+
+__all__ = ["COLUMNS", "GainsError", "check_gains", "read_gains"]
+
+COLUMNS = ROW_UNITS  # every row's numeric fields and their units
+
+
+class GainsError(LowgError, ValueError):
+    """A gain table that is not a complete, intact lowg-gains/2 table (names file and key)."""
+
+
+def _number(x) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _same(a: float, b: float) -> bool:
+    return math.isclose(a, b, rel_tol=1e-9, abs_tol=0.0)
+
+
+def _kg(masses: Sequence[float]) -> str:
+    return "[" + ", ".join(f"{m:g}" for m in masses) + "] kg"
+
+
+def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
+                sample_time_s: float | None = None) -> dict:
+    """``doc`` if it is a complete lowg-gains/2 table, else a :class:`GainsError`.
+
+    Complete: the format and every content key; the ``controller`` constants finite numbers
+    (``sample_time_s`` equal to the controller's, s, when given) and its rules legal values;
+    the ``loop`` numbers (a voltage limit of null: none); ``units`` naming every column with
+    the unit lowg writes; ``rows`` a non-empty list, each row exactly the table's columns
+    (finite numbers) and its learning kind, masses strictly increasing (one row per load of
+    ``loads_kg`` when given), every row's controller within its legal ranges;
+    ``content_sha256`` matching the content.
+    """
+    def fail(what: str) -> GainsError:
+        return GainsError(f"{path}: {what}")
+
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise fail(f"not a {FORMAT} table (format "
+                   f"{doc.get('format') if isinstance(doc, dict) else None!r})")
+    for key in (*CONTENT_KEYS, "content_sha256"):
+        if key not in doc:
+            raise fail(f"has no {key}")
+    ctrl, loop, units, rows = doc["controller"], doc["loop"], doc["units"], doc["rows"]
+    if not isinstance(ctrl, dict):
+        raise fail("controller is not an object")
+    for key in CONTROLLER_KEYS:
+        v = ctrl.get(key)
+        if not _number(v) or (key == "dead_zone_samples" and not isinstance(v, int)):
+            raise fail(f"controller.{key} {v!r} is not a finite number"
+                       + (" of samples" if key == "dead_zone_samples" else ""))
+    if not ctrl["sample_time_s"] > 0:
+        raise fail(f"controller.sample_time_s {ctrl['sample_time_s']!r} is not positive")
+    if sample_time_s is not None and not _same(ctrl["sample_time_s"], sample_time_s):
+        raise fail(f"controller.sample_time_s {ctrl['sample_time_s']:g} s is not the "
+                   f"controller's {sample_time_s:g} s ([controller] sample_time_s)")
+    for key, legal in RULE_VALUES.items():
+        if ctrl.get(key) not in legal:
+            raise fail(f"controller.{key} {ctrl.get(key)!r} is not one of {', '.join(legal)}")
+    for key in LOOP_KEYS:
+        v = loop.get(key, "missing") if isinstance(loop, dict) else "missing"
+        if not (_number(v) or (v is None and key == "voltage_limit_v")):
+            raise fail(f"loop.{key} {v!r} is not a number")
+    if not isinstance(units, dict):
+        raise fail("units is not an object")
+    for name, unit in COLUMNS.items():
+        if name not in units:
+            raise fail(f"units has no {name} (a column of every table)")
+        if units[name] != unit:
+            raise fail(f"units.{name} is {units[name]!r}, lowg writes {unit!r}")
+    if not isinstance(rows, list) or not rows:
+        raise fail("rows is not a non-empty list (one row per load)")
+    for k, row in enumerate(rows):
+        if not isinstance(row, dict):
+            raise fail(f"rows[{k}] is not an object")
+        missing = [c for c in (*units, "learning") if c not in row]
+        if missing:
+            raise fail(f"rows[{k}] has no {missing[0]}")
+        extra = [c for c in row if c not in units and c != "learning"]
+        if extra:
+            raise fail(f"rows[{k}].{extra[0]} is not a column of the table's units")
+        bad = [c for c in units if not _number(row[c])]
+        if bad:
+            raise fail(f"rows[{k}].{bad[0]} {row[bad[0]]!r} is not a finite number")
+        if row["learning"] not in LEARNING:
+            raise fail(f"rows[{k}].learning {row['learning']!r} is not one of "
+                       f"{', '.join(LEARNING)}")
+    masses = [r["mass_kg"] for r in rows]
+    for k, (a, b) in enumerate(itertools.pairwise(masses), start=1):
+        if not b > a:
+            raise fail(f"rows[{k}].mass_kg {b:g} kg is not above the row before ({a:g} kg): "
+                       "masses must strictly increase")
+    if loads_kg is not None:
+        want = sorted(loads_kg)
+        if len(masses) != len(want) or not all(map(_same, masses, want)):
+            raise fail(f"rows are for {_kg(masses)}, the configured loads are {_kg(want)} "
+                       "([tune] loads_kg: one row per load)")
+    for k, row in enumerate(rows):  # the controller's own settings within their ranges
+        try:
+            controller_of_row(doc, row)
+        except LowgError as exc:
+            raise fail(f"rows[{k}] ({row['mass_kg']:g} kg): {exc}") from None
+    if doc["content_sha256"] != content_sha256(doc):
+        raise fail("content_sha256 does not match the table's content (edited after export?)")
+    return doc
+
+
+def read_gains(path: str | Path, *, loads_kg: Sequence[float] | None = None,
+               sample_time_s: float | None = None) -> dict:
+    """The complete lowg-gains/2 table in ``path`` (:func:`check_gains`); a one-line
+    :class:`GainsError` naming the file and the key otherwise."""
+    path = Path(path)
+    return check_gains(read_json(path), path, loads_kg=loads_kg, sample_time_s=sample_time_s)
