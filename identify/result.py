@@ -93,9 +93,11 @@ class IdentifiedRig:
     reference_load_mass_kg: float | None = None
     loads: tuple[tuple[float, dict[str, Estimate]], ...] = ()
     load_models: dict[str, dict] = field(default_factory=dict)
+    model_check: dict | None = None  # identify.model_check: the model on the recordings
 
     def as_dict(self) -> dict:
         return {"format": FORMAT, "reference_load_mass_kg": self.reference_load_mass_kg,
+                **({"model_check": self.model_check} if self.model_check else {}),
                 "parameters": {k: v.as_dict() for k, v in self.parameters.items()},
                 "loads": [{"load_mass_kg": m, "parameters": {k: v.as_dict()
                                                              for k, v in p.items()}}

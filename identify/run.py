@@ -23,11 +23,13 @@ from rig._fields import param, validate
 from rig.atomic import atomic_write
 from rig.errors import LowgError
 from rig.recording import Recording
+from rig.simulator import SimSettings
 
 from .buffer import BufferSettings, fit_buffer
 from .delay import DelaySettings, fit_delay
 from .friction import FrictionSettings, fit_friction, friction_torque, torque_balance
-from .result import IdentifiedRig
+from .model_check import CheckSettings, check_model
+from .result import IdentifiedRig, rig_with
 from .ripple import RippleSettings, fit_ripple
 from .signals import derivative
 
@@ -58,10 +60,11 @@ class IdentifySettings:
     ripple: RippleSettings = None  # type: ignore[assignment]
     buffer: BufferSettings = None  # type: ignore[assignment]
     delay: DelaySettings = None  # type: ignore[assignment]
+    check: CheckSettings = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         validate(self, "identify")
-        for name in ("friction", "ripple", "buffer", "delay"):
+        for name in ("friction", "ripple", "buffer", "delay", "check"):
             if getattr(self, name) is None:
                 raise IdentifyError(f"[identify.{name}] missing table")
 
@@ -125,14 +128,16 @@ def force_sensor_undone(rec: Recording, lag_s: float, window_s: float) -> Record
     return dataclasses.replace(rec, data=rec.data.assign(tension_n=tension))
 
 
-def identify(recs: list[Recording], rig: RigConfig, s: IdentifySettings
-             ) -> tuple[IdentifiedRig, dict]:
+def identify(recs: list[Recording], rig: RigConfig, s: IdentifySettings,
+             simulator: SimSettings | None = None) -> tuple[IdentifiedRig, dict]:
     """Identify friction, ripple and buffer over the loads of the day, and the loop's
     delay; also the fit data for the report's plots. From ``rig`` (the configured rig):
     the motor, the friction prior, the ripple's hold time, the force sensor's lag (undone
     for the torque balance, modelled in the buffer's fit), the configured delay (kept
     where the recordings cannot show it) and the spring model's dK_h/dm, which the
-    stiffness's load dependence is compared with and carried by outside the loads seen."""
+    stiffness's load dependence is compared with and carried by outside the loads seen.
+    With ``simulator``, the identified model is also checked on the recordings, each held
+    out in turn (:mod:`identify.model_check`)."""
     if not recs:
         raise IdentifyError("no recording to identify")
     motor, prior = rig.motor, rig.friction
@@ -182,12 +187,19 @@ def identify(recs: list[Recording], rig: RigConfig, s: IdentifySettings
                            reference_load_mass_kg=loads[-1],
                            loads=tuple((m, at(m)) for m in loads),
                            load_models={m.name: m.as_dict() for m in models if m.groups})
+    if simulator is not None:
+        def refit(others: list[Recording]) -> RigConfig:
+            return rig_with(rig, identify(others, rig, s)[0].as_dict())
+
+        check, fit_data["model_check"] = check_model(
+            recs, rig_with(rig, result.as_dict()), rig, simulator, s.check, refit)
+        result = dataclasses.replace(result, model_check=check)
     return result, fit_data
 
 
 def write_outputs(result: IdentifiedRig, fit_data: dict, out: Path) -> Path:
     """DIR/identified.json and the fit data beside it (friction_fit.csv,
-    ripple_spectrum.csv, buffer_fit.csv), each written atomically."""
+    ripple_spectrum.csv, buffer_fit.csv, model_check.csv), each written atomically."""
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for d in fit_data["sliding"]:
@@ -204,6 +216,8 @@ def write_outputs(result: IdentifiedRig, fit_data: dict, out: Path) -> Path:
     if spec:
         tables["ripple_spectrum.csv"] = pd.DataFrame({"frequency_hz": spec["welch_hz"],
                                                       "psd_nm2_per_hz": spec["welch_nm2_per_hz"]})
+    if len(fit_data.get("model_check", ())):
+        tables["model_check.csv"] = fit_data["model_check"]
     if fit_data["buffer"]:
         step = max(1, len(fit_data["buffer"]["time_s"]) // 5000)
         tables["buffer_fit.csv"] = pd.DataFrame({k: v[::step]

@@ -136,7 +136,7 @@ def _identify(args) -> int:
 
     cfg = load_config(args.config)
     recs = [read_recording(path, cfg.recording) for path in args.recordings]
-    result, fit_data = identify(recs, cfg.rig, cfg.identify)
+    result, fit_data = identify(recs, cfg.rig, cfg.identify, cfg.simulator)
     path = write_outputs(result, fit_data, args.out)
     for dup in result.diagnostics["duplicates"]:
         print(f"  left out {dup['recording']}: {dup['why']} as {dup['same_as']}")

@@ -146,7 +146,7 @@ def _identify_day(cfg: LowgConfig, recs: list, inputs: list[dict], log: logging.
     (a hold whose drum turns) is named and left out, as an unreadable one is."""
     while True:
         try:
-            return identify(recs, cfg.rig, cfg.identify)
+            return identify(recs, cfg.rig, cfg.identify, cfg.simulator)
         except IdentifyError as exc:
             if exc.path is None:
                 raise

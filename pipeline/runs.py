@@ -36,6 +36,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from identify.result import read_identified
+from reports.validate import FORMAT as VALIDATION_FORMAT
 from rig.errors import LowgError
 from rig.jsonio import read_json, write_json
 from tune.table import read_gains
@@ -46,7 +47,6 @@ __all__ = ["KILL_ENV", "RUN_FORMAT", "TABLE_FILES", "Runs", "RunsBusyError", "hi
            "identified_values", "kill_point", "open_runs", "read_history", "read_run"]
 
 RUN_FORMAT = "lowg-run/1"
-VALIDATION_FORMAT = "lowg-validation/1"
 KILL_ENV = "LOWG_KILL_AT"  # fault injection: the step at which the nightly kills itself
 TABLE_FILES = ("gains.json", "gains.csv", "gains.h")
 _RUN_ID = re.compile(r"\d{8}T\d{6}Z-[0-9a-f]{8}(-\d+)?")
@@ -85,18 +85,19 @@ def read_run(path: Path) -> dict:
 
 
 def identified_values(identified: dict) -> dict[str, float]:
-    """The values a lowg-identified/1 document identified, by parameter name."""
+    """The values a lowg-identified document identified, by parameter name."""
     return {k: v["value"] for k, v in identified["parameters"].items() if v.get("identified")}
 
 
 def _judged_peaks(path: Path) -> dict[str, float | None]:
-    """The judged cases' peak errors, N, by ``<mass>kg/<scenario>``, from validation.json."""
+    """The judged nominal cases' peak errors, N, by ``<mass>kg/<scenario>``, from
+    validation.json."""
     doc = read_json(path)
     try:
         if doc["format"] != VALIDATION_FORMAT:
             raise TypeError
         return {f"{c['mass_kg']:g}kg/{c['scenario']}": c["metrics"]["peak_error_n"]
-                for c in doc["cases"] if c["judged"]}
+                for c in doc["cases"] if c["judged"] and c["stress"] == "nominal"}
     except (KeyError, TypeError, ValueError):
         raise LowgError(f"{path}: not a {VALIDATION_FORMAT} file with judged cases") from None
 

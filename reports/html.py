@@ -17,9 +17,12 @@ import plotly.graph_objects as go
 from plotly.offline import get_plotlyjs
 from plotly.subplots import make_subplots
 
+from identify.result import FORMATS_READ as IDENTIFIED_FORMATS
+from reports.validate import FORMAT as VALIDATION_FORMAT
 from rig.atomic import atomic_write
 from rig.errors import LowgError
 from rig.jsonio import read_json
+from tune.export import FORMAT as GAINS_FORMAT
 
 __all__ = ["render_report"]
 
@@ -97,9 +100,9 @@ class _Report:
     def __init__(self, run_dir: Path) -> None:
         self.dir = run_dir
         self.run = _json(run_dir / "run.json", "lowg-run/1") or {}
-        self.validation = _json(run_dir / "validate" / "validation.json", "lowg-validation/1")
-        self.identified = _json(run_dir / "identify" / "identified.json", "lowg-identified/1")
-        self.gains = _json(run_dir / "tune" / "gains.json", "lowg-gains/1")
+        self.validation = _json(run_dir / "validate" / "validation.json", VALIDATION_FORMAT)
+        self.identified = _json(run_dir / "identify" / "identified.json", *IDENTIFIED_FORMATS)
+        self.gains = _json(run_dir / "tune" / "gains.json", GAINS_FORMAT)
         self.context = _json(run_dir / "context.json") or {}
         self.n_figures = 0
 
@@ -478,14 +481,14 @@ class _Report:
         return "\n".join(parts)
 
 
-def _json(path: Path, fmt: str | None = None):
-    """A strict JSON object's content (of format ``fmt`` when given); None if the file is
-    absent, a LowgError naming it if it is damaged."""
+def _json(path: Path, *formats: str):
+    """A strict JSON object's content (of one of ``formats`` when given); None if the file
+    is absent, a LowgError naming it if it is damaged."""
     if not path.is_file():
         return None
     doc = read_json(path)
-    if not isinstance(doc, dict) or (fmt is not None and doc.get("format") != fmt):
-        raise LowgError(f"{path}: not a {fmt or 'JSON object'} file")
+    if not isinstance(doc, dict) or (formats and doc.get("format") not in formats):
+        raise LowgError(f"{path}: not a {' or '.join(formats) or 'JSON object'} file")
     return doc
 
 

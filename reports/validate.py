@@ -64,7 +64,7 @@ class ValidateSettings:
     step_settle_s: float = param(lo=0.0, lo_open=True, hi=100.0, unit="s")
     paper_s: float = param(lo=3.5, hi=1e4, unit="s")
     step_s: float = param(lo=0.5, hi=1e4, unit="s")
-    average_s: float = param(lo=0.0, hi=1.0, unit="s")
+    average_s: float = param(lo=0.0, hi=0.05, unit="s")  # a force sensor's bandwidth at most
     monte_carlo_n: int = param(lo=16, hi=10**5)  # floors: docs/nightly.md, "Safety floors"
     min_pass_rate: float = param(lo=0.9, hi=1.0)
     seed: int = param(lo=0, hi=2**63)

@@ -154,7 +154,9 @@ class RBFNet:
 
 @dataclass(frozen=True, eq=False)
 class Controller:
-    """One controller: 'open_loop' (voltage held), 'pid' or 'rbf_pid', feed-forward optional.
+    """One controller: 'open_loop' (voltage held), 'pid' or 'rbf_pid', feed-forward optional,
+    or 'replay': the voltages of ``replay_v`` computed one per sample (a recording's own,
+    played back through the loop to check a model against it).
 
     Its error is r (F_ref - F_m) with ``drum_radius_m`` r, and its output is clipped at
     ``voltage_limit_v`` with the integrator holding what is applied (anti-windup). Left
@@ -170,12 +172,16 @@ class Controller:
     learning: LearningSettings | None = None
     drum_radius_m: float | None = None  # m
     voltage_limit_v: float | None = None  # V
+    replay_v: np.ndarray | None = None  # V, one per sample
 
     def __post_init__(self) -> None:
-        if self.kind not in ("open_loop", "pid", "rbf_pid"):
-            raise ConfigError(f"controller kind {self.kind!r} is not open_loop, pid or rbf_pid")
+        if self.kind not in ("open_loop", "pid", "rbf_pid", "replay"):
+            raise ConfigError(f"controller kind {self.kind!r} is not open_loop, pid, rbf_pid "
+                              "or replay")
         if self.kind == "rbf_pid" and (self.net is None or self.learning is None):
             raise ConfigError("an rbf_pid controller needs a net and learning settings")
+        if (self.kind == "replay") != (self.replay_v is not None):
+            raise ConfigError("a replay controller, and it alone, has voltages to replay")
 
     def with_feedforward(self, ff: FeedForward | None) -> "Controller":
         """The same controller with feed-forward ``ff`` (None: none)."""
@@ -208,3 +214,8 @@ class ControllerConfig:
     def open_loop(self) -> Controller:
         """Voltage held at its starting value (e.g. the drum braked)."""
         return Controller("open_loop", self.pid, self.sample_time_s)
+
+    def replay(self, voltages_v: np.ndarray) -> Controller:
+        """The voltages a controller computed, one per sample, played back."""
+        return Controller("replay", self.pid, self.sample_time_s,
+                          replay_v=np.asarray(voltages_v, dtype=float))

@@ -37,7 +37,7 @@ NU_HIST = 12  # computed voltages kept for the delay (up to 10 periods, see rig.
  C_ETAD, C_DZ, C_DZRULE, C_DZN, C_KPMIN, C_KPMAX, C_KIMIN, C_KIMAX, C_KDMIN, C_KDMAX,
  C_BMIN, C_R, C_UMAX) = range(24)
 N_CTRL = 24  # C_R, C_UMAX: the controller's drum radius and voltage limit (its own, or the plant's)
-KIND_OPEN, KIND_PID, KIND_RBF = 0, 1, 2
+KIND_OPEN, KIND_PID, KIND_RBF, KIND_REPLAY = 0, 1, 2, 3
 
 SIGNALS = (
     "tension_n", "tension_measured_n", "reference_n", "rod_angle_rad", "drum_angle_rad",
@@ -122,8 +122,8 @@ def _clamp(v, lo, hi):
 
 @numba.njit(cache=True)
 def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0,
-             accel, jerk, fref, ripple, fnoise, anoise, ts, n_sub, k_static, braked, div_n,
-             slot, out, diverged):
+             accel, jerk, fref, uplay, ripple, fnoise, anoise, ts, n_sub, k_static, braked,
+             div_n, slot, out, diverged):
     n = fref.shape[1]
     h = ts / n_sub
     r, la, tp, kt, visc = pp[j, P_R], pp[j, P_LA], pp[j, P_TP], pp[j, P_KT], pp[j, P_B]
@@ -207,7 +207,9 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0,
                             out[j, q, kk] = np.nan
                     return
                 uff = 0.0
-                if kind != KIND_OPEN:
+                if kind == KIND_REPLAY:
+                    u_prev = uplay[j, k]
+                elif kind != KIND_OPEN:
                     e = rc * (f_ref - force_m)
                     ef = ef1 + beta * (e - ef1)
                     xc1, xc2, xc3 = e - e1, e, ef - 2.0 * ef1 + ef2
@@ -293,15 +295,15 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0,
 
 @numba.njit(cache=True, parallel=True)
 def run_batch(ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0,
-              accel, jerk, fref, ripple, fnoise, anoise, ts, n_sub, k_static, braked, div_n,
-              slot, out, diverged):
+              accel, jerk, fref, uplay, ripple, fnoise, anoise, ts, n_sub, k_static, braked,
+              div_n, slot, out, diverged):
     """Simulate every candidate j; traces into out[j, slot[s], k], divergence step into diverged.
     adf, bdf: the two parts of the plant step a delay ends in (where it does not end on a
     plant step)."""
     for j in numba.prange(pp.shape[0]):
         _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0,
-                 u0, accel, jerk, fref, ripple, fnoise, anoise, ts, n_sub, k_static, braked,
-                 div_n, slot, out, diverged)
+                 u0, accel, jerk, fref, uplay, ripple, fnoise, anoise, ts, n_sub, k_static,
+                 braked, div_n, slot, out, diverged)
 
 
 @numba.njit(cache=True, parallel=True)

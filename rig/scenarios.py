@@ -25,9 +25,11 @@ __all__ = [
     "AccelSine",
     "AccelStep",
     "AccelSweep",
+    "AccelTable",
     "PositionChirp",
     "Scenario",
     "ScenarioConfig",
+    "StartState",
     "VelocityStaircase",
     "band_limited_noise",
 ]
@@ -187,6 +189,37 @@ class PositionChirp:
         return np.where(t <= self.duration_s, j, 0.0)
 
 
+@dataclass(frozen=True, eq=False)
+class AccelTable:
+    """A recorded load acceleration: one value per period of ``sample_time_s``, held."""
+
+    values_m_s2: np.ndarray
+    sample_time_s: float
+
+    def accel(self, t, rng):
+        k = np.clip(np.floor(t / self.sample_time_s + 1e-9).astype(np.int64), 0,
+                    len(self.values_m_s2) - 1)
+        return self.values_m_s2[k]
+
+    def jerk(self, t):
+        return np.zeros_like(t)
+
+
+@dataclass(frozen=True)
+class StartState:
+    """A recorded start (equilibrium coordinates: T_p = m g, the load's height counted from
+    its start): the plant's state at t = 0 and the voltage applied before it."""
+
+    current_a: float
+    drum_velocity_rad_s: float
+    drum_angle_rad: float  # from the angle at which the rod is horizontal
+    load_velocity_m_s: float
+    force_sensor_n: float  # the force sensor's reading minus m g
+    accel_sensor_m_s2: float
+    voltage_v: float
+    stuck: bool
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A closed-loop (or braked) case: load motion, reference, start state, duration."""
@@ -199,6 +232,7 @@ class Scenario:
     friction_preload_nm: float = 0.0  # equilibrium only: torque friction holds at start
     drum_braked: bool = False
     static_until_s: float = 0.0  # no gain learning (and no divergence check) before this
+    start: StartState | None = None  # equilibrium only: a recorded start instead of rest
 
     def __post_init__(self) -> None:
         if self.coordinates not in ("equilibrium", "deviation"):

@@ -84,7 +84,7 @@ def _controller_row(ctrl: Controller, plant: RigParams) -> np.ndarray:
     row[kernel.C_UMAX] = (plant.loop.voltage_limit_v if ctrl.voltage_limit_v is None
                           else ctrl.voltage_limit_v)
     row[kernel.C_KIND] = {"open_loop": kernel.KIND_OPEN, "pid": kernel.KIND_PID,
-                          "rbf_pid": kernel.KIND_RBF}[ctrl.kind]
+                          "rbf_pid": kernel.KIND_RBF, "replay": kernel.KIND_REPLAY}[ctrl.kind]
     row[kernel.C_KP:kernel.C_KD + 1] = ctrl.gains.incremental(ts)
     row[kernel.C_BETA] = ts / (ctrl.gains.derivative_filter_s + ts)
     if ctrl.feedforward is not None:
@@ -189,6 +189,8 @@ def simulate(plants: RigParams | Sequence[RigParams],
     u0 = np.zeros(n_cand)
     accel = np.empty((n_cand, n))
     jerk = np.empty((n_cand, n))
+    stuck0 = np.ones(n_cand, dtype=np.bool_)
+    uplay = np.zeros((n_cand, n if any(c.replay_v is not None for c in controllers) else 0))
     fref = np.empty((n_cand, n))
     n_rip = max(math.floor(t[-1] / p.ripple.sample_time_s + 1e-9) + 1 for p in plants)
     ripple = np.zeros((n_cand, n_rip))
@@ -212,8 +214,16 @@ def simulate(plants: RigParams | Sequence[RigParams],
         cp[j] = _controller_row(ctrl, p)
         if ctrl.net is not None:
             net_c[j], net_b[j], net_w[j] = ctrl.net.centres, ctrl.net.widths, ctrl.net.weights
-        x0[j, 0] = start_current_a(p, scenario)
-        u0[j] = m.resistance_ohm * x0[j, 0]
+        if scenario.start is None:
+            x0[j, 0] = start_current_a(p, scenario)
+            u0[j] = m.resistance_ohm * x0[j, 0]
+        else:
+            st = scenario.start
+            x0[j] = (st.current_a, st.drum_velocity_rad_s, st.drum_angle_rad, 0.0,
+                     st.load_velocity_m_s, st.force_sensor_n, st.accel_sensor_m_s2)
+            u0[j], stuck0[j] = st.voltage_v, st.stuck
+        if ctrl.replay_v is not None:
+            uplay[j, :min(n, len(ctrl.replay_v))] = ctrl.replay_v[:n]
         rng = noise_streams(int(seed))
         rng_ripple, rng_dist, rng_force, rng_accel = (
             rng["ripple"], rng["disturbance"], rng["force_sensor"], rng["accelerometer"])
@@ -231,8 +241,8 @@ def simulate(plants: RigParams | Sequence[RigParams],
     diverged = np.full(n_cand, -1, dtype=np.int64)
     k_static = round(scenario.static_until_s / ts)
     kernel.run_batch(ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0,
-                     np.ones(n_cand, dtype=np.bool_), u0, accel, jerk, fref, ripple, fnoise,
-                     anoise, ts, settings.plant_substeps, k_static, scenario.drum_braked,
+                     stuck0, u0, accel, jerk, fref, uplay, ripple, fnoise, anoise, ts,
+                     settings.plant_substeps, k_static, scenario.drum_braked,
                      settings.divergence_error_n, slot, out, diverged)
     traces = {name: out[:, i, :] for i, name in enumerate(names)}
     return SimResult(t, traces, np.where(diverged >= 0, diverged * ts, np.nan), scenario)

@@ -35,7 +35,7 @@ def tiny(small):
     """The small nightly smaller still: one grid point, in this process (no workers)."""
     return [*small, "tune.n_jobs=1", "tune.aco_ants=2", "tune.aco_iterations=1",
             "tune.excitation_s=0.5", "tune.validation_s=3.5", "tune.screen_keep=1",
-            "tune.grid_kp_v_per_nm=[5.0]", "tune.grid_ki_v_per_nm_s=[2700.0]",
+            "tune.grid_kp_fraction=[1.0]", "tune.grid_integral_corner_rad_s=[100.0]",
             "tune.grid_eta_p=[0.0]", "validate.paper_s=3.5", "validate.step_s=1.0"]
 
 

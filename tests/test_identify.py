@@ -201,3 +201,41 @@ def test_without_the_computed_voltage_the_configured_delay_is_kept(tmp_path):
     assert not est.identified
     assert est.value == load_config().rig.loop.delay_periods
     assert "/rig/controller u_v" in est.note
+
+
+def test_the_identified_model_predicts_recordings_the_configured_one_does_not(tmp_path):
+    # Issue 13, item 4: a rig whose friction and buffer differ from the config. Replayed
+    # with the recorded voltage, load motion and start, the identified model predicts the
+    # recorded tension better than its mean (fit >= 0 %, the check passes) and the
+    # configured model far worse (fit below -100 %); the drum speed follows the load either
+    # way (> 90 %); each recording also predicted by the model identified without it.
+    truth = load_config(overrides=["friction.coulomb_pos_nm=3.0", "friction.coulomb_neg_nm=1.2",
+                                   "friction.viscous_nm_s_per_rad=0.09",
+                                   "buffer.rod_damping_n_m_s_per_rad=0.8"])
+    cfg = load_config()
+    recs = []
+    for k, (experiment, duration) in enumerate({"friction_sweep": 30.0, "disturbance": 6.0,
+                                                "buffer_excitation": 10.0}.items()):
+        path = tmp_path / f"{experiment}.mcap"
+        simulate_experiment(truth.experiments(), experiment, 30.0, path, duration_s=duration,
+                            seed=k, start_ns=EPOCH_NS + k * 3600 * 10**9)
+        recs.append(read_recording(path, cfg.recording))
+    result, fit_data = identify(recs, cfg.rig, cfg.identify, cfg.simulator)
+    check = result.model_check
+    assert check["passed"], check
+    entries = {e["recording"]: e for e in check["recordings"]}
+    assert set(entries) == {"friction_sweep.mcap", "disturbance.mcap"}  # closed loop, moving
+    for e in entries.values():
+        assert e["fit_tension_pct"] >= 0.0
+        assert e["fit_tension_pct_configured"] < -100.0
+        assert e["fit_speed_pct"] > 90.0
+        assert e["fit_tension_pct_held_out"] is not None
+        assert 0.0 <= e["whiteness_p"] <= 1.0
+    assert set(fit_data["model_check"]["recording"]) == set(entries)
+    # The gate: the configured (wrong) model as if identified fails the check, naming both.
+    from identify.model_check import check_model
+
+    wrong, _ = check_model(recs, cfg.rig, cfg.rig, cfg.simulator, cfg.identify.check,
+                           refit=lambda others: cfg.rig)
+    assert not wrong["passed"]
+    assert sorted(wrong["failing"]) == sorted(entries)
