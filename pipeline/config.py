@@ -210,13 +210,20 @@ def _check_loads(cfg: LowgConfig) -> None:
         raise ConfigError(f"{name} goes above [rig] mass_max_kg = {rig.mass_max_kg:g} kg")
 
 
+# A signal the recording layer can take from elsewhere: the load mass from the rig
+# metadata, a mapped rig_info message or [recording.defaults] (docs/recordings.md).
+OTHER_SOURCES = ("setpoint_mass_kg",)
+
+
 @functools.cache
 def _lowg_signals() -> tuple[str, ...]:
     """The signals lowg's stages read by name: those the shipped data/rig.toml maps as
-    required (a config may map them to other topics, fields and scales)."""
+    required (a config may map them to other topics, fields and scales), but for the ones
+    with other sources."""
     with DEFAULT_RIG_CONFIG.open("rb") as fh:
         signals = tomllib.load(fh)["recording"]["signals"]
-    return tuple(s["name"] for s in signals if s.get("required", True))
+    return tuple(s["name"] for s in signals if s.get("required", True)
+                 and s["name"] not in OTHER_SOURCES)
 
 
 def _check_signals(recording: RecordingConfig) -> None:

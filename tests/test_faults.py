@@ -36,7 +36,7 @@ def tiny(small):
     return [*small, "tune.n_jobs=1", "tune.aco_ants=2", "tune.aco_iterations=1",
             "tune.excitation_s=0.5", "tune.validation_s=3.5", "tune.screen_keep=1",
             "tune.grid_kp_fraction=[1.0]", "tune.grid_integral_corner_rad_s=[100.0]",
-            "tune.grid_eta_p=[0.0]", "validate.paper_s=3.5", "validate.step_s=1.0"]
+            "tune.grid_eta_p=[0.0]", "validate.paper_s=3.5"]
 
 
 @pytest.fixture(scope="module")

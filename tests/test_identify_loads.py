@@ -141,15 +141,13 @@ def test_every_row_gets_the_plant_of_its_own_load(three_loads, cfg):
             assert lo - 1e-12 <= drawn.at_mass(mass).friction.coulomb_pos_nm <= hi + 1e-12
 
 
-def test_the_nightly_on_three_loads_is_judged_by_validation(three_loads, tmp_path):
+def test_the_nightly_on_three_loads_is_judged_by_validation(three_loads, tmp_path, small):
     # Issue 16: the nightly on that day passes or fails on validation, never on an
     # identified value (it stopped with "[friction] stribeck_pos_nm = -2.396 ...").
-    from test_nightly import SMALL
-
     from pipeline.nightly import run_nightly
 
     folder, *_ = three_loads
-    code, run = run_nightly(tmp_path / "runs", logs=folder, overrides=SMALL)
+    code, run = run_nightly(tmp_path / "runs", logs=folder, overrides=small)
     assert code in (0, 1)
     doc = json.loads((run / "identify" / "identified.json").read_text())
     assert [x["load_mass_kg"] for x in doc["loads"]] == [10.0, 30.0, 50.0]

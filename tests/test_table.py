@@ -7,7 +7,7 @@ import json
 import pytest
 
 from rig.errors import LowgError
-from tune.export import content_sha256, write_gains
+from tune.export import CONTENT_KEYS, content_sha256, write_gains
 from tune.table import COLUMNS, GainsError, read_gains
 
 LOADS = (10.0, 20.0, 30.0, 40.0, 50.0)
@@ -24,7 +24,7 @@ def table(cfg, hand_schedule, tmp_path_factory):
 
 
 def _write(tmp_path, doc, rehash=True):
-    if rehash:  # each defect refused on its own, not only by the hash
+    if rehash and all(k in doc for k in CONTENT_KEYS):  # each defect on its own, not by the hash
         doc["content_sha256"] = content_sha256(doc)
     path = tmp_path / "gains.json"
     path.write_text(json.dumps(doc))

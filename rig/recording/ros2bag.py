@@ -10,6 +10,7 @@ that the ROS 2 path is tested and benchmarked on data whose truth is known.
 | /load_cell/wrench | geometry_msgs/msg/WrenchStamped | wrench.force.z: tension, N |
 | /drive/voltage | std_msgs/msg/Float64 | data: armature voltage, V |
 | /drive/current | std_msgs/msg/Float64 | data: armature current, mA |
+| /drive/command | std_msgs/msg/Float64 | data: the voltage the controller computed, V |
 | /joint_states | sensor_msgs/msg/JointState | drum and rod: position (rad), velocity (rad/s) |
 | /load/imu | sensor_msgs/msg/Imu | linear_acceleration.z: load acceleration, m/s^2 |
 | /stage/state | sensor_msgs/msg/JointState | stage: position (m), velocity (m/s) |
@@ -91,6 +92,11 @@ def _messages(raw: RawRead, info: Mapping[str, object]) -> dict[str, tuple[str, 
         "/rig/info": ("std_msgs/msg/String", [
             (int(t["/rig/setpoint"][0]), _T["std_msgs/msg/String"](data=json.dumps(info)))]),
     }
+    if "/rig/controller" in v:
+        out["/drive/command"] = ("std_msgs/msg/Float64", [
+            (ts, f64(data=x)) for ts, x in zip(t["/rig/controller"].tolist(),
+                                               v["/rig/controller"]["u_v"].tolist(),
+                                               strict=True)])
     if "position_m" in load and not np.isnan(load["position_m"]).all():
         out["/stage/state"] = ("sensor_msgs/msg/JointState", [
             (ts, joint(header=_header(ts, "stage"), name=["stage"], position=np.array([p]),
