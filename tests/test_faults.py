@@ -420,8 +420,8 @@ def _bad_input(tmp: Path, runs: Path, case: str) -> tuple[list[str], str]:
         return ([*outs["simulate"], str(tmp / "x.mcap"), "--seed", "-1"],
                 "argument --seed: '-1' is not a whole number of at least 0")
     sets = {"no loads": ("tune.loads_kg=[]", "[tune] loads_kg = [] needs at least two loads"),
-            "no signals": ("recording.signals=[]", "[recording] signals does not map tension_n "
-                                                   "as required"),
+            "no signals": ("recording.signals=[]", "[recording] signals is empty: map at least "
+                                                   "the required signals"),
             "a load twice": ("tune.loads_kg=[30,30]", "[tune] loads_kg = [30, 30] has 30 kg "
                                                       "twice"),
             "the largest load left out": ("tune.loads_kg=[10,40]", "[tune] loads_kg = [10, 40] "
@@ -499,7 +499,8 @@ def test_a_task_past_its_time_limit_is_an_internal_failure_exit_3(runs, base, ti
     slow = [*tiny, "tune.n_jobs=2", "tune.task_timeout_s=1", "tune.aco_ants=400",
             "tune.aco_iterations=100", "tune.excitation_s=60"]
     done = _lowg(*_nightly(runs, base[1], slow))
-    _one_line(done, 3, "lowg: error: the task load 10 kg: RBF start by the ant colony")
+    _one_line(done, 3, "lowg: error: the task ")
+    assert "load 10 kg: RBF start by the ant colony" in done.stderr
     assert "ran past task_timeout_s = 1 s" in done.stderr
     _night(runs, base[1], tiny, capsys)
     _consistent(runs)
