@@ -36,6 +36,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from identify.result import read_identified
+from reports.validate import FORMAT as VALIDATION_FORMAT
 from rig.errors import LowgError
 from rig.jsonio import read_json, write_json
 from tune.table import read_gains
@@ -46,7 +47,8 @@ __all__ = ["KILL_ENV", "RUN_FORMAT", "TABLE_FILES", "Runs", "RunsBusyError", "hi
            "identified_values", "kill_point", "open_runs", "read_history", "read_run"]
 
 RUN_FORMAT = "lowg-run/1"
-VALIDATION_FORMAT = "lowg-validation/1"
+# validation.json as lowg writes it, and as runs before the loop model did (the cases alike)
+VALIDATION_FORMATS = ("lowg-validation/1", VALIDATION_FORMAT)
 KILL_ENV = "LOWG_KILL_AT"  # fault injection: the step at which the nightly kills itself
 TABLE_FILES = ("gains.json", "gains.csv", "gains.h")
 _RUN_ID = re.compile(r"\d{8}T\d{6}Z-[0-9a-f]{8}(-\d+)?")
@@ -93,7 +95,7 @@ def _judged_peaks(path: Path) -> dict[str, float | None]:
     """The judged cases' peak errors, N, by ``<mass>kg/<scenario>``, from validation.json."""
     doc = read_json(path)
     try:
-        if doc["format"] != VALIDATION_FORMAT:
+        if doc["format"] not in VALIDATION_FORMATS:
             raise TypeError
         return {f"{c['mass_kg']:g}kg/{c['scenario']}": c["metrics"]["peak_error_n"]
                 for c in doc["cases"] if c["judged"]}

@@ -17,12 +17,16 @@ import plotly.graph_objects as go
 from plotly.offline import get_plotlyjs
 from plotly.subplots import make_subplots
 
+from identify.result import FORMATS_READ
+from reports.validate import FORMAT as VALIDATION_FORMAT
 from rig.atomic import atomic_write
 from rig.errors import LowgError
 from rig.jsonio import read_json
+from tune.export import FORMAT as GAINS_FORMAT
 
 __all__ = ["render_report"]
 
+VALIDATION_FORMATS = ("lowg-validation/1", VALIDATION_FORMAT)  # /1: runs before the loop model
 PAPER_DEVIATION_PCT = 60.0  # the paper's improvement over its PID: peak deviation
 PAPER_SETTLING_PCT = 50.0  # and settling time
 MAX_POINTS = 2000  # per displayed trace
@@ -96,10 +100,10 @@ class _Report:
 
     def __init__(self, run_dir: Path) -> None:
         self.dir = run_dir
-        self.run = _json(run_dir / "run.json", "lowg-run/1") or {}
-        self.validation = _json(run_dir / "validate" / "validation.json", "lowg-validation/1")
-        self.identified = _json(run_dir / "identify" / "identified.json", "lowg-identified/1")
-        self.gains = _json(run_dir / "tune" / "gains.json", "lowg-gains/1")
+        self.run = _json(run_dir / "run.json", ("lowg-run/1",)) or {}
+        self.validation = _json(run_dir / "validate" / "validation.json", VALIDATION_FORMATS)
+        self.identified = _json(run_dir / "identify" / "identified.json", FORMATS_READ)
+        self.gains = _json(run_dir / "tune" / "gains.json", (GAINS_FORMAT,))
         self.context = _json(run_dir / "context.json") or {}
         self.n_figures = 0
 
@@ -478,14 +482,14 @@ class _Report:
         return "\n".join(parts)
 
 
-def _json(path: Path, fmt: str | None = None):
-    """A strict JSON object's content (of format ``fmt`` when given); None if the file is
-    absent, a LowgError naming it if it is damaged."""
+def _json(path: Path, formats: tuple[str, ...] = ()):
+    """A strict JSON object's content (of one of ``formats`` when given); None if the file
+    is absent, a LowgError naming it if it is damaged."""
     if not path.is_file():
         return None
     doc = read_json(path)
-    if not isinstance(doc, dict) or (fmt is not None and doc.get("format") != fmt):
-        raise LowgError(f"{path}: not a {fmt or 'JSON object'} file")
+    if not isinstance(doc, dict) or (formats and doc.get("format") not in formats):
+        raise LowgError(f"{path}: not a {' or '.join(formats) or 'JSON object'} file")
     return doc
 
 
