@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from identify.result import read_identified, relative_half_widths, rig_with
+from identify.result import describe_plant, read_identified, relative_half_widths, rig_with
 from identify.run import IdentifyError, identify, write_outputs
 from reports.validate import validate_gains
 from rig.atomic import atomic_write
@@ -36,7 +36,7 @@ from tune.table import read_gains
 
 from .config import LowgConfig, load_config
 from .progress import Bar
-from .runs import RUN_FORMAT, Runs, identified_values, kill_point, open_runs
+from .runs import RUN_FORMAT, Runs, identified_values, judged_peaks, kill_point, open_runs
 
 __all__ = ["run_nightly", "write_validation"]
 
@@ -159,22 +159,33 @@ def _identify_day(cfg: LowgConfig, recs: list, inputs: list[dict], log: logging.
                 raise LowgError(f"no recording of the day can be used (last: {exc})") from None
 
 
-def _context(cfg: LowgConfig, runs: Runs, work: Path, now: dict, log: logging.Logger
-             ) -> list[dict]:
+def _context(cfg: LowgConfig, runs: Runs, work: Path, now: dict, plants: list[dict],
+             log: logging.Logger) -> list[dict]:
     """Write context.json, what the report shows beside tonight's run (``now``: its
-    history entry); return the drift flags."""
+    history entry; ``plants``: each row's plant, ``identify.result.describe_plant``);
+    return the drift flags."""
     history = runs.history()
     drift = _drift(now["parameters"], history, cfg.nightly.drift_fraction,
                    cfg.nightly.drift_runs)
     last_passed = next((h for h in reversed(history) if h["passed"]), None)
     previous = (runs.path / last_passed["folder"] / "identify" / "identified.json"
                 if last_passed else None)
+    past = [{**{k: h[k] for k in now if k != "ci95"},
+             "ci95": _intervals(_earlier(runs.path / h["folder"] / "identify" /
+                                         "identified.json", read_identified, log))}
+            for h in history]
     write_json(work / "context.json", {
-        "history": [{k: h[k] for k in now} for h in history] + [now],
+        "history": [*past, now],
         "previous_identified": _earlier(previous, read_identified, log),
         "deployed_before": runs.deployed_table,
-        "drift": drift})
+        "drift": drift, "plants": plants})
     return drift
+
+
+def _intervals(identified: dict | None) -> dict[str, list[float]]:
+    """The 95 % intervals of the identified values (none of a run whose file is gone)."""
+    return {k: v["ci95"] for k, v in (identified or {"parameters": {}})["parameters"].items()
+            if v.get("identified") and v.get("ci95")}
 
 
 def _logger(path: Path) -> logging.Logger:
@@ -257,9 +268,13 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
                                             cfg.margins, cfg.stress)
         write_validation(work / "validate", validation, traces)
     passed = bool(validation["passed"])
-    drift = _context(cfg, runs, work, {"run_id": run_id, "created_at": created.isoformat(),
-                                       "passed": passed,
-                                       "parameters": identified_values(identified)}, log)
+    now = {"run_id": run_id, "created_at": created.isoformat(), "passed": passed,
+           "parameters": identified_values(identified), "metrics": judged_peaks(validation),
+           "ci95": _intervals(identified)}
+    plants = [{"mass_kg": row["mass_kg"],
+               "parameters": describe_plant(rig, identified, row["mass_kg"])}
+              for row in gains["rows"]]
+    drift = _context(cfg, runs, work, now, plants, log)
     run = {"format": RUN_FORMAT, "run_id": run_id, "created_at": created.isoformat(),
            "logs": str(logs) if logs is not None else None, "inputs": inputs,
            "config": str(cfg.path), "config_sha256": config_sha, "overrides": overrides,

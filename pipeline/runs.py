@@ -44,7 +44,8 @@ from tune.table import read_gains
 from .outputs import out_folder
 
 __all__ = ["KILL_ENV", "RUN_FORMAT", "TABLE_FILES", "Runs", "RunsBusyError", "history_row",
-           "identified_values", "kill_point", "open_runs", "read_history", "read_run"]
+           "identified_values", "judged_peaks", "kill_point", "open_runs", "read_history",
+           "read_run"]
 
 RUN_FORMAT = "lowg-run/1"
 # validation.json as lowg writes it, and as runs before the loop model did (the cases alike)
@@ -91,14 +92,21 @@ def identified_values(identified: dict) -> dict[str, float]:
     return {k: v["value"] for k, v in identified["parameters"].items() if v.get("identified")}
 
 
+def judged_peaks(validation: dict) -> dict[str, float | None]:
+    """The judged nominal cases' peak errors, N, by ``<mass>kg/<scenario>``, of a validation
+    document (the stress set's are its own cases: they do not overwrite the nominal ones)."""
+    return {f"{c['mass_kg']:g}kg/{c['scenario']}": c["metrics"]["peak_error_n"]
+            for c in validation["cases"]
+            if c["judged"] and c.get("stress", "nominal") == "nominal"}
+
+
 def _judged_peaks(path: Path) -> dict[str, float | None]:
-    """The judged cases' peak errors, N, by ``<mass>kg/<scenario>``, from validation.json."""
+    """:func:`judged_peaks` of a validation.json file."""
     doc = read_json(path)
     try:
         if doc["format"] not in VALIDATION_FORMATS:
             raise TypeError
-        return {f"{c['mass_kg']:g}kg/{c['scenario']}": c["metrics"]["peak_error_n"]
-                for c in doc["cases"] if c["judged"]}
+        return judged_peaks(doc)
     except (KeyError, TypeError, ValueError):
         raise LowgError(f"{path}: not a {VALIDATION_FORMAT} file with judged cases") from None
 
