@@ -1,98 +1,138 @@
-"""The nightly report: one self-contained, offline HTML file from a run folder.
+"""The nightly report: one HTML page from a run folder, every plot interactive, offline.
 
 ``render_report(run_dir)`` reads only the run folder (docs/nightly.md) and writes
-``run_dir/report.html`` atomically, plotly.js embedded once, every plot interactive. Any
-piece that is absent (a file, or a null in a document) is shown as "not available"; a
-damaged one (not strict JSON, another format, a truncated traces.npz) is a LowgError naming
-the file.
+``run_dir/report.html`` atomically. Its first screen answers "is tonight's table good, what
+changed, why" (:mod:`reports.summary`); the plots follow, then the detail tables, collapsed.
+plotly.js is one copy per runs folder, ``RUNS/assets/plotly-<version>.min.js`` beside the
+run folders, referenced relatively (the page still opens offline); ``standalone=True``
+writes ``run_dir/report-standalone.html`` with plotly.js inside, one file to mail. Any piece
+that is absent (a file, or a null in a document) is shown as "not available"; a damaged
+one (not strict JSON, another format, a truncated traces.npz) is a LowgError naming the
+file.
 """
 
-import html
+import tomllib
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import plotly.graph_objects as go
-from plotly.offline import get_plotlyjs
+from plotly.offline import get_plotlyjs, get_plotlyjs_version
 from plotly.subplots import make_subplots
 
 from identify.result import FORMATS_READ
-from reports.validate import FORMAT as VALIDATION_FORMAT
 from rig.atomic import atomic_write
 from rig.errors import LowgError
 from rig.jsonio import read_json
 from tune.export import FORMAT as GAINS_FORMAT
 
-__all__ = ["render_report"]
+from . import details
+from ._cells import NA, bullets, e, interval, num, pct, table, text
+from .summary import VALIDATION_FORMATS, Limits, by_load, case_key, changes, onset, why, worst_first
 
-VALIDATION_FORMATS = ("lowg-validation/1", VALIDATION_FORMAT)  # /1: runs before the loop model
-PAPER_DEVIATION_PCT = 60.0  # the paper's improvement over its PID: peak deviation
-PAPER_SETTLING_PCT = 50.0  # and settling time
-MAX_POINTS = 2000  # per displayed trace
+__all__ = ["ASSETS", "render_report"]
+
+ASSETS = "assets"  # beside the run folders: RUNS/assets/plotly-<version>.min.js
+MAX_POINTS = 1200  # per displayed trace: 600 min/max buckets, finer than a plot's pixels
 CONTROLLERS = {"pid": "PID (paper)", "pid_ff": "PID + FF", "frozen": "tuned, learning frozen",
                "rbf_pid_ff": "tuned RBF-PID + FF"}
 COLOURS = {"pid": "#d62728", "pid_ff": "#ff7f0e", "frozen": "#2ca02c", "rbf_pid_ff": "#1f77b4"}
-MARGINS = {"gain_margin": "gain margin", "phase_margin_deg": "phase margin (deg)",
-           "delay_margin_periods": "delay margin (periods)", "sensitivity_peak": "M_s"}
-METRICS = {"peak_error_n": "peak error (N)", "rms_error_n": "rms error (N)",
-           "settle_1n_s": "settle to 1 N (s)", "settle_fraction_s": "settle to fraction (s)",
-           "steady_error_n": "steady error (N)"}
+SHOWN = ("pid", "rbf_pid_ff")  # drawn at first; the others one legend click away
 GAINS = {"kp_v_per_nm": "k_p (V/(N m))", "ki_v_per_nm_s": "k_i (V/(N m s))",
          "kd_v_s_per_nm": "k_d (V s/(N m))"}
 SCHEDULE = ("kp_v_per_nm", "ki_v_per_nm_s", "kd_v_s_per_nm", "eta_p", "eta_i", "eta_d",
             "dead_zone_n")
-NA = '<p class="na">not available</p>'
 CSS = """
-body { font-family: sans-serif; margin: 2em auto; max-width: 1200px; padding: 0 1em;
-       color: #222; line-height: 1.4; }
-h2 { border-bottom: 1px solid #ccc; margin-top: 2em; }
-table { border-collapse: collapse; margin: 0.5em 0 1em; font-size: 0.9em; }
+body { font-family: sans-serif; margin: 1em auto; max-width: 1240px; padding: 0 1em;
+       color: #222; line-height: 1.35; }
+h1 { font-size: 1.4em; margin: 0.2em 0; }
+h2 { border-bottom: 1px solid #ccc; margin-top: 1.6em; font-size: 1.2em; }
+h3 { font-size: 1em; margin: 0.8em 0 0.3em; }
+table { border-collapse: collapse; margin: 0.3em 0 0.8em; font-size: 0.85em; }
 .scroll { overflow-x: auto; }
-th, td { border: 1px solid #ddd; padding: 0.2em 0.6em; text-align: right; white-space: nowrap; }
+th, td { border: 1px solid #ddd; padding: 0.15em 0.5em; text-align: right; white-space: nowrap; }
 th { background: #f3f3f3; white-space: normal; }
 td:first-child, th:first-child, td.note { text-align: left; }
 td.note { white-space: normal; }
+ul { margin: 0.2em 0 0.6em; padding-left: 1.4em; }
 .pass { color: #1a7f37; font-weight: bold; }
 .fail { color: #c0392b; font-weight: bold; }
-.muted, .na { color: #777; }
+.muted, .na, .facts { color: #666; }
+.facts { font-size: 0.85em; margin: 0 0 0.5em; }
 .changed { background: #fff4d6; }
-.verdict { font-size: 1.4em; }
-nav a { margin-right: 1em; }
+.verdict { font-size: 1.3em; margin: 0.3em 0; padding: 0.3em 0.6em; border-radius: 4px; }
+.verdict.ok { background: #e6f4ea; } .verdict.bad { background: #fdecea; }
+.first { display: grid; grid-template-columns: 11fr 9fr; gap: 0 1.5em; }
+.first > div { min-width: 0; }
+details { margin: 0.4em 0; } summary { cursor: pointer; font-weight: bold; }
+nav { font-size: 0.85em; margin: 0.6em 0; } nav a { margin-right: 0.8em; }
 """
+# A page whose plotly.js is missing (a run folder moved without its runs folder's assets)
+# says so instead of showing empty boxes.
+MISSING_JS = """<script>if (!window.Plotly) { document.body.insertAdjacentHTML('afterbegin',
+'<p class="fail">plotly.js was not found at SRC: the plots cannot be drawn. ' +
+'<code>lowg report RUN --standalone</code> writes a page that holds it.</p>'); }</script>"""
 
 
-def render_report(run_dir: Path) -> Path:
-    """Write ``run_dir/report.html`` from the run folder's files; return its path."""
+def render_report(run_dir: Path, *, standalone: bool = False) -> Path:
+    """Write ``run_dir/report.html`` (plotly.js in ``run_dir/../assets/``) or, standalone,
+    ``run_dir/report-standalone.html`` (plotly.js inside) from the run folder's files;
+    return its path."""
     run_dir = Path(run_dir)
     report = _Report(run_dir)
-    sections = [("verdict", "Verdict", report.verdict),
-                ("metrics", "Metrics by load", report.metrics),
-                ("margins", "Stability margins", report.margins),
-                ("stress", "Stress set", report.stress),
-                ("adaptation", "What the adaptation adds", report.adaptation),
-                ("robustness", "Robustness", report.robustness),
-                ("error", "Tension error over time", report.tension_error),
-                ("gains-time", "RBF-PID gains over time", report.gains_over_time),
-                ("friction", "Friction map", report.friction),
-                ("ripple", "Torque ripple", report.ripple),
-                ("buffer", "Buffer fit", report.buffer),
-                ("schedule", "Gain schedule over load", report.schedule),
-                ("parameters", "Identified parameters", report.parameters),
-                ("table", "Gain table: new against deployed", report.gain_table),
-                ("trend", "Friction and damping over past runs", report.trend)]
+    plots = [("error", "Tension error over time, worst case first", report.tension_error),
+             ("trends", "Judged peaks and identified values over runs", report.trends),
+             ("gains-time", "RBF-PID gains over time", report.gains_over_time),
+             ("friction", "Friction: the model against the data", report.friction),
+             ("ripple", "Torque ripple", report.ripple),
+             ("buffer", "Buffer fit", report.buffer),
+             ("model-check", "The identified model on held-out data", report.model_check),
+             ("sensitivity", "Sensitivity of the loop", report.sensitivity),
+             ("schedule", "Gain schedule over load", report.schedule)]
+    details = [("metrics", "Metrics by load", report.metrics),
+               ("margins", "Stability margins", report.margins),
+               ("stress", "Stress set", report.stress),
+               ("adaptation", "What the adaptation adds", report.adaptation),
+               ("robustness", "Robustness", report.robustness),
+               ("plants", "Each row's plant", report.plants),
+               ("parameters", "Identified parameters", report.parameters),
+               ("table", "Gain table: new against deployed", report.gain_table),
+               ("drift", "Drift flags", report.drift),
+               ("run", "The run", report.facts)]
     title = f"lowg nightly run {report.run.get('run_id', run_dir.name)}"
-    nav = " ".join(f'<a href="#{key}">{_e(name)}</a>' for key, name, _ in sections)
-    body = "\n".join(f'<section id="{key}"><h2>{_e(name)}</h2>\n{part()}</section>'
-                     for key, name, part in sections)
+    nav = " ".join(f'<a href="#{key}">{e(name)}</a>' for key, name, _ in plots + details)
+    body = "\n".join(f'<section id="{key}"><h2>{e(name)}</h2>\n{part()}</section>'
+                     for key, name, part in plots)
+    body += "\n<h2>Details</h2>\n" + "\n".join(
+        f'<details id="{key}"><summary>{e(name)}</summary>\n{part()}</details>'
+        for key, name, part in details)
+    if standalone:
+        script, missing = f"<script>{get_plotlyjs()}</script>", ""
+    else:
+        src = _asset(run_dir)
+        script, missing = f'<script src="{src}"></script>', MISSING_JS.replace("SRC", src)
     page = (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">\n'
-            f"<title>{_e(title)}</title>\n<style>{CSS}</style>\n"
-            f"<script>{get_plotlyjs()}</script>\n</head><body>\n<h1>{_e(title)}</h1>\n"
-            f"<nav>{nav}</nav>\n{body}\n</body></html>\n")
-    path = run_dir / "report.html"
+            f"<title>{e(title)}</title>\n<style>{CSS}</style>\n{script}\n</head><body>\n"
+            f"<h1>{e(title)}</h1>\n{report.first_screen()}\n<nav>{nav}</nav>\n{body}\n"
+            f"{missing}\n</body></html>\n")
+    path = run_dir / ("report-standalone.html" if standalone else "report.html")
     with atomic_write(path) as fh:
         fh.write(page.encode())
     return path
+
+
+def _asset(run_dir: Path) -> str:
+    """The runs folder's copy of plotly.js (written once per version); its address
+    relative to the run folder."""
+    name = f"plotly-{get_plotlyjs_version()}.min.js"
+    path = run_dir.resolve().parent / ASSETS / name
+    js = get_plotlyjs().encode()
+    if not path.is_file() or path.stat().st_size != len(js):
+        path.parent.mkdir(exist_ok=True)
+        with atomic_write(path) as fh:
+            fh.write(js)
+    return f"../{ASSETS}/{name}"
 
 
 class _Report:
@@ -101,221 +141,177 @@ class _Report:
     def __init__(self, run_dir: Path) -> None:
         self.dir = run_dir
         self.run = _json(run_dir / "run.json", ("lowg-run/1",)) or {}
-        self.validation = _json(run_dir / "validate" / "validation.json", VALIDATION_FORMATS)
+        self.validation = _json(run_dir / "validate" / "validation.json",
+                                VALIDATION_FORMATS)
         self.identified = _json(run_dir / "identify" / "identified.json", FORMATS_READ)
         self.gains = _json(run_dir / "tune" / "gains.json", (GAINS_FORMAT,))
         self.context = _json(run_dir / "context.json") or {}
-        self.n_figures = 0
+        self.cases = self.traces()
+        self.criteria = Limits.of(self.validation, self.cases)
 
-    def plot(self, fig: go.Figure, height: int = 420) -> str:
-        """The figure as a div drawn by the embedded plotly.js (a fixed id: same bytes)."""
-        self.n_figures += 1
+    def plot(self, fig: go.Figure, key: str, height: int = 420) -> str:
+        """The figure as a div drawn by plotly.js (a fixed id: the same bytes each time)."""
         fig.update_layout(template="plotly_white", height=height,
                           margin={"l": 70, "r": 20, "t": 60, "b": 50})
-        return fig.to_html(full_html=False, include_plotlyjs=False,
-                           div_id=f"figure-{self.n_figures}", config={"displaylogo": False})
+        return fig.to_html(full_html=False, include_plotlyjs=False, div_id=f"figure-{key}",
+                           config={"displaylogo": False})
 
-    def verdict(self) -> str:
+    # -- the first screen --------------------------------------------------------------
+
+    def first_screen(self) -> str:
+        """Verdict and why, the table by load, what changed, drift and unidentified."""
         v = self.run.get("verdict")
         if not v:
-            return NA
-        ok = bool(v.get("passed"))
-        parts = [f'<p class="verdict"><span class="{"pass" if ok else "fail"}">'
-                 f'{"PASSED" if ok else "FAILED"}</span>: the new gain table was '
-                 f'{"deployed" if v.get("deployed") else "not deployed"}.</p>']
+            verdict = f'<div class="verdict bad">Verdict: not available</div>{NA}'
+        else:
+            ok = bool(v.get("passed"))
+            deployed = "deployed" if v.get("deployed") else "not deployed"
+            verdict = (f'<div class="verdict {"ok" if ok else "bad"}"><span class="'
+                       f'{"pass" if ok else "fail"}">{"PASSED" if ok else "FAILED"}</span>: '
+                       f"the new gain table was {deployed}.</div>")
+        reasons = why(self.validation, self.criteria) if self.validation else NA
         left_out = [f"{i.get('path')}: {i.get('error', 'not read')}"
                     for i in self.run.get("inputs", []) if not i.get("used", i.get("read", True))]
-        for name, items in (("Failures", v.get("failures")),
-                            ("Parameters the day could not identify", v.get("unidentified")),
-                            ("Drift", v.get("drift")), ("Recordings left out", left_out),
-                            ("Runs folder: found and repaired", self.run.get("recovered"))):
-            parts.append(_bullets(name, items))
+        notes = "".join(bullets(name, items, empty=empty) for name, items, empty in (
+            ("Parameters the day could not identify (configured values kept)",
+             (v or {}).get("unidentified"), "every parameter identified"),
+            ("Drift against past runs", (v or {}).get("drift"), "no drift"),
+            ("Recordings left out", left_out, None),
+            ("Runs folder: found and repaired", self.run.get("recovered"), None)))
+        changed = changes(self.gains, self.identified, self.context)
+        return (f'{self.facts_line()}{verdict}<div class="first"><div>{reasons}</div><div>'
+                f'<h3 id="changes">What changed against the deployed table</h3>{changed}'
+                f"{notes}</div></div>\n"
+                f'<h3>By load</h3><div id="summary">'
+                f"{by_load(self.validation, self.criteria)}</div>")
+
+    def facts_line(self) -> str:
+        r = self.run
+        recordings = sum(1 for i in r.get("inputs", []) if i.get("used"))
+        parts = [r.get("created_at"), r.get("logs") or "simulated day",
+                 f"{recordings} recordings used" if r.get("inputs") else None,
+                 f"rig {self.gains['rig_id']}" if self.gains and self.gains.get("rig_id")
+                 else None]
+        return f'<p class="facts">{e(" · ".join(str(p) for p in parts if p))}</p>'
+
+    def facts(self) -> str:
         # The report cannot show its own rendering time (run.json has it): leaving it out
         # keeps a re-render (lowg report RUN) byte-identical.
         stages = ", ".join(f"{k} {s.get('seconds', 0):.1f} s"
                            for k, s in self.run.get("stages", {}).items() if k != "report")
         facts = {"created": self.run.get("created_at"),
                  "recordings": self.run.get("logs") or "simulated day",
-                 "config": self.run.get("config"), "seed": self.run.get("seed"),
-                 "stages": stages or None}
-        parts.append("<p>" + "<br>".join(f"{_e(k)}: {_e(_text(x))}" for k, x in facts.items())
-                     + "</p>")
-        return "\n".join(parts)
+                 "config": self.run.get("config"), "overrides": self.run.get("overrides"),
+                 "seed": self.run.get("seed"), "stages": stages or None,
+                 "versions": self.run.get("versions")}
+        return table(["what", "value"], [[k, (text(x), "note")] for k, x in facts.items()])
 
-    def metrics(self) -> str:
-        val = self.validation
-        if not val or not val.get("cases"):
-            return NA
-        crit = val.get("criteria", {})
-        improvement = {(i["mass_kg"], i["scenario"]): i for i in val.get("improvement", [])}
-        head = ["scenario", "controller", *METRICS.values(), "verdict", "failures",
-                f"deviation vs PID (paper {PAPER_DEVIATION_PCT:g} %)",
-                f"settling vs PID (paper {PAPER_SETTLING_PCT:g} %)"]
-        parts = ["<p>Criteria: " + _e(", ".join(f"{k} {_text(x)}" for k, x in crit.items()))
-                 + ". The nominal plant; only the tuned controller is judged (here and over "
-                 "the stress set below); improvement is its reduction against the paper's "
-                 "PID.</p>"]
-        nominal = [c for c in val["cases"] if c.get("stress", "nominal") == "nominal"]
-        for mass in sorted({c["mass_kg"] for c in nominal}):
-            rows = []
-            for c in (c for c in nominal if c["mass_kg"] == mass):
-                imp = (improvement.get((mass, c["scenario"]), {})
-                       if c["controller"] == "rbf_pid_ff" else {})
-                rows.append([c["scenario"], CONTROLLERS.get(c["controller"], c["controller"]),
-                             *(_metric(c["metrics"].get(k)) for k in METRICS), _pass(c),
-                             ("; ".join(c.get("failures", [])), "note"),
-                             _pct(imp.get("deviation_pct")), _pct(imp.get("settling_pct"))])
-            parts.append(f"<h3>{mass:g} kg</h3>\n" + _table(head, rows))
-        return "\n".join(parts)
-
-    def margins(self) -> str:
-        val = self.validation or {}
-        rows = val.get("margins")
-        if not rows:
-            return NA
-        limits = val.get("margin_limits") or {}
-        head = ["load (kg)", *(f"start: {v}" for v in MARGINS.values()), "crossover (Hz)",
-                *(f"learned gains' worst: {v}" for v in MARGINS.values()), "verdict",
-                "failures"]
-        table = [[f"{m['mass_kg']:g}", *(_metric(m["start"].get(k)) for k in MARGINS),
-                  _metric(m["start"].get("crossover_hz")),
-                  *(_metric((m.get("worst") or {}).get(k)) for k in MARGINS), _pass(m),
-                  ("; ".join(m.get("failures", [])), "note")] for m in rows]
-        intro = ("<p>The sampled loop as configured (delay, sensor lags) around each row's "
-                 "starting PID, and the worst over the box the learned gains may reach. "
-                 "Limits: " + _e(", ".join(f"{k} {v:g}" for k, v in limits.items()))
-                 + ". An infinite margin shows as never.</p>")
-        fig = go.Figure()
-        for m in rows:
-            key = f"{m['mass_kg']:g}kg/margins"
-            curve = self.npz(f"{key}/frequency_hz", f"{key}/sensitivity")
-            if curve is not None:
-                fig.add_trace(go.Scatter(x=_f4(curve[0]), y=_f4(curve[1]),
-                                         name=f"{m['mass_kg']:g} kg", line={"width": 1}))
-        if not fig.data:
-            return intro + "\n" + _table(head, table)
-        if "max_sensitivity_peak" in limits:
-            fig.add_hline(y=limits["max_sensitivity_peak"], line_dash="dash",
-                          annotation_text="M_s limit")
-        fig.update_layout(xaxis={"title": "frequency (Hz)", "type": "log"},
-                          yaxis_title="|S| = |1/(1 + L)|")
-        return intro + "\n" + _table(head, table) + "\n" + self.plot(fig)
-
-    def stress(self) -> str:
-        cases = [c for c in (self.validation or {}).get("cases", [])
-                 if c.get("judged") and c.get("stress", "nominal") != "nominal"]
-        if not cases:
-            return NA
-        keys = list(dict.fromkeys((c["mass_kg"], c["stress"]) for c in cases))
-        by = {(c["mass_kg"], c["stress"], c["scenario"]): c for c in cases}
-        head = ["load (kg)", "case", "paper: peak (N)", "paper: settle 1 N (s)",
-                "sweep: peak (N)", "step: settle 1 N (s)", "verdict", "failures"]
-        rows = []
-        for mass, case in keys:
-            cs = [by.get((mass, case, s)) or {} for s in ("paper", "sweep", "step")]
-            fails = [f for c in cs for f in c.get("failures", [])]
-            rows.append([f"{mass:g}", case, _metric(cs[0].get("metrics", {}).get("peak_error_n")),
-                         _metric(cs[0].get("metrics", {}).get("settle_1n_s")),
-                         _metric(cs[1].get("metrics", {}).get("peak_error_n")),
-                         _metric(cs[2].get("metrics", {}).get("settle_1n_s")),
-                         ("pass", "pass") if not fails else ("FAIL", "fail"),
-                         ("; ".join(fails), "note")])
-        return ("<p>The tuned controller on each plant of the stress set (and halfway "
-                "between rows, the interpolated controller); every case is judged.</p>\n"
-                + _table(head, rows))
-
-    def adaptation(self) -> str:
-        entries = (self.validation or {}).get("adaptation")
-        if not entries:
-            return NA
-        head = ["load (kg)", "scenario", "metric", "tuned", "learning frozen",
-                "change (tuned - frozen)", "worst over stress: tuned", "frozen"]
-        rows, changes = [], []
-        for e in entries:
-            for scenario in ("paper", "sweep"):
-                for metric in ("peak_error_n", "rms_error_n", "settle_1n_s"):
-                    a = e.get(f"{scenario}_{metric}") or {}
-                    rows.append([f"{e['mass_kg']:g}", scenario, METRICS[metric],
-                                 _metric(a.get("tuned")), _metric(a.get("frozen")),
-                                 _metric(a.get("change")), _metric(a.get("worst_tuned")),
-                                 _metric(a.get("worst_frozen"))])
-                    if metric == "peak_error_n" and a.get("change") is not None:
-                        changes.append(a["change"])
-        fixed = [r["mass_kg"] for r in (self.gains or {}).get("rows", [])
-                 if r.get("learning") == "fixed"]
-        if changes and max(abs(c) for c in changes) < 0.01:
-            verdict = ("On this plant the adaptation changes the peak error by less than "
-                       "0.01 N at every load: the tuned controller is, in effect, its "
-                       "starting PID with feed-forward.")
-        elif changes:
-            verdict = (f"The adaptation changes the peak error by {min(changes):+.3g} to "
-                       f"{max(changes):+.3g} N (negative: better than frozen).")
-        else:
-            verdict = "No comparison available."
-        if fixed:
-            verdict += f" Rows with fixed gains (all learning rates 0): {_text(fixed)} kg."
-        return f"<p>{_e(verdict)}</p>\n" + _table(head, rows)
-
-    def npz(self, *keys: str) -> tuple[np.ndarray, ...] | None:
-        """Arrays of validate/traces.npz by key; None if the file or a key is absent."""
-        path = self.dir / "validate" / "traces.npz"
-        if not path.is_file():
-            return None
-        with np.load(path, allow_pickle=False) as npz:
-            if not all(k in npz.files for k in keys):
-                return None
-            return tuple(npz[k] for k in keys)
-
-    def robustness(self) -> str:
-        rob = (self.validation or {}).get("robustness")
-        if not rob:
-            return NA
-        min_rate = (self.validation.get("criteria") or {}).get("min_pass_rate")
-        head = ["load (kg)", "scenario", "runs", "pass rate",
-                *(f"worst {m}" for m in METRICS.values()), "verdict"]
-        rows = [[f"{r['mass_kg']:g}", r["scenario"], _text(r.get("n")), _pct(100 * r["pass_rate"]),
-                 *(_metric((r.get("worst") or {}).get(k)) for k in METRICS), _pass(r)]
-                for r in rob]
-        return (f"<p>Draws of the rig within the identified intervals; the minimum pass rate is "
-                f"{_e(_pct(None if min_rate is None else 100 * min_rate))}.</p>\n"
-                + _table(head, rows))
+    # -- plots -------------------------------------------------------------------------
 
     def tension_error(self) -> str:
-        cases = self.traces()
-        if not cases:
+        if not self.cases:
             return NA
         fig, groups = go.Figure(), []
-        for (mass, scenario), by_controller in cases.items():
+        for (mass, scenario), by_controller in worst_first(self.cases, self.validation,
+                                                               self.criteria):
             shown = [c for c in CONTROLLERS if "tension_error_n" in by_controller.get(c, {})]
             for c in shown:
-                t, e = by_controller[c]["time_s"], by_controller[c]["tension_error_n"]
-                keep = _envelope(e)
-                fig.add_trace(go.Scatter(x=_f4(t[keep]), y=_f4(e[keep]), name=CONTROLLERS[c],
+                x0, dx, y = _envelope(by_controller[c]["time_s"],
+                                      by_controller[c]["tension_error_n"])
+                fig.add_trace(go.Scatter(x0=x0, dx=dx, y=y, name=CONTROLLERS[c],
                                          line={"width": 1, "color": COLOURS[c]}))
-            groups.append((f"{mass} {scenario}", len(shown)))
-        _dropdown(fig, groups)
-        fig.update_layout(xaxis_title="time (s)", yaxis_title="tension error (N)")
-        return ("<p>Min/max envelope per bucket for display; metrics use the full 1 kHz "
-                "traces.</p>\n" + self.plot(fig, 480))
+            label = f"{mass} {scenario}: {self.criteria.case_label(mass, scenario)}"
+            groups.append((label, len(shown), self._bands(
+                case_key(mass)[0], onset(by_controller, scenario))))
+        _dropdown(fig, groups, legend_only=[i for i, t in enumerate(fig.data)
+                                            if t.name not in {CONTROLLERS[c] for c in SHOWN}])
+        fig.update_layout(xaxis_title="time (s)", yaxis_title="tension error (N)",
+                          legend={"orientation": "h", "y": -0.18})
+        return ("<p>The cases in the menu, the worst against its limit first. Bands: "
+                + e(self.criteria.bands_text())
+                + "; the dashed line is the disturbance's onset (the first sample the "
+                "error leaves 0: each case starts at rest). The PID + FF and the frozen "
+                "controller are one legend click away. Min/max envelope per 600 buckets for "
+                "display; metrics use the full 1 kHz traces.</p>\n" + self.plot(fig, "error", 500))
+
+    def _bands(self, mass_kg: float, onset_s: float | None) -> list[dict]:
+        """The shapes of one case: the requirement bands, the onset."""
+        shapes = []
+        for level, colour, dash in self.criteria.bands(mass_kg):
+            for sign in (1, -1):
+                shapes.append({"type": "line", "xref": "paper", "x0": 0, "x1": 1, "yref": "y",
+                               "y0": sign * level, "y1": sign * level,
+                               "line": {"color": colour, "width": 1.5, "dash": dash}})
+        if onset_s is not None:
+            shapes.append({"type": "line", "xref": "x", "x0": onset_s, "x1": onset_s,
+                           "yref": "paper", "y0": 0, "y1": 1,
+                           "line": {"color": "#555", "width": 1, "dash": "dash"}})
+        return shapes
+
+    def trends(self) -> str:
+        history = self.context.get("history") or []
+        peaks = sorted({k for h in history for k in (h.get("metrics") or {})
+                        if not k.endswith("/step")}, key=case_key)  # the step's peak is not judged
+        names = list(dict.fromkeys(k for h in history for k in (h.get("parameters") or {})
+                                   if k != "ripple.std_nm"))
+        if not history or not (peaks or names):
+            return NA
+        when = [h.get("created_at") for h in history]
+        colour = ["#1a7f37" if h.get("passed") else "#c0392b" for h in history]
+        ids = [h.get("run_id") for h in history]
+        rows = max(len(names), 1)
+        fig = make_subplots(rows=rows, cols=2, shared_xaxes=True, horizontal_spacing=0.1,
+                            vertical_spacing=min(0.3 / rows, 0.06),
+                            specs=[[{"rowspan": rows}, {}], *([[None, {}]] * (rows - 1))],
+                            subplot_titles=["judged peak error, nominal plant (N)", *names])
+        for key in peaks:
+            fig.add_trace(go.Scatter(x=when, y=[(h.get("metrics") or {}).get(key)
+                                                for h in history],
+                                     mode="lines+markers", name=key, text=ids), row=1, col=1)
+        for level, c, dash in self.criteria.bands(None):
+            fig.add_hline(y=level, line={"color": c, "dash": dash, "width": 1}, row=1, col=1)
+        drift = {d.get("parameter"): d for d in self.context.get("drift") or []}
+        for r, name in enumerate(names, 1):
+            y = [(h.get("parameters") or {}).get(name) for h in history]
+            ci = [(h.get("ci95") or {}).get(name) for h in history]
+            plus, minus = ([None if c is None or v is None else side(c, v)
+                            for c, v in zip(ci, y, strict=True)]
+                           for side in (lambda c, v: c[1] - v, lambda c, v: v - c[0]))
+            fig.add_trace(go.Scatter(
+                x=when, y=y, mode="lines+markers", showlegend=False, text=ids, name=name,
+                line={"color": "#999"}, marker={"size": 7, "color": colour},
+                error_y={"type": "data", "array": plus, "arrayminus": minus,
+                         "color": "#777", "thickness": 1}), row=r, col=2)
+            if name in drift:
+                fig.add_hline(y=drift[name]["reference"], line_dash="dash", row=r, col=2)
+            _sensible(fig, [v for v in y if v is not None], row=r, col=2)
+        _single_run_axis(fig, when)
+        fig.update_annotations(font_size=11)
+        fig.update_layout(legend={"orientation": "h", "y": -0.04, "x": 0})
+        return ("<p>Left: each load's judged peak on the nominal plant in each run, with the "
+                "requirement bands. Right: the identified values with their 95 % intervals; "
+                "green a passed run, red a failed one, a dashed line the reference of a drift "
+                "flag.</p>" + self.plot(fig, "trends", max(420, 130 * rows)))
 
     def gains_over_time(self) -> str:
         groups, fig = [], make_subplots(rows=3, cols=1, shared_xaxes=True,
                                         subplot_titles=list(GAINS.values()))
-        for (mass, scenario), by_controller in self.traces().items():
+        for (mass, scenario), by_controller in self.cases.items():
             rbf = by_controller.get("rbf_pid_ff", {})
             if not all(k in rbf for k in GAINS):
                 continue
             for row, key in enumerate(GAINS, 1):
-                keep = _envelope(rbf[key])
-                fig.add_trace(go.Scatter(x=_f4(rbf["time_s"][keep]), y=_f4(rbf[key][keep]),
-                                         name=GAINS[key], showlegend=False,
+                x0, dx, y = _envelope(rbf["time_s"], rbf[key])
+                fig.add_trace(go.Scatter(x0=x0, dx=dx, y=y, name=GAINS[key], showlegend=False,
                                          line={"width": 1, "color": "#1f77b4"}), row=row, col=1)
-            groups.append((f"{mass} {scenario}", len(GAINS)))
+            groups.append((f"{mass} {scenario}", len(GAINS), None))
         if not groups:
             return NA
         _dropdown(fig, groups)
+        for row in range(1, 4):  # a gain that never learns is a flat line, not noise
+            _sensible(fig, np.concatenate([t.y for t in fig.data[row - 1::3]]), row=row, col=1)
         fig.update_xaxes(title_text="time (s)", row=3, col=1)
-        return self.plot(fig, 640)
+        return self.plot(fig, "gains-time", 640)
 
     def traces(self) -> dict[tuple[str, str], dict[str, dict[str, np.ndarray]]]:
         """validate/traces.npz by (mass label, scenario), then controller, then signal."""
@@ -334,8 +330,17 @@ class _Report:
                         signal] = npz[key]
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             raise LowgError(f"{path}: cannot be read as validation traces ({exc})") from None
-        return dict(sorted(cases.items(),
-                           key=lambda kv: (float(kv[0][0].removesuffix("kg")), kv[0][1])))
+        return dict(sorted(cases.items(), key=lambda kv: case_key("/".join(kv[0]))))
+
+    def npz(self, *keys: str) -> tuple[np.ndarray, ...] | None:
+        """Arrays of validate/traces.npz by key; None if the file or a key is absent."""
+        path = self.dir / "validate" / "traces.npz"
+        if not path.is_file():
+            return None
+        with np.load(path, allow_pickle=False) as npz:
+            if not all(k in npz.files for k in keys):
+                return None
+            return tuple(npz[k] for k in keys)
 
     def friction(self) -> str:
         df = _csv(self.dir / "identify" / "friction_fit.csv")
@@ -343,36 +348,57 @@ class _Report:
             return NA
         fig = go.Figure()
         for source, d in df.groupby("source", sort=True):
-            d = d.iloc[::-(-len(d) // MAX_POINTS)]
+            d = d.iloc[::-(-len(d) // (MAX_POINTS // 2))]
             fig.add_trace(go.Scatter(x=_f4(d["omega_rad_s"]), y=_f4(d["torque_nm"]), name=source,
                                      mode="markers", marker={"size": 3, "opacity": 0.5}))
-        fit = df.sort_values("omega_rad_s", kind="stable")
-        fit = fit.iloc[::-(-len(fit) // MAX_POINTS)]
-        fig.add_trace(go.Scatter(x=_f4(fit["omega_rad_s"]), y=_f4(fit["fitted_nm"]), name="fit",
-                                 line={"color": "black", "width": 2}))
+        for mass, d in df.groupby("load_mass_kg", sort=True):
+            x, y = _friction_model(d, _parameters_at(self.identified, float(mass)))
+            fig.add_trace(go.Scatter(x=_f4(x), y=_f4(y), name=f"model at {mass:g} kg",
+                                     mode="lines", line={"width": 2}))
         fig.update_layout(xaxis_title="drum speed (rad/s)", yaxis_title="friction torque (N m)")
-        return self.plot(fig)
+        return ("<p>The fitted friction model drawn as it is: Coulomb (+ Stribeck) jumps at "
+                "zero speed, viscous slope beside it; the dots are the torque balance's "
+                "samples.</p>" + self.plot(fig, "friction"))
 
     def ripple(self) -> str:
         df = _csv(self.dir / "identify" / "ripple_spectrum.csv")
+        harmonics = (self.identified or {}).get("ripple_harmonics")
         parts = [NA]
         if df is not None:
+            df = df[df["frequency_hz"] > 0]  # a log axis has no 0 Hz
             fig = go.Figure(go.Scatter(x=_f4(df["frequency_hz"]), y=_f4(df["psd_nm2_per_hz"]),
                                        name="Welch spectrum", line={"width": 1}))
-            fig.update_layout(xaxis_title="frequency (Hz)",
+            band = _ripple_band(self.dir)
+            note = ""
+            if band:
+                fig.add_vrect(x0=band[0], x1=band[1], fillcolor="#1f77b4", opacity=0.12,
+                              line_width=0, annotation_text="fit band",
+                              annotation_position="top left")
+            else:
+                note = " The fit band: not available (the run folder has no config.toml)."
+            speed = _sliding_speed(_csv(self.dir / "identify" / "friction_fit.csv"))
+            for h in harmonics or []:
+                if speed:
+                    fig.add_vline(x=h["order"] * speed / (2 * np.pi), line_dash="dot",
+                                  line_color="#c0392b",
+                                  annotation_text=f"order {h['order']}")
+            if harmonics and speed:
+                note += (f" Harmonics marked at their orders times the median sliding speed, "
+                         f"{speed:.3g} rad/s.")
+            fig.update_layout(xaxis={"title": "frequency (Hz)", "type": "log"},
                               yaxis={"title": "PSD ((N m)^2/Hz)", "type": "log"})
-            parts = [self.plot(fig)]
-        harmonics = (self.identified or {}).get("ripple_harmonics")
+            parts = [f"<p>The residual torque's Welch spectrum; the noise power is read in the "
+                     f"shaded band.{e(note)}</p>", self.plot(fig, "ripple")]
         parts.append("<h3>Harmonics of the drum angle</h3>")
         if harmonics is None:
             parts.append(NA)
         elif not harmonics:
             parts.append("<p>No harmonic was significant.</p>")
         else:
-            parts.append(_table(
+            parts.append(table(
                 ["order", "amplitude (N m)", "95 % interval (N m)", "phase (rad)"],
-                [[_text(h.get("order")), _num(h.get("amplitude_nm")),
-                  _interval(h.get("ci95_amplitude")), _num(h.get("phase_rad"))]
+                [[text(h.get("order")), num(h.get("amplitude_nm")),
+                  interval(h.get("ci95_amplitude")), num(h.get("phase_rad"))]
                  for h in harmonics]))
         return "\n".join(parts)
 
@@ -383,15 +409,76 @@ class _Report:
         t, measured, fitted = (df[k].to_numpy() for k in ("time_s", "measured_n", "fitted_n"))
         fig = make_subplots(rows=2, cols=1, shared_xaxes=True, row_heights=[0.7, 0.3],
                             subplot_titles=["tension (N)", "measured - fitted (N)"])
-        keep = _envelope(measured)
-        for y, name in ((measured, "measured"), (fitted, "fitted")):
+        for y, name in ((measured, "measured"), (fitted, "fitted"),
+                        (measured - fitted, "residual")):
+            keep = _keep(y)
             fig.add_trace(go.Scatter(x=_f4(t[keep]), y=_f4(y[keep]), name=name,
-                                     line={"width": 1}), row=1, col=1)
-        keep = _envelope(measured - fitted)
-        fig.add_trace(go.Scatter(x=_f4(t[keep]), y=_f4((measured - fitted)[keep]),
-                                 name="residual", line={"width": 1}), row=2, col=1)
+                                     line={"width": 1}), row=2 if name == "residual" else 1,
+                          col=1)
         fig.update_xaxes(title_text="time (s)", row=2, col=1)
-        return self.plot(fig, 520)
+        return self.plot(fig, "buffer", 520)
+
+    def model_check(self) -> str:
+        check = (self.identified or {}).get("model_check")
+        df = _csv(self.dir / "identify" / "model_check.csv")
+        if not check:
+            return ('<p class="na">not available (identified.json has no model check: '
+                    "identified before the check on held-out data existed)</p>")
+        floor = check.get("floor_pct")
+        verdict = ("passed" if check.get("passed") else "FAILED", "pass" if check.get("passed")
+                   else "fail")
+        head = ["recording", "fit: tension (%)", "fit: drum speed (%)",
+                "fit: tension, held out (%)", "residual whiteness p", "input correlation p"]
+        rows = [[r.get("recording"), pct(r.get("fit_tension_pct")), pct(r.get("fit_speed_pct")),
+                 pct(r.get("fit_tension_pct_held_out")), num(r.get("whiteness_p")),
+                 num(r.get("input_correlation_p"))] for r in check.get("recordings", [])]
+        parts = [f"<p>The identified model run on the recorded inputs and compared with the "
+                 f"recorded outputs (fit = 100 (1 - |y - ŷ| / |y - mean y|)); the floor is "
+                 f"{e(pct(floor))}: <span class=\"{verdict[1]}\">{verdict[0]}</span>.</p>",
+                 table(head, rows)]
+        if df is None:
+            return "\n".join([*parts, '<p class="na">recorded against predicted: not available '
+                                      "(no model_check.csv)</p>"])
+        fig = make_subplots(rows=2, cols=1, shared_xaxes=True,
+                            subplot_titles=["tension (N)", "drum speed (rad/s)"])
+        groups = []
+        for recording, d in df.groupby("recording", sort=True):
+            t = d["time_s"].to_numpy()
+            for row, (rec, pred) in enumerate((("tension_recorded_n", "tension_predicted_n"),
+                                               ("speed_recorded_rad_s", "speed_predicted_rad_s")),
+                                              1):
+                for col, name, colour in ((rec, "recorded", "#222"),
+                                          (pred, "predicted", "#1f77b4")):
+                    y = d[col].to_numpy()
+                    keep = _keep(y)
+                    fig.add_trace(go.Scatter(x=_f4(t[keep]), y=_f4(y[keep]), name=name,
+                                             showlegend=row == 1, line={"width": 1,
+                                                                        "color": colour}),
+                                  row=row, col=1)
+            groups.append((recording, 4, None))
+        _dropdown(fig, groups)
+        fig.update_xaxes(title_text="time (s)", row=2, col=1)
+        return "\n".join([*parts, self.plot(fig, "model-check", 520)])
+
+    def sensitivity(self) -> str:
+        rows = (self.validation or {}).get("margins") or []
+        limits = (self.validation or {}).get("margin_limits") or {}
+        fig = go.Figure()
+        for m in rows:
+            key = f"{m['mass_kg']:g}kg/margins"
+            curve = self.npz(f"{key}/frequency_hz", f"{key}/sensitivity")
+            if curve is not None:
+                fig.add_trace(go.Scatter(x=_f4(curve[0]), y=_f4(curve[1]),
+                                         name=f"{m['mass_kg']:g} kg", line={"width": 1}))
+        if not fig.data:
+            return NA
+        if "max_sensitivity_peak" in limits:
+            fig.add_hline(y=limits["max_sensitivity_peak"], line_dash="dash",
+                          annotation_text="M_s limit")
+        fig.update_layout(xaxis={"title": "frequency (Hz)", "type": "log"},
+                          yaxis_title="|S| = |1/(1 + L)|")
+        return ("<p>The sampled loop as configured around each row's starting PID.</p>"
+                + self.plot(fig, "sensitivity"))
 
     def schedule(self) -> str:
         rows = (self.gains or {}).get("rows")
@@ -402,84 +489,45 @@ class _Report:
         fig = make_subplots(rows=2, cols=4, subplot_titles=[f"{k} ({units.get(k, '?')})"
                                                             for k in keys])
         for i, key in enumerate(keys):
+            at = {"row": i // 4 + 1, "col": i % 4 + 1}
             fig.add_trace(go.Scatter(x=df["mass_kg"], y=df[key], mode="lines+markers",
-                                     name=key, showlegend=False), row=i // 4 + 1, col=i % 4 + 1)
+                                     name=key, showlegend=False), **at)
+            _sensible(fig, df[key].to_numpy(), **at)
         fig.update_xaxes(title_text="load (kg)")
-        return self.plot(fig, 560)
+        return self.plot(fig, "schedule", 560)
+
+    # -- details -----------------------------------------------------------------------
+
+    def metrics(self) -> str:
+        return details.metrics_tables(self.validation)
+
+    def margins(self) -> str:
+        return details.margins_table(self.validation)
+
+    def stress(self) -> str:
+        return details.stress_table(self.validation)
+
+    def adaptation(self) -> str:
+        return details.adaptation_table(self.validation, self.gains)
+
+    def robustness(self) -> str:
+        return details.robustness_table(self.validation)
+
+    def plants(self) -> str:
+        return details.plants_table(self.context.get("plants"))
 
     def parameters(self) -> str:
-        params = (self.identified or {}).get("parameters")
-        if not params:
-            return NA
-        prev = ((self.context.get("previous_identified") or {}).get("parameters")) or {}
-        rows = []
-        for name, p in params.items():
-            q = prev.get(name) or {}
-            note = ("yes", "") if p.get("identified") else (f"no: {p.get('note', '')}", "fail note")
-            rows.append([name, _num(p.get("value")), _interval(p.get("ci95")), p.get("unit", ""),
-                         note, _num(q.get("value")),
-                         _interval(q.get("ci95")), _change(p.get("value"), q.get("value"))])
-        intro = ("<p>Beside the last passed run's values.</p>" if prev else
-                 "<p>Previous run's values: not available.</p>")
-        return intro + "\n" + _table(
-            ["parameter", "value", "95 % interval", "unit", "identified", "previous",
-             "previous 95 % interval", "change"], rows)
+        return details.parameters_table(self.identified, self.context)
 
     def gain_table(self) -> str:
-        if not (self.gains or {}).get("rows"):
-            return NA
-        new, units = self.gains["rows"], self.gains.get("units", {})
-        old_doc = self.context.get("deployed_before")
-        old = {r["mass_kg"]: r for r in (old_doc or {}).get("rows", [])}
-        keys = [k for k in new[0] if k in units and k != "mass_kg" and not k.startswith("rbf_")]
-        deployed = [old.get(r["mass_kg"]) or {} for r in new]
-        rows = [[f"{k} ({units.get(k, '?')})", *(_diff(r.get(k), o.get(k))
-                                                   for r, o in zip(new, deployed, strict=True))]
-                for k in keys]
-        if "learning" in new[0]:
-            rows.insert(0, ["learning", *(r.get("learning", "?") if r.get("learning") == o.get(
-                "learning") or not o else (f"{r.get('learning')} (was {o.get('learning')})",
-                                           "changed") for r, o in zip(new, deployed, strict=True))])
-        rbf = [k for k in new[0] if k.startswith("rbf_")]
-        rows.append(["RBF start net", *(f"{sum(r.get(k) != o.get(k) for k in rbf)} of {len(rbf)} "
-                                        "values differ" if o else "no deployed row"
-                                        for r, o in zip(new, deployed, strict=True))])
-        head = ["parameter (unit)", *(f"{r['mass_kg']:g} kg" for r in new)]
-        intro = (f"<p>New table {_e(_short(self.gains.get('content_sha256')))} against the "
-                 f"deployed {_e(_short(old_doc.get('content_sha256')))}; a changed value shows "
-                 "the deployed one and the difference.</p>" if old_doc else
-                 "<p>Deployed table before this run: not available (the new values alone).</p>")
-        gone = sorted(set(old) - {r["mass_kg"] for r in new})
-        if gone:
-            intro += f"<p>Loads deployed but not in the new table: {_e(_text(gone))} kg.</p>"
-        return intro + "\n" + _table(head, rows)
+        return details.gain_table(self.gains, self.context.get("deployed_before"))
 
-    def trend(self) -> str:
-        history = self.context.get("history") or []
-        names = list(dict.fromkeys(k for h in history for k in (h.get("parameters") or {})
-                                   if "friction" in k or "damping" in k))
+    def drift(self) -> str:
         drift = self.context.get("drift") or []
-        parts = [NA]
-        if names:
-            fig = make_subplots(rows=len(names), cols=1, shared_xaxes=True, subplot_titles=names)
-            for row, name in enumerate(names, 1):
-                runs = [h for h in history if name in (h.get("parameters") or {})]
-                fig.add_trace(go.Scatter(
-                    x=[h.get("created_at") for h in runs], y=[h["parameters"][name] for h in runs],
-                    mode="lines+markers", name=name, showlegend=False, line={"color": "#999"},
-                    text=[h.get("run_id") for h in runs],
-                    marker={"size": 8, "color": ["#1a7f37" if h.get("passed") else "#c0392b"
-                                                 for h in runs]}), row=row, col=1)
-                for d in (d for d in drift if d.get("parameter") == name):
-                    fig.add_hline(y=d["reference"], line_dash="dash", row=row, col=1)
-            parts = ["<p>Green: a passed run, red: a failed one; a dashed line is the reference "
-                     "of a drift flag.</p>", self.plot(fig, max(300, 180 * len(names)))]
-        parts.append("<h3>Drift flags</h3>")
-        parts.append(_table(["parameter", "value", "reference", "change", "threshold"],
-                            [[d.get("parameter"), _num(d.get("value")), _num(d.get("reference")),
-                              _pct(100 * d["change_fraction"]), _pct(100 * d["threshold"])]
-                             for d in drift]) if drift else "<p>None.</p>")
-        return "\n".join(parts)
+        return table(["parameter", "value", "reference", "change", "threshold"],
+                     [[d.get("parameter"), num(d.get("value")), num(d.get("reference")),
+                       pct(100 * d["change_fraction"]), pct(100 * d["threshold"])]
+                      for d in drift]) if drift else "<p>None.</p>"
 
 
 def _json(path: Path, formats: tuple[str, ...] = ()):
@@ -493,6 +541,50 @@ def _json(path: Path, formats: tuple[str, ...] = ()):
     return doc
 
 
+def _parameters_at(identified: dict | None, mass_kg: float) -> dict[str, float]:
+    """The identified (or kept) values at a load of the day: its entry of ``loads``, else
+    the document's parameters."""
+    doc = identified or {}
+    entry = next((x["parameters"] for x in doc.get("loads", [])
+                  if x["load_mass_kg"] == mass_kg), doc.get("parameters") or {})
+    return {k: v["value"] for k, v in entry.items() if v.get("value") is not None}
+
+
+def _friction_model(d: pd.DataFrame, values: dict[str, float]) -> tuple[list, list]:
+    """The fitted model along the samples' speeds, each direction's branch joined by the
+    step at zero speed (Coulomb plus Stribeck of each direction, identify.friction's
+    terms)."""
+    d = d.sort_values("omega_rad_s", kind="stable")
+    neg, pos = d[d["omega_rad_s"] < 0], d[d["omega_rad_s"] > 0]
+    step_x, step_y = [], []
+    if {"friction.coulomb_pos_nm", "friction.coulomb_neg_nm"} <= values.keys():
+        step_x = [0.0, 0.0]
+        step_y = [-(values["friction.coulomb_neg_nm"] + values.get("friction.stribeck_neg_nm", 0)),
+                  values["friction.coulomb_pos_nm"] + values.get("friction.stribeck_pos_nm", 0)]
+    keep_n, keep_p = (max(1, len(b) // (MAX_POINTS // 2)) for b in (neg, pos))
+    x = [*neg["omega_rad_s"][::keep_n], *step_x, *pos["omega_rad_s"][::keep_p]]
+    y = [*neg["fitted_nm"][::keep_n], *step_y, *pos["fitted_nm"][::keep_p]]
+    return x, y
+
+
+def _ripple_band(run_dir: Path) -> tuple[float, float] | None:
+    """The band the ripple's noise power was read in, from the run's resolved config
+    (RUN/config.toml, [identify.ripple] band_hz), or None."""
+    path = run_dir / "config.toml"
+    try:
+        band = tomllib.loads(path.read_text())["identify"]["ripple"]["band_hz"]
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, KeyError, TypeError):
+        return None
+    return (float(band[0]), float(band[1])) if isinstance(band, list) and len(band) == 2 else None
+
+
+def _sliding_speed(df: pd.DataFrame | None) -> float | None:
+    """The median drum speed of the friction fit's sliding samples, rad/s."""
+    if df is None:
+        return None
+    return float(np.median(np.abs(df["omega_rad_s"])))
+
+
 def _csv(path: Path) -> pd.DataFrame | None:
     """A CSV file as a table; None if it is absent or has no rows."""
     try:
@@ -502,8 +594,27 @@ def _csv(path: Path) -> pd.DataFrame | None:
     return df if len(df) else None
 
 
-def _envelope(y: np.ndarray, max_points: int = MAX_POINTS) -> np.ndarray:
-    """Indices of the minimum and maximum of each of max_points/2 buckets (peaks kept)."""
+def _envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS
+              ) -> tuple[float, float, np.ndarray]:
+    """A uniformly sampled trace for display as (x0, dx, y): each of max_points/2 buckets
+    as its minimum and maximum in time order (peaks kept, times within half a bucket), so
+    the page holds no time axis."""
+    n = len(y)
+    dt = float(t[1] - t[0]) if n > 1 else 1.0
+    if n <= max_points:
+        return float(t[0]), dt, _f4(y)
+    size = -(-n // (max_points // 2))
+    pad = np.concatenate([y, np.full(-n % size, y[-1])]).reshape(-1, size)
+    lo, hi = pad.argmin(1), pad.argmax(1)
+    rows = np.arange(len(pad))
+    first = np.where(lo <= hi, pad[rows, lo], pad[rows, hi])
+    second = np.where(lo <= hi, pad[rows, hi], pad[rows, lo])
+    return float(t[0]) + size * dt / 4, size * dt / 2, _f4(np.column_stack([first, second]).ravel())
+
+
+def _keep(y: np.ndarray, max_points: int = MAX_POINTS) -> np.ndarray:
+    """Indices of the minimum and maximum of each of max_points/2 buckets (for a trace
+    with its own time axis)."""
     n = len(y)
     if n <= max_points:
         return np.arange(n)
@@ -513,85 +624,50 @@ def _envelope(y: np.ndarray, max_points: int = MAX_POINTS) -> np.ndarray:
     return np.unique(np.concatenate([idx[rows, y[idx].argmin(1)], idx[rows, y[idx].argmax(1)]]))
 
 
-def _dropdown(fig: go.Figure, groups: list[tuple[str, int]]) -> None:
-    """Show one group of consecutive traces at a time; ``groups``: (label, trace count)."""
+def _dropdown(fig: go.Figure, groups: list[tuple[str, int, list | None]],
+              legend_only: list[int] = ()) -> None:
+    """Show one group of consecutive traces at a time; ``groups``: (label, trace count,
+    the layout's shapes for it or None); traces in ``legend_only`` start hidden behind
+    their legend entry."""
     n, buttons, start = len(fig.data), [], 0
-    for label, count in groups:
-        visible = [start <= i < start + count for i in range(n)]
-        buttons.append({"label": label, "method": "update", "args": [{"visible": visible}]})
+    hidden = set(legend_only)
+    for label, count, shapes in groups:
+        visible = [("legendonly" if i in hidden else True) if start <= i < start + count
+                   else False for i in range(n)]
+        buttons.append({"label": label, "method": "update",
+                        "args": [{"visible": visible}, {} if shapes is None
+                                 else {"shapes": shapes}]})
         start += count
-    for i, trace in enumerate(fig.data):
-        trace.visible = i < groups[0][1]
-    fig.update_layout(updatemenus=[{"buttons": buttons, "x": 0, "xanchor": "left", "y": 1.12,
-                                    "yanchor": "bottom"}])
+    first = buttons[0]["args"]
+    for trace, visible in zip(fig.data, first[0]["visible"], strict=True):
+        trace.visible = visible
+    fig.update_layout(**first[1], updatemenus=[{"buttons": buttons, "x": 0, "xanchor": "left",
+                                                 "y": 1.12, "yanchor": "bottom"}])
+
+
+def _sensible(fig: go.Figure, values, **at) -> None:
+    """A subplot's y range that shows a flat line as flat: at least 10 % of its value (or
+    1 for a line at 0) around it, never a magnified rounding error."""
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return
+    lo, hi = float(values.min()), float(values.max())
+    span = max(hi - lo, 0.1 * max(abs(lo), abs(hi))) or 1.0
+    if hi - lo < span:
+        mid = (lo + hi) / 2
+        fig.update_yaxes(range=[mid - span / 2, mid + span / 2], **at)
+
+
+def _single_run_axis(fig: go.Figure, when: list) -> None:
+    """A time axis of one run spans a day each side of it, not milliseconds."""
+    times = pd.to_datetime([w for w in when if w], utc=True)
+    if len(times) and times.max() - times.min() < pd.Timedelta(hours=1):
+        centre = times.min()
+        fig.update_xaxes(range=[(centre - pd.Timedelta(days=1)).isoformat(),
+                                (centre + pd.Timedelta(days=1)).isoformat()])
 
 
 def _f4(x) -> np.ndarray:
     """Display precision (float32): half the bytes in the page."""
     return np.asarray(x, dtype=np.float32)
-
-
-def _table(head: list[str], rows: list[list]) -> str:
-    """An HTML table; a cell is text, or (text, CSS class). All text is escaped."""
-    def cell(c) -> str:
-        text, cls = c if isinstance(c, tuple) else (c, "")
-        return f'<td class="{cls}">{_e(text)}</td>' if cls else f"<td>{_e(text)}</td>"
-    return ('<div class="scroll"><table><tr>' + "".join(f"<th>{_e(h)}</th>" for h in head)
-            + "</tr>\n"
-            + "\n".join("<tr>" + "".join(cell(c) for c in r) + "</tr>" for r in rows)
-            + "</table></div>")
-
-
-def _bullets(title: str, items) -> str:
-    if not items:
-        return f"<p>{_e(title)}: none.</p>"
-    return f"<h3>{_e(title)}</h3><ul>" + "".join(f"<li>{_e(i)}</li>" for i in items) + "</ul>"
-
-
-def _pass(doc: dict) -> tuple[str, str]:
-    if doc.get("judged") is False:
-        return "not judged", "muted"
-    return ("pass", "pass") if doc.get("passed") else ("FAIL", "fail")
-
-
-def _e(x) -> str:
-    return html.escape(str(x))
-
-
-def _text(x) -> str:
-    return "not available" if x is None else str(x)
-
-
-def _num(x) -> str:
-    return "—" if x is None else f"{x:.5g}"
-
-
-def _metric(x) -> str:
-    """A metric; null is a settling time that never happens."""
-    return "never" if x is None else f"{x:.4g}"
-
-
-def _pct(x) -> str:
-    return "—" if x is None else f"{x:.1f} %"
-
-
-def _interval(ci) -> str:
-    return "—" if not ci else f"[{ci[0]:.5g}, {ci[1]:.5g}]"
-
-
-def _change(new, old) -> str:
-    """The relative change from old to new, in %."""
-    if new is None or old is None:
-        return "—"
-    return "0 %" if new == old else ("—" if old == 0 else f"{100 * (new - old) / abs(old):+.2f} %")
-
-
-def _diff(new, old):
-    """A new table value beside the deployed one (a changed cell is marked)."""
-    if old is None or new == old:
-        return _num(new)
-    return f"{_num(new)} (was {_num(old)}, {new - old:+.3g})", "changed"
-
-
-def _short(sha) -> str:
-    return sha[:12] if sha else "(no hash)"
