@@ -2,10 +2,14 @@
 
 import _thread
 import argparse
+import logging
+import os
 import signal
 import sys
+import textwrap
 import threading
 import traceback
+from importlib.metadata import version
 from multiprocessing import resource_tracker
 from pathlib import Path
 
@@ -18,14 +22,32 @@ from .config import load_config
 from .outputs import out_file, out_folder
 from .progress import Bar
 
-__all__ = ["EXIT_INTERNAL", "EXIT_INTERRUPTED", "main"]
+__all__ = ["CONFIG_ENV", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "EXIT_PIPE", "RUNS_ENV", "main",
+           "runs_default"]
 
 EXIT_INTERNAL = 3  # a killed worker, a task past its limit, a bug (docs/nightly.md)
 EXIT_INTERRUPTED = 130  # SIGINT, as a shell reports it (128 + 2)
+EXIT_PIPE = 141  # stdout closed by the reader (lowg inspect F | head), as a shell reports SIGPIPE
+CONFIG_ENV, RUNS_ENV = "LOWG_CONFIG", "LOWG_RUNS"  # the defaults of --config and --runs
+
+
+def _config_path(args) -> str | None:
+    """--config, else $LOWG_CONFIG, else None (the packaged default)."""
+    return args.config or os.environ.get(CONFIG_ENV) or None
+
+
+def _config(args):
+    """The rig config of a subcommand, with its --set overrides."""
+    return load_config(_config_path(args), args.set)
+
+
+def _print_json(doc) -> int:
+    print(dumps(doc), end="")
+    return 0
 
 
 def _model(args) -> int:
-    cfg = load_config(args.config)
+    cfg = _config(args)
     p = cfg.rig.at_mass(args.mass)
     doc = {
         "mass_kg": p.mass_kg,
@@ -63,7 +85,7 @@ def _poly(coeffs) -> str:
 def _reproduce(args) -> int:
     from rig.paper import PaperSetup, figures
 
-    cfg = load_config(args.config)
+    cfg = _config(args)
     rows = figures(PaperSetup(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator))
     if args.json:
         print(dumps([r.__dict__ for r in rows]), end="")
@@ -77,27 +99,32 @@ def _reproduce(args) -> int:
 def _simulate(args) -> int:
     from rig.experiments import simulate_experiment
 
-    cfg = load_config(args.config, args.set)
+    cfg = _config(args)
     setup = cfg.experiments()
+    if not args.day and not (args.experiment and args.mass is not None and args.out):
+        raise LowgError("simulate needs --experiment, --mass and --out, or --day DIR")
+    written = []
     if args.day:
         for k, (mass, experiment) in enumerate(
                 (m, e) for m in args.masses for e in DEFAULT_DURATIONS_S):
             out = args.day / f"{experiment}_{mass:g}kg.mcap"
             simulate_experiment(setup, experiment, mass, out, duration_s=args.duration,
                                 seed=args.seed + k, start_ns=EPOCH_NS + k * 3600 * 10**9)
-            print(out)
-        return 0
-    if not (args.experiment and args.mass is not None and args.out):
-        raise LowgError("simulate needs --experiment, --mass and --out, or --day DIR")
-    print(simulate_experiment(setup, args.experiment, args.mass, args.out,
-                              duration_s=args.duration, seed=args.seed))
-    return 0
+            written.append(out)
+            if not args.json:
+                print(out)
+    else:
+        written.append(simulate_experiment(setup, args.experiment, args.mass, args.out,
+                                           duration_s=args.duration, seed=args.seed))
+        if not args.json:
+            print(written[0])
+    return _print_json({"recordings": [str(w) for w in written]}) if args.json else 0
 
 
 def _inspect(args) -> int:
     from rig.recording import read_recording
 
-    cfg = load_config(args.config)
+    cfg = _config(args)
     rec = read_recording(args.file, cfg.recording, salvage=args.salvage)
     kind = rec.rig.get("format") or ("rosbag2" if rec.path.is_dir() else "MCAP")
     doc = {
@@ -134,10 +161,12 @@ def _identify(args) -> int:
     from identify.run import identify, write_outputs
     from rig.recording import read_recording
 
-    cfg = load_config(args.config)
+    cfg = _config(args)
     recs = [read_recording(path, cfg.recording) for path in args.recordings]
     result, fit_data = identify(recs, cfg.rig, cfg.identify)
     path = write_outputs(result, fit_data, args.out)
+    if args.json:
+        return _print_json({"identified_json": str(path), **result.as_dict()})
     for dup in result.diagnostics["duplicates"]:
         print(f"  left out {dup['recording']}: {dup['why']} as {dup['same_as']}")
     for name, est in result.parameters.items():
@@ -160,7 +189,7 @@ def _tune(args) -> int:
     from tune.export import file_sha256, write_gains
     from tune.run import tune_loads
 
-    cfg = load_config(args.config)
+    cfg = _config(args)
     rig, identified = cfg.rig, None
     inputs = []
     if args.identified:
@@ -168,7 +197,7 @@ def _tune(args) -> int:
         identified = read_identified(path)
         rig = rig_with(rig, identified)
         inputs.append({"path": str(path), "sha256": file_sha256(path)})
-    with Bar("tune", quiet=args.quiet) as bar:
+    with Bar("tune", quiet=args.quiet or args.json) as bar:
         schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
                               cfg.margins, cfg.stress, cfg.validate.criteria(),
                               relative_ci=relative_half_widths(identified), n_jobs=args.jobs,
@@ -176,6 +205,8 @@ def _tune(args) -> int:
     doc = write_gains(schedule, args.out, rig=rig, controller=cfg.controller, run_id=None,
                       provenance={"inputs": inputs, "config": str(cfg.path),
                                   "config_sha256": file_sha256(cfg.path), "seed": cfg.tune.seed})
+    if args.json:
+        return _print_json({"gains_json": str(args.out / "gains.json"), **doc})
     for row in doc["rows"]:
         print(f"  {row['mass_kg']:5g} kg: kp {row['kp_v_per_nm']:.3g} ki {row['ki_v_per_nm_s']:.3g}"
               f" kd {row['kd_v_s_per_nm']:.3g} eta {row['eta_p']:g}/{row['eta_i']:g}/"
@@ -195,8 +226,13 @@ def _nightly(args) -> int:
     from .runs import read_run
 
     code, run = run_nightly(args.runs, logs=Path(args.logs) if args.logs else None,
-                            config=args.config, overrides=args.set, quiet=args.quiet)
+                            config=_config_path(args), overrides=args.set,
+                            quiet=args.quiet or args.json)
     doc = read_run(run / "run.json")
+    if args.json:
+        _print_json({"run": str(run), "report": str(run / "report.html"), "exit_code": code,
+                     "verdict": doc["verdict"]})
+        return code
     for failure in doc["verdict"]["failures"]:
         print(f"  FAILED {failure}")
     for name in doc["verdict"]["unidentified"]:
@@ -215,7 +251,7 @@ def _validate(args) -> int:
 
     from .nightly import write_validation
 
-    cfg = load_config(args.config)
+    cfg = _config(args)
     identified = read_identified(Path(args.identified))
     gains = read_gains(args.gains, loads_kg=cfg.tune.loads_kg,
                        sample_time_s=cfg.controller.sample_time_s)
@@ -223,6 +259,10 @@ def _validate(args) -> int:
                                  cfg.controller, cfg.scenarios, cfg.simulator, cfg.validate,
                                  cfg.margins, cfg.stress)
     write_validation(args.out, doc, traces)
+    if args.json:
+        _print_json({"validation_json": str(args.out / "validation.json"),
+                     "passed": doc["passed"], "failures": doc["failures"]})
+        return 0 if doc["passed"] else 1
     for failure in doc["failures"]:
         print(f"  FAILED {failure}")
     print(args.out / "validation.json", "passed" if doc["passed"] else "failed")
@@ -233,10 +273,15 @@ def _firmware(args) -> int:
     from tune.firmware import write_firmware
     from tune.table import read_gains
 
-    cfg = load_config(args.config)
+    cfg = _config(args)
     doc = read_gains(Path(args.gains))
     folder = write_firmware(doc, Path(args.out), rig=cfg.rig, scenarios=cfg.scenarios,
                             simulator=cfg.simulator, sensors=cfg.sensors, seed=args.seed)
+    if args.json:
+        return _print_json({"folder": str(folder.path), "rig_id": doc["rig_id"],
+                            "run_id": doc["run_id"], "content_sha256": doc["content_sha256"],
+                            "rows": len(doc["rows"]), "vectors": len(folder.vectors),
+                            "samples": folder.samples})
     print(f"{folder.path}: the table of rig {doc['rig_id']}, run {doc['run_id'] or 'none'} "
           f"({doc['content_sha256'][:12]}), {len(doc['rows'])} rows; {len(folder.vectors)} "
           f"golden vectors, {folder.samples} samples; check with: make -C {folder.path} test")
@@ -249,7 +294,10 @@ def _report(args) -> int:
     run = Path(args.run_dir)
     if not (run / "run.json").is_file():
         raise LowgError(f"{run}: not a run folder (no run.json)")
-    print(render_report(run))
+    page = render_report(run, standalone=args.standalone)
+    if args.json:
+        return _print_json({"report": str(page)})
+    print(page)
     return 0
 
 
@@ -294,79 +342,166 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+# Each subcommand: its one-line help, a description and examples (``lowg CMD --help``).
+COMMANDS = {
+    "model": ("derived parameters and transfer functions for one load",
+              "The rig's derived parameters at one load (springs, buffer constants, the "
+              "effective drum inertia) and its transfer functions, from the config alone.",
+              ["lowg model --mass 30", "lowg model --mass 50 --json | jq .buffer"]),
+    "reproduce": ("the paper's figures beside ours, from simulation",
+                  "Simulate the paper's cases and print each of its figures beside ours "
+                  "(docs/model.md's table).", ["lowg reproduce", "lowg reproduce --json"]),
+    "simulate": ("simulate rig experiments and write recordings",
+                 "Simulated rig recordings (lowg-rig-log/1 MCAP), one experiment, or a whole "
+                 "day of every experiment at each load.",
+                 ["lowg simulate --experiment hold --mass 30 --out hold.mcap",
+                  "lowg simulate --day day/ --masses 10,30,50",
+                  "lowg simulate --day day/ --set friction.coulomb_pos_nm=2.5"]),
+    "inspect": ("check a recording and say what it holds",
+                "Read a recording as identification would: topics, rates, metadata, where "
+                "the rig facts came from, CRCs checked, repairs and validity.",
+                ["lowg inspect data/day/hold_30kg.mcap", "lowg inspect BAG/ --json | jq .topics",
+                 "lowg inspect cut.mcap --salvage"]),
+    "identify": ("friction, ripple and buffer from recordings",
+                 "Identify friction, torque ripple, buffer and loop delay from a day's "
+                 "recordings (per load and over the loads), each with its 95 % interval: "
+                 "DIR/identified.json and the fit data beside it.",
+                 ["lowg identify day/*.mcap --out ident/",
+                  "lowg identify RUN/day/*.mcap --config RUN/config.toml --out ident/"]),
+    "tune": ("RBF-PID gain schedule over load, exported",
+             "Tune the RBF-PID gain schedule over the configured loads on the identified "
+             "plant and export DIR/gains.json, gains.csv and gains.h (docs/tune.md).",
+             ["lowg tune --identified RUN/identify/identified.json --out tuned/",
+              "lowg tune --config RUN/config.toml --identified RUN/identify/identified.json "
+              "--out tuned/ --jobs 2"]),
+    "nightly": ("identify, tune, validate, report, deploy",
+                "The whole job in a new run folder RUNS/<UTC time>-<hash>/: identify, tune, "
+                "validate, report; the table deployed to RUNS/deployed only on a pass "
+                "(docs/nightly.md). Without --logs it simulates a day first.",
+                ["lowg nightly", "lowg nightly --logs /data/2026-12-14 --runs /srv/lowg/runs",
+                 "LOWG_RUNS=/srv/lowg/runs lowg nightly -q --json"]),
+    "validate": ("validate a gain table on the identified plant",
+                 "Validate a complete gain table on the identified plant: every row in every "
+                 "scenario, over the stress set and the identified intervals; exit 1 when it "
+                 "fails.",
+                 ["lowg validate --gains RUN/tune/gains.json --identified "
+                  "RUN/identify/identified.json --out val/",
+                  "lowg validate --config RUN/config.toml --gains RUN/tune/gains.json "
+                  "--identified RUN/identify/identified.json --out val/ --json"]),
+    "firmware": ("the C header, reference controller and golden vectors of a gain table",
+                 "The controller's side of a gain table: gains.h, the C99 reference "
+                 "controller, golden vectors and a Makefile (make -C DIR test checks them).",
+                 ["lowg firmware --gains RUNS/deployed/gains.json --out fw/ && make -C fw test"]),
+    "report": ("re-render a run folder's report, computing nothing",
+               "Render RUN/report.html again from the run folder alone (plotly.js from the "
+               "runs folder's assets/), or with --standalone RUN/report-standalone.html, one "
+               "file with plotly.js inside, to mail.",
+               ["lowg report runs/20261214T051500Z-1a2b3c4d",
+                "lowg report runs/20261214T051500Z-1a2b3c4d --standalone"]),
+}
+
+
+def _common() -> argparse.ArgumentParser:
+    """The options of every subcommand: -v/--verbose, -q/--quiet."""
+    common = argparse.ArgumentParser(add_help=False)
+    talk = common.add_mutually_exclusive_group()
+    talk.add_argument("-v", "--verbose", action="store_true",
+                      help="also the log of lowg's stages on stderr")
+    talk.add_argument("-q", "--quiet", action="store_true",
+                      help="no progress on the terminal: results, warnings and errors only")
+    return common
+
+
+def _configured() -> argparse.ArgumentParser:
+    """The options of every subcommand that reads the rig config: --config, --set."""
+    cfg = argparse.ArgumentParser(add_help=False)
+    cfg.add_argument("--config", metavar="FILE",
+                     help=f"rig config (default ${CONFIG_ENV}, else the packaged data/rig.toml; "
+                          "a run's RUN/config.toml reruns a stage as it ran)")
+    cfg.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                     help="override a config value, e.g. friction.coulomb_pos_nm=1.5 "
+                          "(repeatable)")
+    return cfg
+
+
+def _json_flag() -> argparse.ArgumentParser:
+    out = argparse.ArgumentParser(add_help=False)
+    out.add_argument("--json", action="store_true", help="the results as one JSON document")
+    return out
+
+
+def runs_default() -> str:
+    """The runs folder when --runs is not given: $LOWG_RUNS, else ``runs``."""
+    return os.environ.get(RUNS_ENV) or "runs"
+
+
+def _subcommand(sub, name: str, *, config: bool = True, json: bool = True):
+    """A subparser with the common options, its description and examples."""
+    help_line, description, examples = COMMANDS[name]
+    parents = [_common(), *([_configured()] if config else []), *([_json_flag()] if json else [])]
+    return sub.add_parser(name, help=help_line, description=textwrap.fill(description, 79),
+                          parents=parents,
+                          formatter_class=argparse.RawDescriptionHelpFormatter,
+                          epilog="examples:\n" + "\n".join(f"  {x}" for x in examples))
+
+
 def _parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="lowg", description=__doc__)
-    sub = ap.add_subparsers(dest="command", required=True)
-    m = sub.add_parser("model", help="derived parameters and transfer functions for one load")
+    ap = _Parser(prog="lowg", description=__doc__,
+                 epilog="lowg CMD --help: each command's options and examples; exit statuses: "
+                        "docs/nightly.md")
+    ap.add_argument("--version", action="version", version=f"lowg {version('lowg')}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="CMD")
+    m = _subcommand(sub, "model")
     m.add_argument("--mass", type=float, required=True, help="load mass, kg")
-    m.add_argument("--json", action="store_true")
-    m.add_argument("--config", help="rig config (default data/rig.toml)")
     m.set_defaults(run=_model)
-    r = sub.add_parser("reproduce", help="the paper's figures beside ours, from simulation")
-    r.add_argument("--json", action="store_true")
-    r.add_argument("--config", help="rig config (default data/rig.toml)")
-    r.set_defaults(run=_reproduce)
-    s = sub.add_parser("simulate", help="simulate rig experiments and write recordings")
+    _subcommand(sub, "reproduce").set_defaults(run=_reproduce)
+    s = _subcommand(sub, "simulate")
     s.add_argument("--experiment", choices=list(DEFAULT_DURATIONS_S))
     s.add_argument("--mass", type=float, help="load mass, kg")
     s.add_argument("--duration", type=float, help="s (default per experiment)")
     s.add_argument("--seed", type=_seed, default=0)
-    s.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
-                   help="override a config value, e.g. friction.coulomb_pos_nm=1.5")
     s.add_argument("--out", type=_file, help="the .mcap file to write")
     s.add_argument("--day", type=_folder, metavar="DIR",
                    help="one recording per experiment and mass")
     s.add_argument("--masses", type=_masses, default="10,30,50",
                    help="with --day: kg, comma-separated")
-    s.add_argument("--config", help="rig config (default data/rig.toml)")
     s.set_defaults(run=_simulate)
-    i = sub.add_parser("inspect", help="check a recording and say what it holds")
+    i = _subcommand(sub, "inspect")
     i.add_argument("file", help="an .mcap file or a rosbag2 folder")
-    i.add_argument("--json", action="store_true")
     i.add_argument("--salvage", action="store_true", help="read the intact part of a cut file")
-    i.add_argument("--config", help="rig config (default data/rig.toml)")
     i.set_defaults(run=_inspect)
-    d = sub.add_parser("identify", help="friction, ripple and buffer from recordings")
+    d = _subcommand(sub, "identify")
     d.add_argument("recordings", nargs="+", metavar="REC", help=".mcap files or rosbag2 folders")
     d.add_argument("--out", type=_folder, required=True, metavar="DIR")
-    d.add_argument("--config", help="rig config (default data/rig.toml)")
     d.set_defaults(run=_identify)
-    t = sub.add_parser("tune", help="RBF-PID gain schedule over load, exported")
+    t = _subcommand(sub, "tune")
     t.add_argument("--identified", metavar="identified.json",
                    help="identified rig (default: the configured rig)")
     t.add_argument("--jobs", type=_positive_int,
                    help="parallel workers (default [tune] n_jobs)")
     t.add_argument("--scheduler", metavar="ADDRESS",
                    help="run the tasks on this Dask cluster, e.g. tcp://10.0.0.5:8786")
-    t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--out", type=_folder, required=True, metavar="DIR")
-    t.add_argument("--config", help="rig config (default data/rig.toml)")
     t.set_defaults(run=_tune)
-    n = sub.add_parser("nightly", help="identify, tune, validate, report, deploy")
+    n = _subcommand(sub, "nightly")
     n.add_argument("--logs", metavar="DIR", help="the day's recordings (default: simulate one)")
-    n.add_argument("--runs", type=_folder, default="runs", metavar="RUNS",
-                   help="run folders (default runs)")
-    n.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
-                   help="override a config value")
-    n.add_argument("--quiet", action="store_true", help="no progress on the terminal")
-    n.add_argument("--config", help="rig config (default data/rig.toml)")
+    n.add_argument("--runs", type=_folder, default=runs_default(), metavar="RUNS",
+                   help=f"run folders (default ${RUNS_ENV}, else runs)")
     n.set_defaults(run=_nightly)
-    v = sub.add_parser("validate", help="validate a gain table on the identified plant")
+    v = _subcommand(sub, "validate")
     v.add_argument("--gains", required=True, metavar="gains.json")
     v.add_argument("--identified", required=True, metavar="identified.json")
     v.add_argument("--out", type=_folder, required=True, metavar="DIR")
-    v.add_argument("--config", help="rig config (default data/rig.toml)")
     v.set_defaults(run=_validate)
-    f = sub.add_parser("firmware", help="the C header, reference controller and golden "
-                                        "vectors of a gain table")
+    f = _subcommand(sub, "firmware")
     f.add_argument("--gains", required=True, metavar="gains.json")
     f.add_argument("--out", required=True, metavar="DIR")
     f.add_argument("--seed", type=int, default=0, help="noise seed of the golden runs")
-    f.add_argument("--config", help="rig config: the plant of the golden runs "
-                                    "(default data/rig.toml)")
     f.set_defaults(run=_firmware)
-    p = sub.add_parser("report", help="re-render a run folder's report, computing nothing")
+    p = _subcommand(sub, "report", config=False)
     p.add_argument("run_dir", metavar="RUN")
+    p.add_argument("--standalone", action="store_true",
+                   help="RUN/report-standalone.html with plotly.js inside: one file to mail")
     p.set_defaults(run=_report)
     return ap
 
@@ -395,12 +530,22 @@ def _sigint_to_main_thread() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand. A LowgError becomes one line on stderr and its exit code (2 bad
-    input, 3 internal failure, 75 runs folder busy); SIGINT one line and 130; anything else
-    is a bug: its traceback, then one line, and 3."""
+    input, 3 internal failure, 75 runs folder busy); SIGINT one line and 130; a closed
+    stdout 141, silently; anything else is a bug: its traceback, then one line, and 3."""
     args = _parser().parse_args(argv)
     _sigint_to_main_thread()
+    if args.verbose:
+        logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                            format="lowg: %(levelname)s %(name)s: %(message)s")
     try:
-        return args.run(args)
+        code = args.run(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at exit
+        return code
+    except BrokenPipeError:
+        # The reader is gone (lowg inspect F | head): no traceback, and no second error
+        # when Python flushes stdout at exit.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_PIPE
     except LowgError as exc:
         print(f"lowg: error: {exc}", file=sys.stderr)
         return exc.exit_code

@@ -6,6 +6,7 @@ import itertools
 import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass
+from importlib.resources import files
 from pathlib import Path
 
 from identify.run import IdentifySettings
@@ -31,9 +32,12 @@ from rig.recording import RecordingConfig
 from rig.stress import StressSettings
 from tune.run import TuneSettings
 
-__all__ = ["DEFAULT_RIG_CONFIG", "LowgConfig", "load_config"]
+__all__ = ["DEFAULT_RIG_CONFIG", "DEMO_DAY", "LowgConfig", "load_config"]
 
-DEFAULT_RIG_CONFIG = Path(__file__).resolve().parents[1] / "data" / "rig.toml"
+# Package data (the repository's data/, installed as pipeline.data): found the same way in a
+# clone's editable install, a regular install and a wheel.
+DEFAULT_RIG_CONFIG = Path(files("pipeline.data") / "rig.toml")
+DEMO_DAY = Path(files("pipeline.data") / "day")  # the small simulated day (data/README.md)
 RIG_TABLES = {"buffer": BufferGeometry, "buffer_override": BufferOverride, "motor": MotorParams,
               "friction": FrictionParams, "ripple": RippleParams, "loop": LoopParams}
 
