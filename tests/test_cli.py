@@ -45,3 +45,104 @@ def test_user_mistakes_are_one_line_exit_2(args, message):
     run = lowg(*args)
     assert run.returncode == 2
     assert run.stderr.strip() == f"lowg: error: {message}"
+
+
+def test_version_is_the_installed_one():
+    from importlib.metadata import version
+
+    run = lowg("--version")
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == f"lowg {version('lowg')}"
+
+
+def test_python_m_pipeline_runs_the_cli():
+    run = subprocess.run([sys.executable, "-m", "pipeline", "model", "--mass", "30", "--json"],
+                         capture_output=True, text=True, check=False)
+    assert run.returncode == 0, run.stderr
+    assert json.loads(run.stdout)["weight_n"] == pytest.approx(30 * 9.8)
+
+
+COMMANDS = ("model", "reproduce", "simulate", "inspect", "identify", "tune", "nightly",
+            "validate", "firmware", "report")
+
+
+def test_every_subcommand_is_listed_and_tested():
+    from pipeline.cli import COMMANDS as DEFINED
+
+    assert set(DEFINED) == set(COMMANDS)
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_has_a_description_examples_and_the_common_options(command):
+    from pipeline.cli import COMMANDS as DEFINED
+
+    run = lowg(command, "--help")
+    assert run.returncode == 0, run.stderr
+    text = " ".join(run.stdout.split())
+    assert " ".join(DEFINED[command][1].split()) in text
+    examples = run.stdout.split("examples:\n", 1)[1]
+    assert examples.count(f"lowg {command}") >= 1
+    for option in ("-v, --verbose", "-q, --quiet", "--json"):
+        assert option in run.stdout
+    if command != "report":  # the one command that reads no config
+        assert "--config FILE" in run.stdout
+        assert "--set TABLE.KEY=VALUE" in run.stdout
+
+
+def test_a_closed_pipe_is_no_traceback():
+    # the reader closes before lowg writes: the write fails with EPIPE
+    with subprocess.Popen([sys.executable, "-m", "pipeline", "inspect",
+                           "data/day/hold_30kg.mcap", "--json"], stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE) as p:
+        p.stdout.close()
+        err = p.stderr.read().decode()
+        assert p.wait(timeout=60) == 141
+    assert err == ""
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    ("friction.coulomb_pos_nm=-1", "--set friction.coulomb_pos_nm=-1: [friction] "
+                                   "coulomb_pos_nm = -1.0 is outside 0..1000 N m"),
+    ("friction", "--set 'friction' is not TABLE.KEY=VALUE"),
+])
+def test_a_bad_set_names_the_override(override, message):
+    run = lowg("model", "--mass", "30", "--set", override)
+    assert run.returncode == 2
+    assert run.stderr.strip() == f"lowg: error: {message}"
+
+
+def test_set_and_config_environment_reach_every_reader(tmp_path, monkeypatch):
+    """LOWG_CONFIG is the default --config; --set applies on top of it."""
+    from pipeline.config import DEFAULT_RIG_CONFIG
+
+    other = tmp_path / "rig.toml"
+    other.write_text(DEFAULT_RIG_CONFIG.read_text().replace(
+        "gravity_m_s2 = 9.8", "gravity_m_s2 = 9.81"))
+    monkeypatch.setenv("LOWG_CONFIG", str(other))
+    doc = json.loads(lowg("model", "--mass", "10", "--json").stdout)
+    assert doc["weight_n"] == pytest.approx(98.1, rel=1e-12)
+    doc = json.loads(lowg("model", "--mass", "10", "--json", "--set",
+                          "rig.gravity_m_s2=9.0").stdout)
+    assert doc["weight_n"] == pytest.approx(90.0, rel=1e-12)
+    monkeypatch.setenv("LOWG_CONFIG", str(tmp_path / "missing.toml"))
+    run = lowg("model", "--mass", "10")
+    assert run.stderr.strip() == f"lowg: error: {tmp_path / 'missing.toml'}: no such config file"
+
+
+def test_runs_environment_is_the_default_runs_folder(tmp_path, monkeypatch):
+    """LOWG_RUNS names the runs folder: a file there is refused before any work (exit 2)."""
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("LOWG_RUNS", str(tmp_path / "file" / "runs"))
+    run = lowg("nightly")
+    assert run.returncode == 2
+    assert run.stderr.strip() == (f"lowg: error: argument --runs: {tmp_path}/file/runs: cannot "
+                                  f"be written, {tmp_path}/file is a file, not a folder")
+
+
+def test_simulate_json_lists_what_it_wrote(tmp_path):
+    run = lowg("simulate", "--experiment", "hold", "--mass", "30", "--duration", "1",
+               "--out", str(tmp_path / "h.mcap"), "--json", "-q")
+    assert run.returncode == 0, run.stderr
+    assert json.loads(run.stdout) == {"recordings": [str(tmp_path / "h.mcap")]}
+    run = lowg("inspect", str(tmp_path / "h.mcap"), "--json")
+    assert json.loads(run.stdout)["duration_s"] == pytest.approx(1.0, abs=2e-3)

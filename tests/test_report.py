@@ -7,12 +7,14 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from PIL import Image
 from selenium import webdriver
 from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.support.ui import WebDriverWait
 
+from pipeline.config import DEFAULT_RIG_CONFIG
 from pipeline.nightly import run_nightly
 from reports.html import render_report
 from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
@@ -21,7 +23,7 @@ CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver"
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          "--window-size=1280,1600")
-FIGURES = 8  # sensitivity, error, gains over time, friction, ripple, buffer, schedule, trend
+FIGURES = 8  # error, trends, gains over time, friction, ripple, buffer, sensitivity, schedule
 DRAWN = """return [...document.querySelectorAll('.plotly-graph-div')].filter(
     d => d.classList.contains('js-plotly-plot') && d.querySelector('svg.main-svg')).length"""
 
@@ -48,7 +50,20 @@ def report_run(cfg, tmp_path_factory) -> Path:
     (day / "broken.mcap").write_bytes(b"not a recording")
     code, first = run_nightly(runs, logs=day, overrides=[*SMALL, "tune.grid_kp_fraction=[1.0]"])
     assert code == 0, (first / "log.txt").read_text()
-    _, run = run_nightly(runs, logs=day, overrides=[*SMALL, "tune.grid_kp_fraction=[0.75]"])
+    code, run = run_nightly(runs, logs=day, overrides=[*SMALL, "tune.grid_kp_fraction=[0.75]"])
+    assert code == 0, (run / "log.txt").read_text()
+    (run / "config.toml").write_text(DEFAULT_RIG_CONFIG.read_text())  # as the runs store will
+    render_report(run)
+    return run
+
+
+@pytest.fixture(scope="module")
+def failed_run(report_run) -> Path:
+    """A third night on the same day whose stricter criterion (a 0.25 N band) fails."""
+    code, run = run_nightly(report_run.parent, logs=Path(json.loads(
+        (report_run / "run.json").read_text())["logs"]), overrides=[
+        *SMALL, "tune.grid_kp_fraction=[0.75]", "validate.fluctuation_n=0.25"])
+    assert code == 1
     return run
 
 
@@ -59,8 +74,11 @@ def sparse_run(report_run, tmp_path_factory) -> Path:
     shutil.copytree(report_run, run)
     (run / "identify" / "buffer_fit.csv").unlink()
     (run / "report.html").unlink(missing_ok=True)
-    _write_json(run / "context.json", {"history": [], "previous_identified": None,
-                                       "deployed_before": None, "drift": []})
+    (run / "config.toml").unlink()
+    context = json.loads((report_run / "context.json").read_text())
+    _write_json(run / "context.json", {"history": context["history"][-1:],
+                                       "previous_identified": None, "deployed_before": None,
+                                       "drift": []})
     doc = json.loads((run / "run.json").read_text())
     doc["inputs"].append({"path": "x.mcap", "read": False, "error": "<img src=x onerror=bad()>"})
     _write_json(run / "run.json", doc)
@@ -95,46 +113,138 @@ def _colours(png: bytes) -> int:
     return len(Image.open(io.BytesIO(png)).convert("RGB").getcolors(1 << 24))
 
 
-def test_report_draws_every_plot_without_console_errors(browser, report_run):
-    page = render_report(report_run)
+def _figure(driver, key: str) -> dict:
+    """A drawn plot's layout and traces, as plotly.js holds them."""
+    return driver.execute_script(
+        "const d = document.getElementById(arguments[0]); return {layout: d.layout, "
+        "data: d._fullData.map(t => ({name: t.name, x: t.x && Array.from(t.x), "
+        "y: t.y && Array.from(t.y), visible: t.visible}))}", f"figure-{key}")
+
+
+def _limits(run: Path) -> tuple[dict, float]:
+    """The criteria, and g from the config the run used (its config.toml)."""
+    import tomllib
+
+    crit = json.loads((run / "validate" / "validation.json").read_text())["criteria"]
+    return crit, tomllib.loads(DEFAULT_RIG_CONFIG.read_text())["rig"]["gravity_m_s2"]
+
+
+def test_first_screen_and_plots_in_chromium(browser, report_run, tmp_path):
+    """The page as a person opens it: every plot drawn with no console error, plotly.js the
+    runs folder's one copy; the first screen holds the verdict, the table by load and the
+    change list; the error plot its bands and onset, the worst case first."""
+    page = report_run / "report.html"
     text = page.read_text()
-    assert page == report_run / "report.html"
-    assert text.count('class="plotly-graph-div"') == FIGURES
-    assert text.count("* plotly.js v") == 1  # embedded once, nothing to fetch
-    assert "<script src" not in text
-    assert "<link" not in text
+    asset, = (report_run.parent / "assets").glob("plotly-*.min.js")
+    assert f'<script src="../assets/{asset.name}"></script>' in text
+    assert "* plotly.js v" not in text  # not inside: one copy per runs folder
+    assert page.stat().st_size < 1.5e6
     log = _open(browser, page, FIGURES)
     assert [e for e in log if e["level"] == "SEVERE"] == []
-    assert browser.execute_script(
-        "return document.querySelectorAll('.js-plotly-plot').length") == FIGURES
-    assert browser.execute_script(DRAWN) == FIGURES
-    assert browser.execute_script("return performance.getEntriesByType('resource').length") == 0
-    # the log check is not vacuous: an error the page makes is seen
-    browser.execute_script("console.error('lowg probe')")
+    assert browser.execute_script("return document.querySelectorAll('.js-plotly-plot').length"
+                                  ) == FIGURES
+    # plotly.js from the runs folder's copy; nothing fetched from the network
+    assert browser.execute_script("return Plotly.version") == asset.name[7:-7]
+    assert browser.execute_script("return performance.getEntriesByType('resource').filter("
+                                  "r => !r.name.startsWith('file:')).length") == 0
+    browser.execute_script("console.error('lowg probe')")  # the log check is not vacuous
     assert any("lowg probe" in e["message"] for e in browser.get_log("browser"))
 
-    assert _colours(browser.get_screenshot_as_png()) > 20
-    plot = browser.find_element("id", "figure-1")
-    browser.execute_script("arguments[0].scrollIntoView()", plot)
-    assert _colours(plot.screenshot_as_png) > 20
+    # the first screen (1280 x 1600): verdict, summary table and change list all in view
+    height = browser.execute_script("return window.innerHeight")
+    rows = json.loads((report_run / "tune" / "gains.json").read_text())["rows"]
+    summary = browser.find_element("id", "summary")
+    assert len(summary.find_elements("css selector", "tr")) == 2 + len(rows)
+    changes = browser.find_elements("css selector", "#changes + p + ul li")
+    assert any(c.text.startswith("k_p (V/(N m)): 10 kg") for c in changes)
+    for element in (summary, browser.find_element("class name", "verdict"), changes[-1]):
+        assert 0 <= element.rect["y"]
+        assert element.rect["y"] + element.rect["height"] < height
+    assert "PASSED" in browser.find_element("class name", "verdict").text
+    shot = browser.get_screenshot_as_png()
+    (tmp_path / "passed.png").write_bytes(shot)
+    assert _colours(shot) > 20
+
+    crit, g = _limits(report_run)
+    fig = _figure(browser, "error")
+    lines = [s for s in fig["layout"]["shapes"] if s["xref"] == "paper"]
+    levels = sorted(round(s["y0"], 9) for s in lines)
+    band = round(crit["fluctuation_fraction_at_max_load"] * crit["max_load_kg"] * g, 9)
+    assert levels == sorted([crit["fluctuation_n"], -crit["fluctuation_n"], band, -band])
+    onset, = (s for s in fig["layout"]["shapes"] if s["xref"] == "x")
+    # the first case in the menu is the tuned controller's largest peak against its limit
+    val = json.loads((report_run / "validate" / "validation.json").read_text())
+    judged = [c for c in val["cases"] if c["judged"] and c["stress"] == "nominal"
+              and c["scenario"] != "step"]
+    worst = max(judged, key=lambda c: c["metrics"]["peak_error_n"] / (
+        min(crit["fluctuation_n"], crit["fluctuation_fraction_at_max_load"] * c["mass_kg"] * g)
+        if c["mass_kg"] >= crit["max_load_kg"] else crit["fluctuation_n"]))
+    first = fig["layout"]["updatemenus"][0]["buttons"][0]["label"]
+    assert first.startswith(f"{worst['mass_kg']:g}kg {worst['scenario']}: peak "
+                            f"{worst['metrics']['peak_error_n']:.4g}")
+    starts = {"paper": 3.0, "sweep": 1.0}  # [scenarios] step_time_s; the sweep's 1 s at rest
+    assert onset["x0"] == pytest.approx(starts[worst["scenario"]], abs=1.5e-3)
+    shown = {t["name"] for t in fig["data"] if t["visible"] is True}
+    assert shown == {"PID (paper)", "tuned RBF-PID + FF"}
+
+    # the friction model is a step at zero speed: -(Coulomb- + Stribeck-) to +(...)
+    p = json.loads((report_run / "identify" / "identified.json").read_text())["parameters"]
+    model = next(t for t in _figure(browser, "friction")["data"]
+                 if t["name"].startswith("model"))
+    at_zero = [y for x, y in zip(model["x"], model["y"], strict=True) if x == 0]
+    assert at_zero == pytest.approx([
+        -(p["friction.coulomb_neg_nm"]["value"] + p["friction.stribeck_neg_nm"]["value"]),
+        p["friction.coulomb_pos_nm"]["value"] + p["friction.stribeck_pos_nm"]["value"]],
+        rel=1e-6)
+    # the PSD on log axes with the fit band of the run's config shaded
+    ripple = _figure(browser, "ripple")["layout"]
+    assert ripple["xaxis"]["type"] == ripple["yaxis"]["type"] == "log"
+    rect, = (s for s in ripple["shapes"] if s["type"] == "rect")
+    assert (rect["x0"], rect["x1"]) == (0.5, 10.0)  # data/rig.toml [identify.ripple] band_hz
+    # a flat schedule line on an axis of at least 10 % of its value
+    schedule = _figure(browser, "schedule")["layout"]
+    lo, hi = schedule["yaxis5"]["range"]  # eta_i: one value in the grid, so at both loads
+    assert rows[0]["eta_i"] == rows[1]["eta_i"] == 5.0
+    assert (lo, hi) == pytest.approx((4.75, 5.25), rel=1e-12)
 
 
-def test_report_sections_in_order_with_the_run_facts(report_run):
+def test_failing_run_first_screen(browser, failed_run, tmp_path):
+    page = failed_run / "report.html"
+    assert [e for e in _open(browser, page, FIGURES) if e["level"] == "SEVERE"] == []
+    assert "FAILED" in browser.find_element("class name", "verdict").text
+    val = json.loads((failed_run / "validate" / "validation.json").read_text())
+    why = browser.find_element("css selector", ".first ul").text
+    for mass in sorted({c["mass_kg"] for c in val["cases"] if c["failures"]}):
+        assert f"{mass:g} kg:" in why
+    assert "beyond 0.25 N" in why
+    cells = browser.find_elements("css selector", "#summary td.fail")
+    assert cells  # the peaks beyond the band, and the verdicts
+    shot = browser.get_screenshot_as_png()
+    (tmp_path / "failed.png").write_bytes(shot)
+    assert _colours(shot) > 20
+
+
+def test_standalone_holds_plotly_and_fetches_nothing(browser, report_run):
+    page = render_report(report_run, standalone=True)
+    text = page.read_text()
+    assert page == report_run / "report-standalone.html"
+    assert text.count("* plotly.js v") == 1
+    assert "<script src" not in text
+    assert "<link" not in text
+    assert [e for e in _open(browser, page, FIGURES) if e["level"] == "SEVERE"] == []
+    assert browser.execute_script("return performance.getEntriesByType('resource').length") == 0
+
+
+def test_report_sections_with_the_run_facts(report_run):
     text = render_report(report_run).read_text()
-    order = ["Verdict", "Metrics by load", "Stability margins", "Stress set",
-             "What the adaptation adds", "Robustness", "Tension error over time",
-             "RBF-PID gains over time", "Friction map", "Torque ripple", "Buffer fit",
-             "Gain schedule over load", "Identified parameters", "Gain table: new against",
-             "Friction and damping over past runs"]
-    at = [text.index(f"<h2>{h}") for h in order]
+    at = [text.index(h) for h in ('class="verdict', 'id="changes"', 'id="summary"',
+                                  "<h2>Tension error over time", "<h2>Details")]
     assert at == sorted(at)
-    verdict = text[at[0]:at[1]]
-    run = json.loads((report_run / "run.json").read_text())["verdict"]
-    assert ("PASSED" if run["passed"] else "FAILED") in verdict
-    for item in (*run["failures"], *run["unidentified"], *run["drift"]):
+    verdict = text[at[0]:at[3]]
+    run = json.loads((report_run / "run.json").read_text())
+    for item in (*run["verdict"]["unidentified"], *run["verdict"]["drift"]):
         assert html.escape(item) in verdict
-    inputs = json.loads((report_run / "run.json").read_text())["inputs"]
-    broken = next(i for i in inputs if not i["read"])
+    broken = next(i for i in run["inputs"] if not i["read"])
     assert html.escape(f"{broken['path']}: {broken['error']}") in verdict
     assert "Beside the last passed run's values." in text
     new = json.loads((report_run / "tune" / "gains.json").read_text())["rows"][0]
@@ -142,26 +252,110 @@ def test_report_sections_in_order_with_the_run_facts(report_run):
     kp, was = new["kp_v_per_nm"], old["kp_v_per_nm"]
     assert kp != was  # k_p at another fraction of its margin-limited value
     assert f'<td class="changed">{kp:.5g} (was {was:.5g}, {kp - was:+.3g})</td>' in text
-    assert "paper 60 %" in text
-    assert "paper 50 %" in text
+    assert f"10 kg {was:.5g} → {kp:.5g}" in verdict
+    for section in ("metrics", "margins", "stress", "adaptation", "robustness", "plants",
+                    "parameters", "table"):
+        assert f'<details id="{section}">' in text  # collapsed by default
+
+
+def test_no_improvement_figure_where_a_run_never_left_the_band(report_run):
+    text = render_report(report_run).read_text()
+    val = json.loads((report_run / "validate" / "validation.json").read_text())
+    never = [c for c in val["cases"] if c["controller"] == "rbf_pid_ff"
+             and c["stress"] == "nominal" and c["metrics"]["settle_1n_s"] == 0]
+    assert never  # the tuned controller stays inside 1 N in the paper's case
+    metrics = text.split('<details id="metrics">')[1].split("</details>")[0]
+    assert metrics.count("tuned never left 1 N") == len(never)
+    assert "100.0 %" not in metrics
+
+
+def test_plants_table_names_each_rows_source(report_run):
+    plants = json.loads((report_run / "context.json").read_text())["plants"]
+    assert [p["mass_kg"] for p in plants] == [10.0, 50.0]
+    text = render_report(report_run).read_text()
+    table = text.split('<details id="plants">')[1].split("</details>")[0]
+    for row in plants:
+        for p in row["parameters"]:
+            assert html.escape(f"{p['value']:.5g}: {p['source']}") in table
+    assert "friction.coulomb_pos_nm (N m)" in table
+
+
+def test_diverged_figures_are_words_not_sentinels(report_run, tmp_path):
+    """A diverged PID baseline (no metrics) and a tuner's divergence score (1000 N s)."""
+    run = tmp_path / report_run.name
+    shutil.copytree(report_run, run)
+    val = json.loads((run / "validate" / "validation.json").read_text())
+    for c in val["cases"]:
+        if c["controller"] == "pid" and c["mass_kg"] == 10.0:
+            c["metrics"] = dict.fromkeys(c["metrics"])
+    _write_json(run / "validate" / "validation.json", val)
+    gains = json.loads((run / "tune" / "gains.json").read_text())
+    gains["rows"][0]["score_pid_n_s"] = 2000.0
+    _write_json(run / "tune" / "gains.json", gains)
+    text = render_report(run).read_text()
+    table = text.split('<details id="table">')[1].split("</details>")[0]
+    assert "2000" not in table
+    assert "diverged (was" in table
+    metrics = text.split('<details id="metrics">')[1].split("</details>")[0]
+    assert metrics.count("PID diverged") == 2 * 3  # both improvement columns, 3 scenarios
+    summary = text.split('id="summary"')[1].split("</table>")[0]
+    assert "/ diverged" in summary
+
+
+def test_model_check_section_from_a_hand_made_check(browser, report_run, tmp_path):
+    """identified.json's model_check and identify/model_check.csv as the lead specified them:
+    the fit figures in a table, recorded against predicted overlaid."""
+    run = tmp_path / report_run.name
+    shutil.copytree(report_run, run)
+    assert "identified before the check on held-out data" in render_report(run).read_text()
+    doc = json.loads((run / "identify" / "identified.json").read_text())
+    doc["model_check"] = {"floor_pct": 80.0, "passed": True, "recordings": [
+        {"recording": "a.mcap", "fit_tension_pct": 97.25, "fit_speed_pct": 91.5,
+         "fit_tension_pct_held_out": 95.125, "whiteness_p": 0.31, "input_correlation_p": 0.62},
+        {"recording": "b.mcap", "fit_tension_pct": 88.0, "fit_speed_pct": 85.0,
+         "fit_tension_pct_held_out": None, "whiteness_p": 0.07, "input_correlation_p": 0.5}]}
+    _write_json(run / "identify" / "identified.json", doc)
+    t = [0.0, 0.001, 0.002]
+    lines = ["recording,time_s,tension_recorded_n,tension_predicted_n,speed_recorded_rad_s,"
+             "speed_predicted_rad_s,decimated"]
+    lines += [f"{r},{x},{290 + k},{290.5 + k},{k / 10},{k / 10 + 0.01},false"
+              for r in ("a.mcap", "b.mcap") for k, x in enumerate(t)]
+    (run / "identify" / "model_check.csv").write_text("\n".join(lines) + "\n")
+    text = render_report(run).read_text()
+    section = text.split('<section id="model-check">')[1].split("</section>")[0]
+    assert "<td>a.mcap</td><td>97.2 %</td><td>91.5 %</td><td>95.1 %</td><td>0.31</td>" in section
+    assert "<td>b.mcap</td><td>88.0 %</td><td>85.0 %</td><td>—</td>" in section
+    assert "80.0 %" in section
+    assert [e for e in _open(browser, run / "report.html", FIGURES + 1)
+            if e["level"] == "SEVERE"] == []
+    fig = _figure(browser, "model-check")
+    a = [tr for tr in fig["data"] if tr["visible"] is True]
+    assert [tr["name"] for tr in a] == ["recorded", "predicted"] * 2
+    assert a[0]["y"] == [290, 291, 292]
+    assert a[1]["y"] == [290.5, 291.5, 292.5]
 
 
 def test_report_without_optional_pieces_renders(browser, sparse_run):
     text = render_report(sparse_run).read_text()
     assert "<img src=x" not in text
     assert "x.mcap: &lt;img src=x onerror=bad()&gt;" in text
-    buffer, _ = text.split("<h2>Buffer fit</h2>")[1].split("</section>", 1)
+    buffer = text.split("<h2>Buffer fit</h2>")[1].split("</section>", 1)[0]
     assert "not available" in buffer
     assert "Previous run's values: not available" in text
     assert "Deployed table before this run: not available" in text
+    assert "The fit band: not available" in text
     n = text.count('class="plotly-graph-div"')
-    assert n == FIGURES - 2  # no buffer fit, no history
+    assert n == FIGURES - 1  # no buffer fit
     assert [e for e in _open(browser, sparse_run / "report.html", n) if e["level"] == "SEVERE"] \
         == []
+    # one run in the history: its time axis spans days, not milliseconds
+    lo, hi = (np.datetime64(x[:19]) for x in _figure(browser, "trends")["layout"]["xaxis"]["range"])
+    assert hi - lo == np.timedelta64(2, "D")
 
 
 def test_empty_folder_says_not_available(tmp_path):
-    text = render_report(tmp_path).read_text()
+    (tmp_path / "run").mkdir()
+    text = render_report(tmp_path / "run").read_text()
     assert text.count("not available") >= 12
     assert 'class="plotly-graph-div"' not in text
 

@@ -1,0 +1,78 @@
+"""The package as a user gets it: the wheel built by the PyPA's builder, installed into a
+fresh venv, run from another folder (issue 14, Must show 3)."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tomllib
+import venv
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SKIP = shutil.ignore_patterns(".venv", ".git", "__pycache__", "build", "dist", "*.egg-info",
+                              "runs", ".pytest_cache", ".ruff_cache")
+
+
+def test_every_package_is_in_pyproject():
+    """pyproject.toml lists the packages by name (data/ is mapped as pipeline.data): a new
+    one must be added there, or a wheel would ship without it."""
+    listed = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    found = {".".join(p.parent.relative_to(REPO).parts)
+             for p in REPO.glob("*/**/__init__.py")
+             if ".venv" not in p.parts and p.parent.relative_to(REPO).parts[0] not in (
+                 "data", "tests", "bench")}
+    assert set(listed["packages"]) == found | {"pipeline.data"}
+    assert listed["package-dir"] == {"pipeline.data": "data"}
+
+
+def test_wheel_installs_and_runs_from_another_folder(tmp_path):
+    """Built in a copy of the tree (the build leaves nothing in the clone), installed without
+    its dependencies into a fresh venv that borrows this venv's installed ones through
+    PYTHONPATH (no .pth of this venv runs: the editable lowg is not seen), run elsewhere."""
+    src = tmp_path / "src"
+    shutil.copytree(REPO, src, ignore=SKIP)
+    built = subprocess.run([sys.executable, "-m", "build", "--wheel", "--outdir",
+                            str(tmp_path / "dist"), str(src)], capture_output=True, text=True,
+                           check=False)
+    assert built.returncode == 0, built.stdout[-2000:] + built.stderr[-2000:]
+    wheel, = (tmp_path / "dist").glob("lowg-*.whl")
+    fresh = tmp_path / "fresh"
+    venv.create(fresh, with_pip=True)
+    py = fresh / "bin" / "python"
+    installed = subprocess.run([py, "-m", "pip", "install", "--quiet", "--no-deps",
+                                "--no-index", str(wheel)], capture_output=True, text=True,
+                               check=False)
+    assert installed.returncode == 0, installed.stderr
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = {**os.environ, "PYTHONPATH": sysconfig.get_paths()["purelib"]}
+    env.pop("LOWG_CONFIG", None)
+
+    def run(*args):
+        return subprocess.run(args, cwd=elsewhere, env=env, capture_output=True, text=True,
+                              check=False)
+
+    version = run(fresh / "bin" / "lowg", "--version")
+    assert version.returncode == 0, version.stderr
+    assert version.stdout.strip() == "lowg " + tomllib.loads(
+        (REPO / "pyproject.toml").read_text())["project"]["version"]
+    model = run(fresh / "bin" / "lowg", "model", "--mass", "30", "--json")
+    assert model.returncode == 0, model.stderr
+    doc = json.loads(model.stdout)
+    assert doc["mass_kg"] == 30.0
+    assert doc["weight_n"] == pytest.approx(294.0, rel=1e-12)  # 30 kg at 9.8 m/s^2
+    where = run(py, "-c", "from pipeline.config import DEFAULT_RIG_CONFIG as c, DEMO_DAY as d; "
+                "import pipeline; print(pipeline.__file__); print(c); "
+                "print(len(list(d.glob('*.mcap'))))")
+    module, config, day = where.stdout.split()
+    site = fresh / "lib"
+    assert Path(module).is_relative_to(site)  # the wheel's copy, not the clone's
+    assert Path(config).is_relative_to(site)
+    assert Path(config).read_bytes() == (REPO / "data" / "rig.toml").read_bytes()
+    assert int(day) == len(list((REPO / "data" / "day").glob("*.mcap"))) == 4
+    assert run(py, "-m", "pipeline", "--version").stdout == version.stdout
