@@ -128,13 +128,18 @@ def force_sensor_undone(rec: Recording, lag_s: float, window_s: float) -> Record
 def identify(recs: list[Recording], rig: RigConfig, s: IdentifySettings
              ) -> tuple[IdentifiedRig, dict]:
     """Identify friction, ripple and buffer over the loads of the day, and the loop's
-    delay; also the fit data for the report's plots. From ``rig`` (the configured rig):
+    delay; also the fit data for the report's plots. Every recording must be of ``rig``
+    (its rig id the config's), or nothing is identified. From ``rig`` (the configured rig):
     the motor, the friction prior, the ripple's hold time, the force sensor's lag (undone
     for the torque balance, modelled in the buffer's fit), the configured delay (kept
     where the recordings cannot show it) and the spring model's dK_h/dm, which the
     stiffness's load dependence is compared with and carried by outside the loads seen."""
     if not recs:
         raise IdentifyError("no recording to identify")
+    foreign = next((r for r in recs if r.rig.get("rig_id") != rig.rig_id), None)
+    if foreign is not None:  # one rig's values only (no path: not a recording to leave out)
+        raise IdentifyError(f"{foreign.path}: a recording of rig {foreign.rig.get('rig_id')}, "
+                            f"not of rig {rig.rig_id} (the config's [rig] rig_id)")
     motor, prior = rig.motor, rig.friction
     recs, duplicates = unique_recordings(recs)
     lag_s = rig.loop.force_sensor_lag_s
