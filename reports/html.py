@@ -17,12 +17,15 @@ import plotly.graph_objects as go
 from plotly.offline import get_plotlyjs
 from plotly.subplots import make_subplots
 
+from identify.result import FORMATS_READ as IDENTIFIED_FORMATS
 from rig.atomic import atomic_write
 from rig.errors import LowgError
 from rig.jsonio import read_json
+from tune.table import read_gains
 
 __all__ = ["render_report"]
 
+VALIDATION_FORMATS = ("lowg-validation/1", "lowg-validation/2")
 PAPER_DEVIATION_PCT = 60.0  # the paper's improvement over its PID: peak deviation
 PAPER_SETTLING_PCT = 50.0  # and settling time
 MAX_POINTS = 2000  # per displayed trace
@@ -97,9 +100,10 @@ class _Report:
     def __init__(self, run_dir: Path) -> None:
         self.dir = run_dir
         self.run = _json(run_dir / "run.json", "lowg-run/1") or {}
-        self.validation = _json(run_dir / "validate" / "validation.json", "lowg-validation/1")
-        self.identified = _json(run_dir / "identify" / "identified.json", "lowg-identified/1")
-        self.gains = _json(run_dir / "tune" / "gains.json", "lowg-gains/1")
+        self.validation = _json(run_dir / "validate" / "validation.json", VALIDATION_FORMATS)
+        self.identified = _json(run_dir / "identify" / "identified.json", IDENTIFIED_FORMATS)
+        gains = run_dir / "tune" / "gains.json"  # through the one reader: intact or refused
+        self.gains = read_gains(gains) if gains.is_file() else None
         self.context = _json(run_dir / "context.json") or {}
         self.n_figures = 0
 
@@ -116,21 +120,25 @@ class _Report:
         if not v:
             return NA
         ok = bool(v.get("passed"))
-        parts = [f'<p class="verdict"><span class="{"pass" if ok else "fail"}">'
-                 f'{"PASSED" if ok else "FAILED"}</span>: the new gain table was '
-                 f'{"deployed" if v.get("deployed") else "not deployed"}.</p>']
+        review = v.get("status") == "needs review"
+        parts = [f'<p class="verdict"><span class="{"fail" if review or not ok else "pass"}">'
+                 f'{"NEEDS REVIEW" if review else "PASSED" if ok else "FAILED"}</span>: the new '
+                 f'gain table {"passed validation and " if review else ""}was '
+                 f'{"deployed" if v.get("deployed") else "not deployed"}'
+                 f'{" (drift accepted)" if v.get("accepted_drift") else ""}.</p>']
         left_out = [f"{i.get('path')}: {i.get('error', 'not read')}"
                     for i in self.run.get("inputs", []) if not i.get("used", i.get("read", True))]
         for name, items in (("Failures", v.get("failures")),
                             ("Parameters the day could not identify", v.get("unidentified")),
-                            ("Drift", v.get("drift")), ("Recordings left out", left_out),
+                            ("Drift", v.get("drift")), ("Needs review", v.get("review")),
+                            ("Recordings left out", left_out),
                             ("Runs folder: found and repaired", self.run.get("recovered"))):
             parts.append(_bullets(name, items))
         # The report cannot show its own rendering time (run.json has it): leaving it out
         # keeps a re-render (lowg report RUN) byte-identical.
         stages = ", ".join(f"{k} {s.get('seconds', 0):.1f} s"
                            for k, s in self.run.get("stages", {}).items() if k != "report")
-        facts = {"created": self.run.get("created_at"),
+        facts = {"rig": self.run.get("rig_id"), "created": self.run.get("created_at"),
                  "recordings": self.run.get("logs") or "simulated day",
                  "config": self.run.get("config"), "seed": self.run.get("seed"),
                  "stages": stages or None}
@@ -257,10 +265,13 @@ class _Report:
         path = self.dir / "validate" / "traces.npz"
         if not path.is_file():
             return None
-        with np.load(path, allow_pickle=False) as npz:
-            if not all(k in npz.files for k in keys):
-                return None
-            return tuple(npz[k] for k in keys)
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                if not all(k in npz.files for k in keys):
+                    return None
+                return tuple(npz[k] for k in keys)
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            raise LowgError(f"{path}: cannot be read as validation traces ({exc})") from None
 
     def robustness(self) -> str:
         rob = (self.validation or {}).get("robustness")
@@ -478,14 +489,15 @@ class _Report:
         return "\n".join(parts)
 
 
-def _json(path: Path, fmt: str | None = None):
-    """A strict JSON object's content (of format ``fmt`` when given); None if the file is
-    absent, a LowgError naming it if it is damaged."""
+def _json(path: Path, fmt: str | tuple[str, ...] | None = None):
+    """A strict JSON object's content (of format ``fmt``, or one of them, when given); None
+    if the file is absent, a LowgError naming it if it is damaged."""
     if not path.is_file():
         return None
     doc = read_json(path)
-    if not isinstance(doc, dict) or (fmt is not None and doc.get("format") != fmt):
-        raise LowgError(f"{path}: not a {fmt or 'JSON object'} file")
+    formats = (fmt,) if isinstance(fmt, str) else fmt
+    if not isinstance(doc, dict) or (formats is not None and doc.get("format") not in formats):
+        raise LowgError(f"{path}: not a {' or '.join(formats or ('JSON object',))} file")
     return doc
 
 
