@@ -5,7 +5,7 @@ import functools
 import itertools
 import tomllib
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from identify.run import IdentifySettings
@@ -40,7 +40,7 @@ RIG_TABLES = {"buffer": BufferGeometry, "buffer_override": BufferOverride, "moto
 
 @dataclass(frozen=True)
 class NightlySettings:
-    """The [nightly] table: the demo day and the drift flags."""
+    """The [nightly] table: the demo day and the drift gate (pipeline/review.py)."""
 
     simulated_masses_kg: tuple[float, ...] = param(lo=0.0, lo_open=True, hi=100.0, unit="kg")
     simulated_seed: int = param(lo=0, hi=2**31)
@@ -68,6 +68,9 @@ class LowgConfig:
     stress: StressSettings
     validate: ValidateSettings
     nightly: NightlySettings
+    # The TOML document with the overrides applied: written into a run folder as config.toml
+    # (a complete config that loads to this one).
+    document: dict = field(default_factory=dict, compare=False, repr=False)
 
     def experiments(self) -> ExperimentSetup:
         """What simulated experiments need."""
@@ -177,6 +180,7 @@ def _from_document(path: Path, doc: dict) -> LowgConfig:
         stress=build(StressSettings, doc.get("stress", {}), "stress"),
         validate=build(ValidateSettings, doc["validate"], "validate"),
         nightly=build(NightlySettings, doc["nightly"], "nightly"),
+        document=doc,
     )
     _check_loads(cfg)
     _check_signals(cfg.recording)

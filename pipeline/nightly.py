@@ -2,25 +2,33 @@
 run folder of the runs store (:mod:`pipeline.runs`: the lock, the history, deployment and
 the recovery of what killed or damaged runs left).
 
-The run works in ``RUNS/<stamp>-<pid>.partial/``; complete, it is committed (renamed to its
-id, its table deployed if it passed, its history row recorded); then its report is
-rendered. A run that ends in an error writes the error into its log.txt and is kept as
-``.failed``. Returns 0 passed and deployed, 1 validation failed; errors raise (exit
-statuses in docs/nightly.md).
+One rig's night in that rig's runs folder (``RUNS/<rig_id>/``, chosen by
+:mod:`pipeline.rigs`, which runs every rig of a night). The run works in
+``<stamp>-<pid>.partial/``; complete, it is committed (renamed to its id, its table
+deployed if it passed validation and the review gates of :mod:`pipeline.review`, its
+history row recorded); then its report is rendered. A run that ends in an error writes the
+error into its log.txt and is kept as ``.failed``. Returns 0 deployed, 1 validation
+failed, 4 needs review; errors raise (exit statuses in docs/nightly.md).
 """
 
+import functools
 import hashlib
 import json
 import logging
 import platform
+import socket
+import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 
 from identify.result import read_identified, relative_half_widths, rig_with
 from identify.run import IdentifyError, identify, write_outputs
@@ -36,7 +44,8 @@ from tune.table import read_gains
 
 from .config import LowgConfig, load_config
 from .progress import Bar
-from .runs import RUN_FORMAT, Runs, identified_values, kill_point, open_runs
+from .review import drift, drift_line, identified_values, model_check_failures
+from .runs import EXIT_STATUS, RUN_FORMAT, Runs, kill_point, open_runs
 
 __all__ = ["run_nightly", "write_validation"]
 
@@ -51,25 +60,6 @@ def write_validation(out: Path, doc: dict, traces: dict) -> None:
         np.savez_compressed(fh, **traces)
 
 
-def _drift(params: dict, history: list[dict], fraction: float, n_runs: int) -> list[dict]:
-    """Friction and damping values off the median of the last passed runs by more than
-    ``fraction`` of it."""
-    past = [h["parameters"] for h in history if h["passed"]][-n_runs:]
-    out = []
-    for name, value in params.items():
-        if ("friction" not in name and "damping" not in name) or not past:
-            continue
-        ref_values = [p[name] for p in past if name in p]
-        if not ref_values:
-            continue
-        ref = float(np.median(ref_values))
-        change = abs(value - ref) / abs(ref) if ref else float("inf")
-        if change > fraction:
-            out.append({"parameter": name, "value": value, "reference": ref,
-                        "change_fraction": change, "threshold": fraction})
-    return out
-
-
 def _earlier(path: Path | None, read, log: logging.Logger):
     """An earlier run's document for the report's comparisons, or None: a missing or damaged
     one is logged and left out, never a reason for tonight's run to fail."""
@@ -82,12 +72,26 @@ def _earlier(path: Path | None, read, log: logging.Logger):
         return None
 
 
+@dataclass(frozen=True)
+class _Request:
+    """What a night was asked to do: the day (``logs``, None: simulate one; ``recordings``:
+    those of the folder that are this rig's, None: all), the ``--set`` overrides, whether
+    drift is accepted, the command line, and whether to show progress."""
+
+    logs: Path | None
+    recordings: tuple[Path, ...] | None
+    overrides: tuple[str, ...]
+    accept_drift: bool
+    command: tuple[str, ...]
+    quiet: bool
+
+
 class _Stages:
     """Timings of the stages, each logged and shown on the terminal; each stage's start is a
     kill point of the fault-injection suite."""
 
-    def __init__(self, log: logging.Logger, quiet: bool) -> None:
-        self.log, self.quiet, self.seconds = log, quiet, {}
+    def __init__(self, log: logging.Logger, quiet: bool, rig_id: str) -> None:
+        self.log, self.quiet, self.seconds, self.rig_id = log, quiet, {}, rig_id
 
     @contextmanager
     def stage(self, name: str):
@@ -98,7 +102,8 @@ class _Stages:
         self.seconds[name] = {"seconds": round(time.perf_counter() - t0, 3)}
         self.log.info("%s: %.1f s", name, self.seconds[name]["seconds"])
         if not self.quiet:
-            print(f"lowg nightly: {name} {self.seconds[name]['seconds']:.1f} s", flush=True)
+            print(f"lowg nightly {self.rig_id}: {name} {self.seconds[name]['seconds']:.1f} s",
+                  flush=True)
 
 
 def _warn(log: logging.Logger, line: str) -> None:
@@ -116,9 +121,8 @@ def _simulate_day(cfg: LowgConfig, day: Path) -> None:
                             start_ns=EPOCH_NS + k * 3600 * 10**9)
 
 
-def _read_day(cfg: LowgConfig, logs: Path, log: logging.Logger) -> tuple[list, list[dict]]:
-    """The readable recordings of a day and what each input was: a recording that cannot
-    be read is named and left out."""
+def _day_paths(logs: Path, log: logging.Logger) -> list[Path]:
+    """The recordings of a day's folder (other entries logged and ignored)."""
     if not logs.is_dir():
         raise LowgError(f"{logs}: no such folder of recordings")
     paths, others = find_recordings(logs)
@@ -126,6 +130,13 @@ def _read_day(cfg: LowgConfig, logs: Path, log: logging.Logger) -> tuple[list, l
         log.warning("%s: not a recording (.mcap file or rosbag2 folder): ignored", other)
     if not paths:
         raise LowgError(f"{logs}: no recording in the folder (.mcap files, rosbag2 folders)")
+    return paths
+
+
+def _read_day(cfg: LowgConfig, logs: Path, paths: Sequence[Path], log: logging.Logger
+              ) -> tuple[list, list[dict]]:
+    """The readable recordings of a day and what each input was: a recording that cannot
+    be read is named and left out."""
     recs, inputs = [], []
     for path in paths:
         try:
@@ -141,31 +152,41 @@ def _read_day(cfg: LowgConfig, logs: Path, log: logging.Logger) -> tuple[list, l
     return recs, inputs
 
 
+def _left_out(inputs: list[dict], path: Path | str, why: str, log: logging.Logger) -> None:
+    """Name a recording left out (terminal and log) and say why in its input entry."""
+    _warn(log, f"{path}: left out: {why}")
+    for entry in inputs:
+        if entry["path"] == str(path):
+            entry.update(used=False, error=why)
+
+
 def _identify_day(cfg: LowgConfig, recs: list, inputs: list[dict], log: logging.Logger):
     """Identification of the day's recordings; one whose content contradicts its experiment
-    (a hold whose drum turns) is named and left out, as an unreadable one is."""
+    (a hold whose drum turns) is named and left out, as an unreadable one is, and so is a
+    recording given twice."""
     while True:
         try:
-            return identify(recs, cfg.rig, cfg.identify)
+            result, fit_data = identify(recs, cfg.rig, cfg.identify)
+            break
         except IdentifyError as exc:
             if exc.path is None:
                 raise
-            _warn(log, f"{exc.path}: left out: {exc}")
+            _left_out(inputs, exc.path, str(exc), log)
             recs = [r for r in recs if r.path != exc.path]
-            for entry in inputs:
-                if entry["path"] == str(exc.path):
-                    entry.update(used=False, error=str(exc))
             if not recs:
                 raise LowgError(f"no recording of the day can be used (last: {exc})") from None
+    for dup in result.diagnostics["duplicates"]:
+        _left_out(inputs, dup["recording"], f"{dup['why']} as {dup['same_as']}", log)
+    return result, fit_data
 
 
-def _context(cfg: LowgConfig, runs: Runs, work: Path, now: dict, log: logging.Logger
-             ) -> list[dict]:
+def _context(cfg: LowgConfig, runs: Runs, work: Path, now: dict, identified: dict,
+             log: logging.Logger) -> list[dict]:
     """Write context.json, what the report shows beside tonight's run (``now``: its
-    history entry); return the drift flags."""
+    history entry); return the drift flags of the review gates."""
     history = runs.history()
-    drift = _drift(now["parameters"], history, cfg.nightly.drift_fraction,
-                   cfg.nightly.drift_runs)
+    flags = drift(identified, history, cfg.nightly.drift_fraction, cfg.nightly.drift_runs,
+                  cfg.identify.ripple.min_amplitude_nm)
     last_passed = next((h for h in reversed(history) if h["passed"]), None)
     previous = (runs.path / last_passed["folder"] / "identify" / "identified.json"
                 if last_passed else None)
@@ -173,8 +194,56 @@ def _context(cfg: LowgConfig, runs: Runs, work: Path, now: dict, log: logging.Lo
         "history": [{k: h[k] for k in now} for h in history] + [now],
         "previous_identified": _earlier(previous, read_identified, log),
         "deployed_before": runs.deployed_table,
-        "drift": drift})
-    return drift
+        "drift": flags})
+    return flags
+
+
+def _seeds(doc: dict, prefix: str = "") -> dict[str, int]:
+    """Every seed of a config document, by dotted key (``seed`` or ``*_seed``)."""
+    out = {}
+    for key, value in doc.items():
+        if isinstance(value, dict):
+            out |= _seeds(value, f"{prefix}{key}.")
+        elif key == "seed" or key.endswith("_seed"):
+            out[prefix + key] = value
+    return out
+
+
+@functools.cache
+def _source_revision() -> dict | None:
+    """The git commit lowg runs from when it is installed from a checkout (and whether the
+    checkout has changes beside it); None otherwise."""
+    root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        return None
+    try:
+        def git(*args: str) -> str:
+            return subprocess.run(["git", "-C", str(root), *args], capture_output=True,
+                                  text=True, timeout=30, check=True).stdout.strip()
+
+        return {"checkout": str(root), "commit": git("rev-parse", "HEAD"),
+                "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _provenance(cfg: LowgConfig, work: Path, req: _Request) -> dict:
+    """run.json's account of where the run came from; writes the resolved config beside it
+    as config.toml (``--config RUN/config.toml`` reruns a stage with exactly this config)."""
+    text = tomli_w.dumps(cfg.document)  # TOML: the config's inf stays inf (JSON has none)
+    with atomic_write(work / "config.toml") as fh:
+        fh.write(text.encode())
+    seeds = _seeds(cfg.document)
+    if req.logs is not None:  # the demo day's seed seeds nothing on a recorded day
+        seeds.pop("nightly.simulated_seed", None)
+    return {"config": str(cfg.path), "config_sha256": file_sha256(cfg.path),
+            "config_resolved": {"toml": text,
+                                "sha256": hashlib.sha256(text.encode()).hexdigest()},
+            "overrides": list(req.overrides),
+            "command_line": list(req.command), "host": socket.gethostname(),
+            "versions": {"python": platform.python_version(),
+                         **{p: version(p) for p in _PACKAGES}},
+            "source_revision": _source_revision(), "seed": cfg.tune.seed, "seeds": seeds}
 
 
 def _logger(path: Path) -> logging.Logger:
@@ -187,21 +256,28 @@ def _logger(path: Path) -> logging.Logger:
     return log
 
 
-def run_nightly(runs_dir: Path, *, logs: Path | None = None, config: Path | None = None,
-                overrides: list[str] = (), quiet: bool = True) -> tuple[int, Path]:
-    """The whole job; returns (exit code, run folder). Bad input raises LowgError, before
-    any computation where it can be seen then (config, runs folder, outputs)."""
+def run_nightly(runs_dir: Path, *, logs: Path | None = None,
+                recordings: Sequence[Path] | None = None, config: Path | None = None,
+                overrides: Sequence[str] = (), quiet: bool = True, accept_drift: bool = False,
+                command: Sequence[str] = ()) -> tuple[int, Path]:
+    """One rig's whole job in its runs folder ``runs_dir``; returns (exit code, run folder).
+    ``recordings``: those of ``logs`` to use (default all); ``accept_drift``: deploy a table
+    the drift gate stopped; ``command``: the command line, for run.json. Bad input raises
+    LowgError, before any computation where it can be seen then (config, runs folder)."""
     cfg = load_config(config, overrides)
     if logs is not None and not Path(logs).is_dir():
         raise LowgError(f"{logs}: no such folder of recordings")
-    with open_runs(runs_dir) as runs:
+    req = _Request(None if logs is None else Path(logs),
+                   None if recordings is None else tuple(recordings), tuple(overrides),
+                   accept_drift, tuple(command), quiet)
+    with open_runs(runs_dir, cfg.rig.rig_id) as runs:
         created = datetime.now(UTC)
         work = runs.begin(created.strftime("%Y%m%dT%H%M%SZ"))
         log = _logger(work / "log.txt")
         try:
             for line in runs.recovered:
                 _warn(log, line)
-            return _night(cfg, runs, work, log, created, logs, list(overrides), quiet)
+            return _night(cfg, runs, work, log, created, req)
         except BaseException as exc:
             if isinstance(exc, LowgError):
                 log.error("%s", exc)
@@ -218,30 +294,54 @@ def run_nightly(runs_dir: Path, *, logs: Path | None = None, config: Path | None
                 log.removeHandler(h)
 
 
+def _identify_stage(cfg: LowgConfig, work: Path, req: _Request, log: logging.Logger
+                    ) -> tuple[dict, list[dict]]:
+    """identify/ of the day's recordings: (identified.json, what each input was)."""
+    day = req.logs if req.logs is not None else work / "day"
+    paths = req.recordings if req.recordings is not None else _day_paths(day, log)
+    recs, inputs = _read_day(cfg, day, paths, log)
+    result, fit_data = _identify_day(cfg, recs, inputs, log)
+    write_outputs(result, fit_data, work / "identify")
+    return read_identified(work / "identify" / "identified.json"), inputs
+
+
+def _verdict(validation: dict, identified: dict, flags: list[dict], accept_drift: bool) -> dict:
+    """run.json's verdict: validation first, then the review gates (drift, accepted or
+    not, and the identified model's check)."""
+    check = model_check_failures(identified)
+    lines = [drift_line(d) for d in flags]
+    accepted = bool(flags) and accept_drift
+    review = [*([] if accepted else lines), *check]
+    status = ("validation failed" if not validation["passed"] else
+              "needs review" if review else "passed")
+    return {"status": status, "passed": bool(validation["passed"]),
+            "deployed": False,  # until it is (Runs.commit)
+            "failures": validation["failures"],
+            "unidentified": sorted(k for k, v in identified["parameters"].items()
+                                   if not v.get("identified")),
+            "drift": lines, "accepted_drift": accepted, "review": review}
+
+
 def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created: datetime,
-           logs: Path | None, overrides: list[str], quiet: bool) -> tuple[int, Path]:
+           req: _Request) -> tuple[int, Path]:
     """The stages, in the work folder, then the commit and the report."""
     from reports.html import render_report
 
-    stages = _Stages(log, quiet)
-    if logs is None:
+    stages = _Stages(log, req.quiet, cfg.rig.rig_id)
+    if req.logs is None:
         with stages.stage("simulate"):
             _simulate_day(cfg, work / "day")
-    day = Path(logs) if logs is not None else work / "day"
     with stages.stage("identify"):
-        recs, inputs = _read_day(cfg, day, log)
-        result, fit_data = _identify_day(cfg, recs, inputs, log)
-        write_outputs(result, fit_data, work / "identify")
-    identified = read_identified(work / "identify" / "identified.json")
+        identified, inputs = _identify_stage(cfg, work, req, log)
     config_sha = file_sha256(cfg.path)
-    digest = hashlib.sha256(json.dumps([config_sha, overrides, cfg.tune.seed,
+    digest = hashlib.sha256(json.dumps([config_sha, list(req.overrides), cfg.tune.seed,
                                         [i.get("sha256") for i in inputs]]).encode())
     run_id = runs.run_id(created.strftime("%Y%m%dT%H%M%SZ"), digest.hexdigest()[:8])
     for entry in inputs:  # a simulated day moves with the folder: name it where it will be
         if Path(entry["path"]).is_relative_to(work):
             entry["path"] = str(runs.path / run_id / Path(entry["path"]).relative_to(work))
     rig = rig_with(cfg.rig, identified)
-    with stages.stage("tune"), Bar("tune", quiet=quiet) as bar:
+    with stages.stage("tune"), Bar("tune", quiet=req.quiet) as bar:
         schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
                               cfg.margins, cfg.stress, cfg.validate.criteria(),
                               relative_ci=relative_half_widths(identified), progress=bar)
@@ -256,28 +356,22 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
                                             cfg.scenarios, cfg.simulator, cfg.validate,
                                             cfg.margins, cfg.stress)
         write_validation(work / "validate", validation, traces)
-    passed = bool(validation["passed"])
-    drift = _context(cfg, runs, work, {"run_id": run_id, "created_at": created.isoformat(),
-                                       "passed": passed,
-                                       "parameters": identified_values(identified)}, log)
-    run = {"format": RUN_FORMAT, "run_id": run_id, "created_at": created.isoformat(),
-           "logs": str(logs) if logs is not None else None, "inputs": inputs,
-           "config": str(cfg.path), "config_sha256": config_sha, "overrides": overrides,
-           "seed": cfg.tune.seed,
-           "versions": {"python": platform.python_version(),
-                        **{p: version(p) for p in _PACKAGES}},
+    flags = _context(cfg, runs, work, {"run_id": run_id, "created_at": created.isoformat(),
+                                       "passed": bool(validation["passed"]),
+                                       "parameters": identified_values(identified)},
+                     identified, log)
+    verdict = _verdict(validation, identified, flags, req.accept_drift)
+    run = {"format": RUN_FORMAT, "run_id": run_id, "rig_id": cfg.rig.rig_id,
+           "created_at": created.isoformat(),
+           "logs": str(req.logs) if req.logs is not None else None, "inputs": inputs,
+           **_provenance(cfg, work, req),
+           "table": {"content_sha256": gains["content_sha256"]},  # what was validated
            "stages": stages.seconds,
            "recovered": runs.recovered,  # the same list: what the deploy adds shows too
-           "verdict": {"passed": passed, "deployed": False,  # until it is (Runs.commit)
-                       "failures": validation["failures"],
-                       "unidentified": sorted(k for k, v in identified["parameters"].items()
-                                              if not v.get("identified")),
-                       "drift": [f"{d['parameter']} {d['value']:.4g} is "
-                                 f"{d['change_fraction']:.0%} off the median "
-                                 f"{d['reference']:.4g} of past runs" for d in drift]}}
+           "verdict": verdict}
     write_json(work / "run.json", run)
-    log.info("verdict: %s", "passed" if passed else "failed: " + "; ".join(
-        validation["failures"]))
+    log.info("verdict: %s", "; ".join([verdict["status"], *validation["failures"],
+                                       *verdict["review"]]))
     told = len(runs.recovered)
     final = runs.commit(work, run)
     for line in runs.recovered[told:]:
@@ -286,4 +380,4 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
         render_report(final)
     run["stages"] = stages.seconds
     write_json(final / "run.json", run)
-    return (0 if passed else 1), final
+    return EXIT_STATUS[verdict["status"]], final

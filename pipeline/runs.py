@@ -5,7 +5,8 @@ RUNS/
   nightly.lock                  held (flock) by the nightly at work; the file stays
   history.sqlite                one row per finished run
   deployed -> deployed-<id>/    the table the controller loads, a symlink swapped in one rename
-  deployed-<id>/                the deployed table and the one before it (for a rollback)
+  deployed-<id>/                the deployed table (gains.json, .csv, .h and deployed.json,
+                                the mark of its validation) and the one before it
   <id>/                         finished run folders
   <stamp>-<pid>.partial/        the run at work
   <stamp>-<pid>.failed/         a run that ended with an error or was killed; log.txt says why
@@ -16,8 +17,12 @@ killed run goes with its process) and recovers what killed or damaged runs left,
 in one line in :attr:`Runs.recovered`: leftovers of a killed deploy removed, a killed run's
 ``.partial`` closed as ``.failed``, a damaged history moved aside and rebuilt from the run
 folders, finished runs missing from the history recorded, the deployed run's record
-completed, a damaged deployed table named. Whatever a run folder holds, its history row is
-made from it (:func:`history_row`), so the two cannot disagree.
+completed (and that of a rollback killed before it was recorded), a damaged deployed table
+named. Whatever a run folder holds, its history row is made from it (:func:`history_row`),
+so the two cannot disagree. A store serves one rig: it deploys only tables of that rig.
+
+:meth:`Runs.rollback` puts the table deployed before the current one back (checked as a
+deployment is) in one rename of the link, and marks the run rolled back from.
 """
 
 import contextlib
@@ -41,18 +46,33 @@ from rig.jsonio import read_json, write_json
 from tune.table import read_gains
 
 from .outputs import out_folder
+from .review import harmonic_amplitudes, identified_values, load_values
 
-__all__ = ["KILL_ENV", "RUN_FORMAT", "TABLE_FILES", "Runs", "RunsBusyError", "history_row",
-           "identified_values", "kill_point", "open_runs", "read_history", "read_run"]
+__all__ = ["DEPLOYED_FORMAT", "EXIT_STATUS", "KILL_ENV", "MARK", "RUN_FORMAT", "TABLE_FILES",
+           "Runs", "RunsBusyError", "deployed_run", "deployment_mark", "history_row",
+           "kill_point", "open_runs", "read_history", "read_run", "verdict_status"]
 
 RUN_FORMAT = "lowg-run/1"
-VALIDATION_FORMAT = "lowg-validation/1"
+VALIDATION_FORMATS = ("lowg-validation/1", "lowg-validation/2")
+DEPLOYED_FORMAT = "lowg-deployed/1"
 KILL_ENV = "LOWG_KILL_AT"  # fault injection: the step at which the nightly kills itself
 TABLE_FILES = ("gains.json", "gains.csv", "gains.h")
+MARK = "deployed.json"  # beside a deployed table: the run and verdict that let it through
+# A run's verdict and its exit status (docs/nightly.md): passed (deployed), validation
+# failed, needs review (passed validation, stopped by a review gate).
+EXIT_STATUS = {"passed": 0, "validation failed": 1, "needs review": 4}
 _RUN_ID = re.compile(r"\d{8}T\d{6}Z-[0-9a-f]{8}(-\d+)?")
+_SCHEMA_VERSION = 2  # PRAGMA user_version of history.sqlite; another is rebuilt from the runs
 _SCHEMA = ("CREATE TABLE IF NOT EXISTS runs (run_id TEXT PRIMARY KEY, created_at TEXT NOT "
-           "NULL, passed INTEGER NOT NULL, deployed INTEGER NOT NULL, folder TEXT NOT NULL, "
-           "parameters TEXT NOT NULL, metrics TEXT NOT NULL)")
+           "NULL, passed INTEGER NOT NULL, deployed INTEGER NOT NULL, status TEXT NOT NULL, "
+           "accepted_drift INTEGER NOT NULL, rolled_back TEXT NOT NULL, folder TEXT NOT NULL, "
+           "parameters TEXT NOT NULL, loads TEXT NOT NULL, harmonics TEXT NOT NULL, "
+           "metrics TEXT NOT NULL)")
+_COLUMNS = ("run_id", "created_at", "passed", "deployed", "status", "accepted_drift",
+            "rolled_back", "folder", "parameters", "loads", "harmonics", "metrics")
+_FLAGS = ("passed", "deployed", "accepted_drift")  # stored as 0/1
+_JSON = ("rolled_back", "parameters", "loads", "harmonics", "metrics")  # stored as JSON text
+_OBJECTS = ("parameters", "loads", "metrics")  # JSON objects; rolled_back, harmonics: or null
 
 
 class RunsBusyError(LowgError, RuntimeError):
@@ -79,74 +99,132 @@ def read_run(path: Path) -> dict:
     if not (isinstance(verdict, dict) and all(isinstance(verdict.get(k), bool)
                                               for k in ("passed", "deployed"))):
         raise LowgError(f"{path}: verdict has no true/false passed and deployed")
+    if verdict.get("status", "passed") not in EXIT_STATUS:
+        raise LowgError(f"{path}: verdict.status {verdict['status']!r} is not one of "
+                        f"{', '.join(EXIT_STATUS)}")
+    if not isinstance(verdict.get("rolled_back", {}), dict | None):
+        raise LowgError(f"{path}: verdict.rolled_back is not an object or null")
     if not isinstance(doc.get("created_at"), str):
         raise LowgError(f"{path}: created_at is not a time")
     return doc
 
 
-def identified_values(identified: dict) -> dict[str, float]:
-    """The values a lowg-identified/1 document identified, by parameter name."""
-    return {k: v["value"] for k, v in identified["parameters"].items() if v.get("identified")}
+def verdict_status(verdict: dict) -> str:
+    """A verdict's status; a run.json written before the review gates: from ``passed``."""
+    return verdict.get("status") or ("passed" if verdict["passed"] else "validation failed")
 
 
 def _judged_peaks(path: Path) -> dict[str, float | None]:
-    """The judged cases' peak errors, N, by ``<mass>kg/<scenario>``, from validation.json."""
+    """The judged cases' peak errors, N, from validation.json: on the nominal plant by
+    ``<mass>kg/<scenario>`` (a load between rows too), and the worst over the stress set by
+    ``<mass>kg/<scenario>/stress``."""
     doc = read_json(path)
     try:
-        if doc["format"] != VALIDATION_FORMAT:
+        if doc["format"] not in VALIDATION_FORMATS:
             raise TypeError
-        return {f"{c['mass_kg']:g}kg/{c['scenario']}": c["metrics"]["peak_error_n"]
-                for c in doc["cases"] if c["judged"]}
+        peaks: dict[str, float | None] = {}
+        for c in (c for c in doc["cases"] if c["judged"]):
+            key, peak = f"{c['mass_kg']:g}kg/{c['scenario']}", c["metrics"]["peak_error_n"]
+            if c.get("stress", "nominal") in ("nominal", "halfway"):
+                peaks[key] = peak
+            else:
+                worst = peaks.get(f"{key}/stress")
+                peaks[f"{key}/stress"] = peak if worst is None or peak is None else max(
+                    worst, peak)
+        return peaks
     except (KeyError, TypeError, ValueError):
-        raise LowgError(f"{path}: not a {VALIDATION_FORMAT} file with judged cases") from None
+        raise LowgError(f"{path}: not a {' or '.join(VALIDATION_FORMATS)} file with judged "
+                        "cases") from None
 
 
 def history_row(folder: Path, *, deployed: bool | None = None) -> dict:
     """The history row of a finished run folder, made from its files alone (``deployed``:
     what run.json says unless given)."""
     run = read_run(folder / "run.json")
+    identified = read_identified(folder / "identify" / "identified.json")
+    verdict = run["verdict"]
     return {"run_id": folder.name, "created_at": run["created_at"],
-            "passed": run["verdict"]["passed"],
-            "deployed": run["verdict"]["deployed"] if deployed is None else deployed,
-            "folder": folder.name,
-            "parameters": identified_values(read_identified(folder / "identify" /
-                                                            "identified.json")),
+            "passed": verdict["passed"],
+            "deployed": verdict["deployed"] if deployed is None else deployed,
+            "status": verdict_status(verdict),
+            "accepted_drift": bool(verdict.get("accepted_drift", False)),
+            "rolled_back": verdict.get("rolled_back"), "folder": folder.name,
+            "parameters": identified_values(identified), "loads": load_values(identified),
+            "harmonics": harmonic_amplitudes(identified),
             "metrics": _judged_peaks(folder / "validate" / "validation.json")}
 
 
+def _row_problem(row: dict) -> str | None:
+    if row["status"] not in EXIT_STATUS:
+        return f"status {row['status']!r} of {row['run_id']}"
+    bad = [k for k in _OBJECTS if not isinstance(row[k], dict)]
+    bad += [k for k in ("rolled_back", "harmonics") if not isinstance(row[k], dict | None)]
+    return f"{bad[0]} of {row['run_id']} is not an object" if bad else None
+
+
 def read_history(runs_dir: Path) -> list[dict]:
-    """Every recorded run, oldest first (the keys of :func:`history_row`); a LowgError
-    naming the file if the history is damaged."""
+    """Every recorded run, oldest first (the keys of :func:`history_row`), read without
+    writing (``lowg history`` takes no lock); a LowgError naming the file if the history is
+    damaged or of another schema."""
     db = Path(runs_dir) / "history.sqlite"
     if not db.exists():
         return []
     try:
-        with closing(sqlite3.connect(db)) as con:
+        with closing(sqlite3.connect(f"{db.resolve().as_uri()}?mode=ro", uri=True)) as con:
             if con.execute("PRAGMA quick_check").fetchone() != ("ok",):
                 raise sqlite3.DatabaseError("integrity check failed")
-            con.execute(_SCHEMA)
-            rows = con.execute("SELECT run_id, created_at, passed, deployed, folder, "
-                               "parameters, metrics FROM runs ORDER BY created_at, run_id"
-                               ).fetchall()
-            out = [{"run_id": r[0], "created_at": r[1], "passed": bool(r[2]),
-                    "deployed": bool(r[3]), "folder": r[4], "parameters": json.loads(r[5]),
-                    "metrics": json.loads(r[6])} for r in rows]
+            schema = con.execute("PRAGMA user_version").fetchone()[0]
+            if schema != _SCHEMA_VERSION:
+                raise sqlite3.DatabaseError(f"schema version {schema}, this lowg reads "
+                                            f"{_SCHEMA_VERSION}")
+            rows = con.execute(f"SELECT {', '.join(_COLUMNS)} FROM runs ORDER BY created_at, "
+                               "run_id").fetchall()
+        out = [{k: (json.loads(v) if k in _JSON else bool(v) if k in _FLAGS else v)
+                for k, v in zip(_COLUMNS, r, strict=True)} for r in rows]
     except (sqlite3.Error, ValueError, TypeError) as exc:
         raise LowgError(f"{db}: damaged ({exc})") from None
-    if not all(isinstance(h["parameters"], dict) and isinstance(h["metrics"], dict)
-               for h in out):
-        raise LowgError(f"{db}: damaged (parameters or metrics not an object)")
+    problem = next(filter(None, map(_row_problem, out)), None)
+    if problem:
+        raise LowgError(f"{db}: damaged ({problem})")
     return out
 
 
-class Runs:
-    """An open, locked runs folder (from :func:`open_runs`)."""
+def _rig_named(path: Path) -> str | None:
+    """The rig_id a JSON file of the store names; None if it names none or is unreadable."""
+    try:
+        doc = read_json(path)
+    except LowgError:
+        return None
+    return doc.get("rig_id") if isinstance(doc, dict) else None
 
-    def __init__(self, path: Path) -> None:
-        self.path = path
+
+def deployed_run(runs_dir: Path) -> str | None:
+    """The run whose table ``RUNS/deployed`` points to (None if it is not such a link)."""
+    link = Path(runs_dir) / "deployed"
+    return os.readlink(link).removeprefix("deployed-") if link.is_symlink() else None
+
+
+def deployment_mark(run: dict, table: dict) -> dict:
+    """deployed.json of a table let through by ``run`` (made from the run's files alone, so
+    that a copy made again for a rollback is the same bytes)."""
+    verdict = run["verdict"]
+    return {"format": DEPLOYED_FORMAT, "rig_id": table["rig_id"], "run_id": run["run_id"],
+            "content_sha256": table["content_sha256"], "run_created_at": run["created_at"],
+            "verdict": {"status": verdict_status(verdict), "passed": verdict["passed"],
+                        "accepted_drift": bool(verdict.get("accepted_drift", False)),
+                        "drift": verdict.get("drift", []) if verdict.get("accepted_drift")
+                        else []}}
+
+
+class Runs:
+    """An open, locked runs folder of one rig (from :func:`open_runs`)."""
+
+    def __init__(self, path: Path, rig_id: str) -> None:
+        self.path, self.rig_id = path, rig_id
         self.recovered: list[str] = []  # what was found and done on opening, one line each
         self.deployed_table: dict | None = None  # the deployed gains.json, when intact
-        self._stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+        self._now = datetime.now(UTC)
+        self._stamp = self._now.strftime("%Y%m%dT%H%M%SZ")
 
     @property
     def link(self) -> Path:
@@ -177,23 +255,48 @@ class Runs:
                                                               for h in self.history()})
 
     def commit(self, work: Path, run: dict) -> Path:
-        """Rename the complete work folder to its run id, deploy its table if it passed,
-        record its history row, then mark run.json deployed; SIGINT waits until the end.
-        Each step is one rename or one transaction; a kill between them is completed by
-        the next :func:`open_runs`."""
+        """Rename the complete work folder to its run id, deploy its table if its verdict
+        is ``passed`` (validation and review gates), record its history row, then mark
+        run.json deployed; SIGINT waits until the end. Each step is one rename or one
+        transaction; a kill between them is completed by the next :func:`open_runs`."""
         with _sigint_deferred():
             final = self.path / run["run_id"]
             os.replace(work, final)
             kill_point("finished")
-            passed = run["verdict"]["passed"]
-            if passed:
+            deploy = run["verdict"]["status"] == "passed"
+            if deploy:
                 self._deploy(final)
-            self._record(history_row(final, deployed=passed))
+            self._record(history_row(final, deployed=deploy))
             kill_point("recorded")
-            if passed:
+            if deploy:
                 run["verdict"]["deployed"] = True
                 write_json(final / "run.json", run)
         return final
+
+    def rollback(self) -> tuple[str, str]:
+        """Put back the table deployed before the current one (the last deployed run not
+        rolled back before it), checked as a deployment is, in one rename of the link; mark
+        the current run rolled back in its run.json and the history. Returns (the run rolled
+        back from, the run whose table is deployed now); SIGINT waits until the end."""
+        current = self._deployed_run()
+        if current is None or not self.link.exists():
+            raise LowgError(f"{self.link}: no table deployed by lowg here, nothing to roll "
+                            "back")
+        chain = [h["run_id"] for h in self.history() if h["deployed"] and not h["rolled_back"]]
+        if current not in chain:
+            raise LowgError(f"{self.link} points to the table of {current}, which the history "
+                            "does not record as deployed")
+        before = chain[:chain.index(current)]
+        if not before:
+            raise LowgError(f"{self.path}: no table was deployed before that of {current}: "
+                            "nothing to roll back to")
+        run = read_run(self.path / current / "run.json")
+        target = self._table_of(before[-1])
+        with _sigint_deferred():
+            self._swap_link(target)
+            kill_point("rolled-back")
+            self._mark_rolled_back(current, run, before[-1])
+        return current, before[-1]
 
     # -- the steps -------------------------------------------------------------------
 
@@ -204,9 +307,43 @@ class Runs:
         return next(name for name in names if name not in taken and not any(
             os.path.lexists(self.path / (name + s)) for s in suffixes))
 
-    def _deploy(self, folder: Path) -> None:
-        """Copy the table to deployed-<id>/, then swap the ``deployed`` symlink in one
-        rename; the table deployed before stays beside it, older ones are removed."""
+    def _checked_table(self, folder: Path, run: dict) -> dict:
+        """The gain table in ``folder`` if it may be deployed for ``run``: read by the one
+        reader (complete, its content_sha256 matching), of this store's rig and of that run,
+        the table the run validated, gains.csv and gains.h of the same content; a LowgError
+        naming the file otherwise."""
+        table = read_gains(folder / "gains.json")
+        validated = run.get("table", {}).get("content_sha256", table["content_sha256"])
+        for key, want, what in (("rig_id", self.rig_id, "the rig of this runs folder"),
+                                ("run_id", run["run_id"], "its run's"),
+                                ("content_sha256", validated, "the table its run validated")):
+            if table[key] != want:
+                raise LowgError(f"{folder / 'gains.json'}: {key} {table[key]!r} is not "
+                                f"{want!r}, {what}")
+        for name in TABLE_FILES[1:]:
+            if table["content_sha256"] not in (folder / name).read_text(errors="replace"):
+                raise LowgError(f"{folder / name}: not made from the table's gains.json "
+                                f"(content_sha256 {table['content_sha256'][:12]}... absent)")
+        return table
+
+    def _table_of(self, run_id: str) -> Path:
+        """``deployed-<run_id>/`` checked, made again from the run folder when a later
+        deploy removed it (the same bytes: copies of tune/ and a mark made from run.json)."""
+        run = read_run(self.path / run_id / "run.json")
+        target = self.path / f"deployed-{run_id}"
+        if target.is_dir():
+            table = self._checked_table(target, run)
+            if read_json(target / MARK) != deployment_mark(run, table):
+                raise LowgError(f"{target / MARK}: does not say that {run_id} let this table "
+                                "through")
+            return target
+        return self._copy_table(self.path / run_id)
+
+    def _copy_table(self, folder: Path) -> Path:
+        """Copy a finished run's checked table, with its deployed.json, to deployed-<id>/
+        (through a temporary folder and one rename)."""
+        run = read_run(folder / "run.json")
+        table = self._checked_table(folder / "tune", run)
         target = self.path / f"deployed-{folder.name}"
         tmp_dir = self.path / f".deployed-{folder.name}.tmp"
         tmp_dir.mkdir()
@@ -214,32 +351,61 @@ class Runs:
             shutil.copy2(folder / "tune" / name, tmp_dir / name)
             with (tmp_dir / name).open("rb") as fh:
                 os.fsync(fh.fileno())
+        write_json(tmp_dir / MARK, deployment_mark(run, table))
         os.replace(tmp_dir, target)
-        kill_point("copied")
+        return target
+
+    def _swap_link(self, target: Path) -> str | None:
+        """Point ``deployed`` at ``target`` in one rename; what it pointed to before."""
         before = os.readlink(self.link) if self.link.is_symlink() else None
         if os.path.lexists(self.link) and before is None:  # a folder or file put there
             aside = self.path / self._free(f"deployed.replaced-{self._stamp}", ("",))
             os.replace(self.link, aside)
             self.recovered.append(f"{self.link} was not the link lowg deploys: moved to "
                                   f"{aside.name} and replaced by tonight's table")
-        tmp_link = self.path / f".deployed-{folder.name}.link"
+        tmp_link = self.path / f".{target.name}.link"
         tmp_link.symlink_to(target.name)
         os.replace(tmp_link, self.link)
+        return before
+
+    def _deploy(self, folder: Path) -> None:
+        """Copy the table to deployed-<id>/, then swap the ``deployed`` symlink in one
+        rename; the table deployed before stays beside it, older ones are removed."""
+        target = self._copy_table(folder)
+        kill_point("copied")
+        before = self._swap_link(target)
         kill_point("linked")
         for old in self.path.glob("deployed-*"):
             if old.name not in (target.name, before):
                 shutil.rmtree(old)
 
+    def _mark_rolled_back(self, run_id: str, run: dict, to: str) -> None:
+        run["verdict"]["rolled_back"] = {"at": self._now.isoformat(), "to": to}
+        write_json(self.path / run_id / "run.json", run)
+        self._record(history_row(self.path / run_id))
+
     def _record(self, row: dict) -> None:
         with closing(sqlite3.connect(self.path / "history.sqlite")) as con, con:
             con.execute(_SCHEMA)
-            con.execute("INSERT OR REPLACE INTO runs VALUES (?, ?, ?, ?, ?, ?, ?)",
-                        (row["run_id"], row["created_at"], int(row["passed"]),
-                         int(row["deployed"]), row["folder"],
-                         json.dumps(row["parameters"], allow_nan=False),
-                         json.dumps(row["metrics"], allow_nan=False)))
+            con.execute(f"PRAGMA user_version = {_SCHEMA_VERSION}")
+            con.execute(f"INSERT OR REPLACE INTO runs VALUES ({', '.join('?' * len(_COLUMNS))})",
+                        [json.dumps(row[k], allow_nan=False) if k in _JSON else
+                         int(row[k]) if k in _FLAGS else row[k] for k in _COLUMNS])
 
     # -- recovery on opening ---------------------------------------------------------
+
+    def _refuse_another_rig(self) -> None:
+        """A runs folder serves one rig: the rig its deployed table, or else its newest run,
+        names must be this one (read as they are: damage is the recovery's to name)."""
+        said = [(self.link / "gains.json", "its deployed table")] + [
+            (f / "run.json", f"its run {f.name}") for f in reversed(self._finished())]
+        for path, what in said:
+            other = _rig_named(path)
+            if other is not None and other != self.rig_id:
+                raise LowgError(f"{self.path}: the runs folder of rig {other} ({what}), not of "
+                                f"rig {self.rig_id}: a runs folder serves one rig")
+            if other is not None:
+                return
 
     def _recover(self) -> None:
         self._remove_deploy_leftovers()
@@ -253,6 +419,7 @@ class Runs:
         if rebuild is not None:
             self.recovered.append(f"{rebuild}, the history rebuilt from the run folders "
                                   f"({n} recorded)")
+        self._complete_rollback(deployed_run)
         self._check_deployed_table()
         never = {f"deployed-{h['run_id']}" for h in self.history() if not h["deployed"]}
         for old in sorted(self.path.glob("deployed-*")):  # of a run recorded as not deployed
@@ -296,10 +463,7 @@ class Runs:
             return {}, f"{exc}: moved to {aside}"
 
     def _deployed_run(self) -> str | None:
-        """The run whose table ``deployed`` points to (None if it is not such a link)."""
-        if not self.link.is_symlink():
-            return None
-        return os.readlink(self.link).removeprefix("deployed-")
+        return deployed_run(self.path)
 
     def _reconcile(self, folder: Path, row: dict | None, is_deployed: bool, *,
                    quiet: bool) -> bool:
@@ -328,6 +492,23 @@ class Runs:
                 if is_deployed else
                 "missing from the history (killed before it was recorded): recorded now"))
         return True
+
+    def _complete_rollback(self, deployed_run: str | None) -> None:
+        """The record follows the link: deployed runs after the one it points to, not marked
+        rolled back, were rolled back by a rollback killed before it recorded it."""
+        chain = [h["run_id"] for h in self.history() if h["deployed"] and not h["rolled_back"]]
+        if deployed_run not in chain or not self.link.exists():
+            return
+        for later in chain[chain.index(deployed_run) + 1:]:
+            try:
+                self._mark_rolled_back(later, read_run(self.path / later / "run.json"),
+                                       deployed_run)
+            except LowgError as exc:
+                self.recovered.append(f"{exc}: its rollback to {deployed_run} cannot be "
+                                      "recorded")
+                continue
+            self.recovered.append(f"{self.path / later}: rolled back to {deployed_run} by a "
+                                  "rollback killed before it was recorded: recorded now")
 
     def _render_missing_reports(self) -> None:
         """The report of a finished run killed before rendering it."""
@@ -402,14 +583,16 @@ def _locked(path: Path) -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def open_runs(path: str | Path) -> Iterator[Runs]:
-    """The runs folder at ``path`` (made if absent), locked and recovered, for one nightly."""
+def open_runs(path: str | Path, rig_id: str) -> Iterator[Runs]:
+    """The runs folder of rig ``rig_id`` at ``path`` (made if absent), locked and recovered,
+    for one nightly or rollback."""
     path = out_folder(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise LowgError(f"{path}: cannot be made ({exc.strerror})") from None
     with _locked(path / "nightly.lock"):
-        runs = Runs(path)
+        runs = Runs(path, rig_id)
+        runs._refuse_another_rig()
         runs._recover()
         yield runs

@@ -79,3 +79,12 @@ def small():
             "tune.grid_kp_fraction=[0.75, 1.0]", "tune.grid_integral_corner_rad_s=[50.0, 100.0]",
             "tune.grid_derivative_time_s=[0.00015]", "tune.grid_eta_p=[0.0, 30.0]",
             "tune.grid_eta_i=[0.0]", "tune.grid_eta_d=[0.0]", "tune.grid_dead_zone_n=[0.3]"]
+
+
+@pytest.fixture(scope="session")
+def tiny(small):
+    """The small nightly smaller still: one grid point, in this process (no workers)."""
+    return [*small, "tune.n_jobs=1", "tune.aco_ants=2", "tune.aco_iterations=1",
+            "tune.excitation_s=0.5", "tune.validation_s=3.5", "tune.screen_keep=1",
+            "tune.grid_kp_fraction=[1.0]", "tune.grid_integral_corner_rad_s=[100.0]",
+            "tune.grid_eta_p=[0.0]", "validate.paper_s=3.5"]

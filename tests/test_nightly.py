@@ -2,10 +2,14 @@
 table on a failure, name unreadable and mislabelled recordings, say where its inputs are.
 Kills, damaged runs folders, concurrent runs and bad input: tests/test_faults.py."""
 
+import dataclasses
+import hashlib
 import json
 import shutil
+import socket
 import subprocess
 import sys
+from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +17,7 @@ import pytest
 
 from pipeline.config import load_config
 from pipeline.nightly import run_nightly
-from pipeline.runs import open_runs, read_history
+from pipeline.runs import MARK, TABLE_FILES, open_runs, read_history
 from rig import LowgError
 from rig.recording import read_topics, write_recording
 
@@ -48,12 +52,62 @@ def test_a_passing_night_deploys_its_table_and_records_the_run(first):
         assert Path(entry["path"]).parent == run / "day"
         assert Path(entry["path"]).is_file()
     assert (run / "report.html").stat().st_size > 100_000
-    assert _tree_bytes(runs / "deployed") == {n: (run / "tune" / n).read_bytes()
-                                              for n in ("gains.csv", "gains.h", "gains.json")}
+    # Issue 11, item 4: the deployed table is the run's, byte for byte, marked with the run
+    # and the verdict that let it through (beside it, outside the hashed content).
+    deployed = _tree_bytes(runs / "deployed")
+    mark = json.loads(deployed.pop(MARK))
+    assert deployed == {n: (run / "tune" / n).read_bytes() for n in TABLE_FILES}
+    table = json.loads(deployed["gains.json"])
+    assert mark == {"format": "lowg-deployed/1", "rig_id": "cao2023-sim", "run_id": run.name,
+                    "content_sha256": table["content_sha256"],
+                    "run_created_at": doc["created_at"],
+                    "verdict": {"status": "passed", "passed": True, "accepted_drift": False,
+                                "drift": []}}
+    assert table["rig_id"] == doc["rig_id"] == "cao2023-sim"
+    assert table["content_sha256"] == doc["table"]["content_sha256"]
     history = read_history(runs)
     assert [h["run_id"] for h in history] == [run.name]
     assert history[0]["passed"]
+    assert history[0]["status"] == "passed"
     assert not list(runs.glob("*.partial"))
+
+
+def test_run_json_says_where_the_run_came_from(first, small):
+    # Issue 11, item 7: the resolved config (a copy, and RUN/config.toml that loads to the
+    # same config), the command line, the host, the versions, the checkout's commit, every
+    # seed used (the demo day's too: this one simulated its day).
+    _, _, run = first
+    doc = json.loads((run / "run.json").read_text())
+    text = (run / "config.toml").read_text()
+    assert doc["config_resolved"] == {"toml": text,
+                                      "sha256": hashlib.sha256(text.encode()).hexdigest()}
+    again, want = load_config(run / "config.toml"), load_config(None, small)
+    for f in dataclasses.fields(want):
+        if f.name not in ("path", "document"):
+            assert getattr(again, f.name) == getattr(want, f.name), f.name
+    assert again.document == want.document
+    assert doc["overrides"] == small
+    assert doc["host"] == socket.gethostname()
+    assert doc["versions"]["lowg"] == version("lowg")
+    root = Path(__file__).resolve().parents[1]
+    head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                          text=True, check=True).stdout.strip()
+    assert doc["source_revision"]["commit"] == head
+    assert doc["seeds"] == {"tune.seed": want.tune.seed, "validate.seed": want.validate.seed,
+                            "nightly.simulated_seed": want.nightly.simulated_seed}
+
+
+def test_config_toml_reruns_a_stage_exactly(first, tmp_path):
+    # lowg validate with --config RUN/config.toml (and no --set) judges the run's table on
+    # its identified rig as the night did: the same validation.json, byte for byte.
+    _, _, run = first
+    done = subprocess.run(_lowg("validate", "--gains", str(run / "tune" / "gains.json"),
+                                "--identified", str(run / "identify" / "identified.json"),
+                                "--config", str(run / "config.toml"), "--out", str(tmp_path)),
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "validation.json").read_bytes() == (
+        run / "validate" / "validation.json").read_bytes()
 
 
 def test_lowg_report_re_renders_a_run_without_recomputing(first, tmp_path):
@@ -142,7 +196,7 @@ def test_a_mislabelled_recording_is_named_and_left_out(first, small, tmp_path, c
 
 def test_run_ids_are_unique_within_a_second(tmp_path):
     # Issue 15, item 3: two runs of the same inputs in the same second get distinct ids.
-    with open_runs(tmp_path) as runs:
+    with open_runs(tmp_path, "cao2023-sim") as runs:
         first = runs.run_id("20261214T051500Z", "1a2b3c4d")
         (tmp_path / first).mkdir()
         second = runs.run_id("20261214T051500Z", "1a2b3c4d")
