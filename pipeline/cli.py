@@ -22,6 +22,8 @@ __all__ = ["EXIT_INTERNAL", "EXIT_INTERRUPTED", "main"]
 
 EXIT_INTERNAL = 3  # a killed worker, a task past its limit, a bug (docs/nightly.md)
 EXIT_INTERRUPTED = 130  # SIGINT, as a shell reports it (128 + 2)
+CANDIDATE = ("a candidate table: not validated, not deployed; lowg validate judges it, "
+             "lowg nightly deploys only tables that pass")
 
 
 def _model(args) -> int:
@@ -175,7 +177,8 @@ def _tune(args) -> int:
                               scheduler=args.scheduler, progress=bar)
     doc = write_gains(schedule, args.out, rig=rig, controller=cfg.controller, run_id=None,
                       provenance={"inputs": inputs, "config": str(cfg.path),
-                                  "config_sha256": file_sha256(cfg.path), "seed": cfg.tune.seed})
+                                  "config_sha256": file_sha256(cfg.path), "seed": cfg.tune.seed,
+                                  "candidate": CANDIDATE})
     for row in doc["rows"]:
         print(f"  {row['mass_kg']:5g} kg: kp {row['kp_v_per_nm']:.3g} ki {row['ki_v_per_nm_s']:.3g}"
               f" kd {row['kd_v_s_per_nm']:.3g} eta {row['eta_p']:g}/{row['eta_i']:g}/"
@@ -186,26 +189,88 @@ def _tune(args) -> int:
               f"{row['score_pid_ff_n_s']:.3f}, default RBF-PID "
               f"{row['score_default_rbf_pid_n_s']:.3f}), worst stress case "
               f"{row['score_worst_case_n_s']:.3f}")
-    print(args.out / "gains.json", doc["content_sha256"])
+    print(args.out / "gains.json", doc["content_sha256"], f"({CANDIDATE})")
     return 0
 
 
 def _nightly(args) -> int:
-    from .nightly import run_nightly
-    from .runs import read_run
+    from .rigs import run_rigs, worst
 
-    code, run = run_nightly(args.runs, logs=Path(args.logs) if args.logs else None,
-                            config=args.config, overrides=args.set, quiet=args.quiet)
-    doc = read_run(run / "run.json")
-    for failure in doc["verdict"]["failures"]:
+    nights = run_rigs(args.runs, logs=args.logs, config=args.config, overrides=args.set,
+                      rig=args.rig, quiet=args.quiet, accept_drift=args.accept_drift,
+                      command=sys.argv, done=_rig_told)
+    return worst([n.code for n in nights])
+
+
+def _rig_told(night) -> None:
+    """One rig's night on the terminal: failures, parameters not identified, drift and
+    review reasons, the report, then one verdict line (stdout; an error on stderr)."""
+    from identify.result import read_identified
+
+    from .runs import read_run, verdict_status
+
+    if night.run is None:
+        if night.error:
+            print(f"lowg: error: rig {night.rig_id}: {night.error}", file=sys.stderr)
+        print(f"{night.rig_id}: {night.note or f'ended in an error (exit {night.code})'}")
+        return
+    doc = read_run(night.run / "run.json")
+    v = doc["verdict"]
+    params = read_identified(night.run / "identify" / "identified.json")["parameters"]
+    for failure in v["failures"]:
         print(f"  FAILED {failure}")
-    for name in doc["verdict"]["unidentified"]:
-        print(f"  not identified: {name}")
-    for drift in doc["verdict"]["drift"]:
-        print(f"  drift: {drift}")
-    print(f"{run / 'report.html'}")
-    print("passed, deployed" if code == 0 else "validation failed, nothing deployed")
-    return code
+    for name in v["unidentified"]:
+        note = params[name].get("note") or "no reason given"
+        print(f"  {name}: {note if 'not identified' in note else 'not identified: ' + note}")
+    for line in v.get("drift", []):
+        print(f"  drift{' (accepted)' if v.get('accepted_drift') else ''}: {line}")
+    for line in v.get("review", []):
+        if line not in v.get("drift", []):
+            print(f"  review: {line}")
+    print(night.run / "report.html")
+    verdict = {"passed": f"deployed, run {doc['run_id']}"
+                         + (" (drift accepted)" if v.get("accepted_drift") else ""),
+               "validation failed": "validation failed, nothing deployed",
+               "needs review": "needs review, nothing deployed (the reasons above); "
+                               "--accept-drift deploys a table that only drift stopped"}
+    print(f"{night.rig_id}: {verdict[verdict_status(v)]}")
+
+
+def _history(args) -> int:
+    from .rigs import rig_stores
+    from .runs import deployed_run, read_history
+
+    doc = {rig_id: [{**row, "deployed_now": row["run_id"] == deployed_run(store)}
+                    for row in read_history(store)]
+           for rig_id, store in rig_stores(args.runs, args.rig).items()}
+    if args.json:
+        print(dumps(doc), end="")
+        return 0
+    for rig_id, rows in doc.items():
+        print(f"{rig_id}: {len(rows)} run{'s' * (len(rows) != 1)} ({Path(args.runs) / rig_id})")
+        for row in rows:
+            flags = ["deployed" if row["deployed"] else "not deployed"]
+            flags += ["drift accepted"] * row["accepted_drift"]
+            if row["rolled_back"]:
+                flags.append(f"rolled back {row['rolled_back']['at']} to "
+                             f"{row['rolled_back']['to']}")
+            flags += ["deployed now"] * row["deployed_now"]
+            print(f"  {row['created_at']}  {row['run_id']}  {row['status']}; {', '.join(flags)}")
+            print("    identified: " + (", ".join(f"{k} {v:.4g}" for k, v in
+                                                    row["parameters"].items()) or "none"))
+            print("    judged peaks (N): " + (", ".join(
+                f"{k} {'-' if v is None else f'{v:.3g}'}" for k, v in row["metrics"].items()
+                if not k.endswith("/stress")) or "none"))
+    return 0
+
+
+def _rollback(args) -> int:
+    from .rigs import rollback
+
+    rig_id, old, now = rollback(args.runs, args.rig)
+    print(f"{rig_id}: rolled back; deployed again: the table of run {now} (that of {old} is "
+          "kept beside it)")
+    return 0
 
 
 def _validate(args) -> int:
@@ -342,15 +407,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--out", type=_folder, required=True, metavar="DIR")
     t.add_argument("--config", help="rig config (default data/rig.toml)")
     t.set_defaults(run=_tune)
-    n = sub.add_parser("nightly", help="identify, tune, validate, report, deploy")
-    n.add_argument("--logs", metavar="DIR", help="the day's recordings (default: simulate one)")
-    n.add_argument("--runs", type=_folder, default="runs", metavar="RUNS",
-                   help="run folders (default runs)")
-    n.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
-                   help="override a config value")
-    n.add_argument("--quiet", action="store_true", help="no progress on the terminal")
-    n.add_argument("--config", help="rig config (default data/rig.toml)")
-    n.set_defaults(run=_nightly)
+    _nightly_parser(sub)
+    _history_parser(sub)
+    _rollback_parser(sub)
     v = sub.add_parser("validate", help="validate a gain table on the identified plant")
     v.add_argument("--gains", required=True, metavar="gains.json")
     v.add_argument("--identified", required=True, metavar="identified.json")
@@ -369,6 +428,41 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir", metavar="RUN")
     p.set_defaults(run=_report)
     return ap
+
+
+def _nightly_parser(sub) -> None:
+    n = sub.add_parser("nightly", help="identify, tune, validate, report, deploy: each rig in "
+                                       "RUNS/<rig_id>/")
+    n.add_argument("--logs", metavar="DIR", help="the day's recordings (default: simulate one)")
+    n.add_argument("--runs", type=_folder, default="runs", metavar="RUNS",
+                   help="runs folders, one per rig (default runs)")
+    n.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="override a config value")
+    n.add_argument("--quiet", action="store_true", help="no progress on the terminal")
+    n.add_argument("--config", help="rig config, or a folder of <rig_id>.toml, one per rig "
+                                    "(default data/rig.toml)")
+    n.add_argument("--rig", metavar="ID", help="only this rig of the config folder")
+    n.add_argument("--accept-drift", action="store_true",
+                   help="deploy a table that passed validation but drifted from the history "
+                        "(recorded as accepted)")
+    n.set_defaults(run=_nightly)
+
+
+def _history_parser(sub) -> None:
+    h = sub.add_parser("history", help="the runs of each rig: verdict, deployed, identified "
+                                       "values, judged peaks")
+    h.add_argument("--runs", default="runs", metavar="RUNS", help="runs folders (default runs)")
+    h.add_argument("--rig", metavar="ID", help="this rig only (default every rig in RUNS)")
+    h.add_argument("--json", action="store_true")
+    h.set_defaults(run=_history)
+
+
+def _rollback_parser(sub) -> None:
+    b = sub.add_parser("rollback", help="deploy again the table deployed before the current "
+                                        "one")
+    b.add_argument("--runs", default="runs", metavar="RUNS", help="runs folders (default runs)")
+    b.add_argument("--rig", metavar="ID", help="the rig (needed when RUNS holds several)")
+    b.set_defaults(run=_rollback)
 
 
 def _sigint_to_main_thread() -> None:

@@ -27,22 +27,24 @@ import numpy as np
 import pytest
 
 from pipeline.nightly import run_nightly
-from pipeline.runs import KILL_ENV, TABLE_FILES, history_row, read_history, read_run
+from pipeline.runs import (
+    KILL_ENV,
+    MARK,
+    TABLE_FILES,
+    deployment_mark,
+    history_row,
+    read_history,
+    read_run,
+)
 
-
-@pytest.fixture(scope="module")
-def tiny(small):
-    """The small nightly smaller still: one grid point, in this process (no workers)."""
-    return [*small, "tune.n_jobs=1", "tune.aco_ants=2", "tune.aco_iterations=1",
-            "tune.excitation_s=0.5", "tune.validation_s=3.5", "tune.screen_keep=1",
-            "tune.grid_kp_v_per_nm=[5.0]", "tune.grid_ki_v_per_nm_s=[2700.0]",
-            "tune.grid_eta_p=[0.0]", "validate.paper_s=3.5", "validate.step_s=1.0"]
+RIG = "cao2023-sim"  # the default config's rig: its runs folder is RUNS/cao2023-sim
 
 
 @pytest.fixture(scope="module")
 def base(tmp_path_factory, tiny):
-    """A runs folder after one passed, deployed nightly on a simulated day; its day."""
-    runs = tmp_path_factory.mktemp("base") / "runs"
+    """The runs folder of the default rig after one passed, deployed nightly on a simulated
+    day; its day."""
+    runs = tmp_path_factory.mktemp("base") / "runs" / RIG
     code, run = run_nightly(runs, overrides=tiny)
     assert code == 0
     return runs, run / "day"
@@ -50,9 +52,9 @@ def base(tmp_path_factory, tiny):
 
 @pytest.fixture
 def runs(base, tmp_path) -> Path:
-    """A copy of the base runs folder, for one case to damage."""
-    shutil.copytree(base[0], tmp_path / "runs", symlinks=True)
-    return tmp_path / "runs"
+    """A copy of the base runs folder, RUNS/cao2023-sim, for one case to damage."""
+    shutil.copytree(base[0], tmp_path / "runs" / RIG, symlinks=True)
+    return tmp_path / "runs" / RIG
 
 
 def _start(*args: str, kill_at: str | None = None) -> tuple[subprocess.Popen, list]:
@@ -85,8 +87,9 @@ def _lowg(*args: str, kill_at: str | None = None) -> subprocess.CompletedProcess
 
 
 def _nightly(runs: Path, logs: Path | None, tiny: list[str]) -> list[str]:
+    """``lowg nightly`` of the default rig, whose runs folder is ``runs`` (RUNS/<rig_id>)."""
     sets = [a for s in tiny for a in ("--set", s)]
-    return ["nightly", "--runs", str(runs), "--quiet", *sets,
+    return ["nightly", "--runs", str(runs.parent), "--quiet", *sets,
             *(("--logs", str(logs)) if logs else ())]
 
 
@@ -136,7 +139,11 @@ def _consistent(runs: Path) -> None:
     verdict = read_run(source / "run.json")["verdict"]
     assert verdict["passed"]
     assert verdict["deployed"]
-    assert _tree_bytes(target) == {n: (source / "tune" / n).read_bytes() for n in TABLE_FILES}
+    deployed = _tree_bytes(target)
+    mark = json.loads(deployed.pop(MARK))
+    assert deployed == {n: (source / "tune" / n).read_bytes() for n in TABLE_FILES}
+    assert mark == deployment_mark(read_run(source / "run.json"),
+                                   json.loads(deployed["gains.json"]))
     tables = list(runs.glob("deployed-*"))
     assert target in tables
     assert len(tables) <= 2  # the deployed table and the one before it
@@ -173,7 +180,7 @@ def test_kill_9_at_each_step_and_the_next_night_succeeds(runs, base, tiny, capsy
     if now != before:
         source = runs / os.readlink(runs / "deployed").removeprefix("deployed-")
         assert read_run(source / "run.json")["verdict"]["passed"]
-        assert now == _tree_bytes(source / "tune")
+        assert {k: v for k, v in now.items() if k != MARK} == _tree_bytes(source / "tune")
     assert len(read_history(runs)) in (n_runs, n_runs + 1)
     night, warnings = _night(runs, base[1], tiny, capsys)
     assert any(KILLED[step] in w for w in warnings), warnings
@@ -420,8 +427,8 @@ def _bad_input(tmp: Path, runs: Path, case: str) -> tuple[list[str], str]:
         return ([*outs["simulate"], str(tmp / "x.mcap"), "--seed", "-1"],
                 "argument --seed: '-1' is not a whole number of at least 0")
     sets = {"no loads": ("tune.loads_kg=[]", "[tune] loads_kg = [] needs at least two loads"),
-            "no signals": ("recording.signals=[]", "[recording] signals does not map tension_n "
-                                                   "as required"),
+            "no signals": ("recording.signals=[]", "[recording] signals is empty: map at least "
+                                                   "the required signals"),
             "a load twice": ("tune.loads_kg=[30,30]", "[tune] loads_kg = [30, 30] has 30 kg "
                                                       "twice"),
             "the largest load left out": ("tune.loads_kg=[10,40]", "[tune] loads_kg = [10, 40] "
@@ -499,7 +506,8 @@ def test_a_task_past_its_time_limit_is_an_internal_failure_exit_3(runs, base, ti
     slow = [*tiny, "tune.n_jobs=2", "tune.task_timeout_s=1", "tune.aco_ants=400",
             "tune.aco_iterations=100", "tune.excitation_s=60"]
     done = _lowg(*_nightly(runs, base[1], slow))
-    _one_line(done, 3, "lowg: error: the task load 10 kg: RBF start by the ant colony")
+    _one_line(done, 3, "lowg: error: the task load 10 kg: ")
+    assert "load 10 kg: RBF start by the ant colony" in done.stderr
     assert "ran past task_timeout_s = 1 s" in done.stderr
     _night(runs, base[1], tiny, capsys)
     _consistent(runs)

@@ -1,0 +1,230 @@
+"""Several rigs in one night: a lab's rig configs, the day's recordings grouped by the rig
+they are of, and each rig's night in a runs folder of its own, ``RUNS/<rig_id>/`` (its run
+folders, lock, history and deployed table), so that no night can touch another rig's table.
+
+``--config`` names one rig config (a file) or a folder of them, one ``<rig_id>.toml`` per
+rig whose ``[rig] rig_id`` is its name. A recording is of the rig its own facts name (the
+``rig`` record of a lowg-rig-log/1 file; for a rosbag2, the rig_info topic or
+``[recording.defaults]`` as that rig's config maps them). With one config every recording
+must be of its rig: one of another rig is refused (exit 2) before anything is written. With
+a folder, each rig runs on its own recordings, one after another in the order of the rig
+ids (each rig's result depends on its config and recordings alone: one after another or
+alone, the same); a rig with recordings but no config is skipped and named.
+"""
+
+import re
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from rig.errors import ConfigError, LowgError
+from rig.recording import find_recordings, read_topics
+from rig.recording.identity import rig_facts
+
+from .config import LowgConfig, load_config
+from .nightly import run_nightly
+from .outputs import out_folder
+from .runs import open_runs
+
+__all__ = ["RIG_ID", "SEVERITY", "RigNight", "rig_configs", "rig_of", "rig_stores",
+           "rollback", "run_rigs", "worst"]
+
+RIG_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")  # a rig id names a folder
+# Exit statuses, the worst first: a night's status is the worst of its rigs' (interrupted,
+# internal failure, bad input, validation failed, needs review, busy, deployed).
+SEVERITY = (130, 3, 2, 1, 4, 75, 0)
+_LOCK = "nightly.lock"  # every runs folder a nightly or rollback opened has it
+
+
+@dataclass(frozen=True)
+class RigNight:
+    """One rig's part of a night: its exit status and run folder, or the error that ended
+    it, or why it did not run (``note``)."""
+
+    rig_id: str
+    code: int
+    run: Path | None = None
+    error: str | None = None
+    note: str | None = None
+
+
+def worst(codes: Sequence[int]) -> int:
+    """The worst of some exit statuses (:data:`SEVERITY`; one lowg does not give: worst)."""
+    return min(codes, key=lambda c: SEVERITY.index(c) if c in SEVERITY else -1, default=0)
+
+
+def _checked_rig_id(cfg: LowgConfig) -> str:
+    rig_id = cfg.rig.rig_id
+    if not (isinstance(rig_id, str) and RIG_ID.fullmatch(rig_id)):
+        raise ConfigError(f"{cfg.path}: [rig] rig_id = {rig_id!r} cannot name a runs folder "
+                          "(letters, digits and . _ -, starting with a letter or digit)")
+    return rig_id
+
+
+def rig_configs(config: str | Path | None, overrides: Sequence[str] = ()
+                ) -> tuple[dict[str, LowgConfig], bool]:
+    """The rigs' configs by rig id, and whether ``config`` was a folder of them (a file, or
+    None for data/rig.toml: its one rig)."""
+    path = None if config is None else Path(config)
+    if path is None or not path.is_dir():
+        cfg = load_config(path, overrides)
+        return {_checked_rig_id(cfg): cfg}, False
+    files = sorted(p for p in path.iterdir() if p.suffix == ".toml" and p.is_file()
+                   and not p.name.startswith("."))
+    if not files:
+        raise ConfigError(f"{path}: a folder of rig configs without a <rig_id>.toml in it")
+    configs = {}
+    for file in files:
+        cfg = load_config(file, overrides)
+        if _checked_rig_id(cfg) != file.stem:
+            raise ConfigError(f"{file}: [rig] rig_id = {cfg.rig.rig_id!r} is not the file's "
+                              "name (a config folder holds one <rig_id>.toml per rig)")
+        configs[file.stem] = cfg
+    return configs, True
+
+
+def rig_of(recording: Path, cfg: LowgConfig) -> str:
+    """The rig id a recording names, as ``cfg``'s mapping reads its facts (no signal is
+    decoded); a LowgError naming the file when it names none or cannot be read."""
+    raw = read_topics(recording, {}, rig_info=cfg.recording.rig_info)
+    return rig_facts(raw, cfg.recording)[0]["rig_id"]
+
+
+def _group(paths: Sequence[Path], configs: dict[str, LowgConfig]
+           ) -> tuple[dict[str, list[Path]], list[tuple[Path, str]]]:
+    """The recordings by the rig id they name (a rig's own config reading its id), and
+    those whose rig cannot be told, with why."""
+    by_rig: dict[str, list[Path]] = {}
+    unknown = []
+    for path in paths:
+        named, errors = {}, []
+        for rig_id, cfg in configs.items():
+            try:
+                named[rig_id] = rig_of(path, cfg)
+            except LowgError as exc:
+                errors.append(str(exc))
+        mine = [rig_id for rig_id, other in named.items() if other == rig_id]
+        if len(mine) > 1:
+            unknown.append((path, f"rigs {' and '.join(mine)} each read it as theirs (their "
+                                  "[recording] rig_info or defaults)"))
+        elif mine or named:
+            by_rig.setdefault(mine[0] if mine else next(iter(named.values())), []).append(path)
+        else:
+            unknown.append((path, errors[0]))
+    return by_rig, unknown
+
+
+def _refuse_old_layout(runs_dir: Path) -> None:
+    """A runs folder of one rig as lowg wrote it before rig ids: its controller reads
+    RUNS/deployed, which no night would update any more."""
+    if (runs_dir / "history.sqlite").is_file() or (runs_dir / "deployed").is_symlink():
+        raise LowgError(f"{runs_dir}: a runs folder of one rig as lowg wrote it before rig ids "
+                        f"(RUNS/deployed, RUNS/history.sqlite); each rig's runs now live in "
+                        f"{runs_dir}/<rig_id>/: move them there and point its controller at "
+                        f"{runs_dir}/<rig_id>/deployed (docs/nightly.md)")
+
+
+def _warn(line: str) -> None:
+    print(f"lowg: warning: {line}", file=sys.stderr, flush=True)
+
+
+def run_rigs(runs_dir: str | Path, *, logs: str | Path | None = None,
+             config: str | Path | None = None, overrides: Sequence[str] = (),
+             rig: str | None = None, quiet: bool = True, accept_drift: bool = False,
+             command: Sequence[str] = (), done: Callable[[RigNight], None] | None = None
+             ) -> list[RigNight]:
+    """The night of every configured rig (``rig``: that one only), each in
+    ``RUNS/<rig_id>/``; ``done`` is called with each rig's result as it ends. With one
+    config, its errors raise (nothing written when the command line, config or the day's
+    rig ids show them); with a folder, a rig's LowgError ends that rig only."""
+    configs, several = rig_configs(config, overrides)
+    if rig is not None:
+        if rig not in configs:
+            raise ConfigError(f"--rig {rig}: no config of that rig (rigs configured: "
+                              f"{', '.join(configs)})")
+        configs = {rig: configs[rig]}
+    runs_dir = out_folder(runs_dir)
+    _refuse_old_layout(runs_dir)
+    by_rig: dict[str, list[Path]] = {}
+    if logs is not None:
+        logs = Path(logs)
+        if not logs.is_dir():
+            raise LowgError(f"{logs}: no such folder of recordings")
+        paths, _ = find_recordings(logs)
+        if not paths:
+            raise LowgError(f"{logs}: no recording in the folder (.mcap files, rosbag2 "
+                            "folders)")
+        by_rig, unknown = _group(paths, configs)
+        if not several:
+            (mine, cfg), = configs.items()
+            foreign = next(((p, r) for r, ps in by_rig.items() for p in ps if r != mine), None)
+            if foreign:
+                raise LowgError(f"{foreign[0]}: a recording of rig {foreign[1]}, not of rig "
+                                f"{mine} ({cfg.path} [rig] rig_id); a folder of several rigs' "
+                                "recordings needs --config a folder of <rig_id>.toml")
+        else:
+            for path, why in unknown:
+                _warn(f"{path}: left out of every rig's night: its rig cannot be told ({why})")
+    nights = [RigNight(r, 0, note=f"skipped: {len(ps)} recording(s) ("
+                                  f"{', '.join(p.name for p in ps)}) and no config {r}.toml "
+                                  f"in {config}")
+              for r, ps in sorted(by_rig.items()) if r not in configs and rig is None]
+    for night in nights:
+        _warn(f"rig {night.rig_id}: {night.note}")
+        if done:
+            done(night)
+    for rig_id, cfg in configs.items():
+        if several and logs is not None and rig_id not in by_rig:
+            night = RigNight(rig_id, 0, note=f"not run: no recording of this rig in {logs}")
+        else:
+            night = _one(runs_dir / rig_id, cfg, several, logs=logs, overrides=overrides,
+                         recordings=by_rig.get(rig_id) if several else None, quiet=quiet,
+                         accept_drift=accept_drift, command=command)
+        nights.append(night)
+        if done:
+            done(night)
+    return nights
+
+
+def _one(store: Path, cfg: LowgConfig, several: bool, **night) -> RigNight:
+    """One rig's night; with several rigs, its LowgError is its result, not the night's."""
+    try:
+        code, run = run_nightly(store, config=cfg.path, **night)
+    except LowgError as exc:
+        if not several:
+            raise
+        return RigNight(cfg.rig.rig_id, exc.exit_code, error=str(exc))
+    return RigNight(cfg.rig.rig_id, code, run)
+
+
+def rig_stores(runs_dir: str | Path, rig: str | None = None) -> dict[str, Path]:
+    """The rigs' runs folders in RUNS by rig id (``rig``: that one, which must exist)."""
+    runs_dir = Path(runs_dir)
+    if not runs_dir.is_dir():
+        raise LowgError(f"{runs_dir}: no such runs folder")
+    _refuse_old_layout(runs_dir)
+    stores = {p.name: p for p in sorted(runs_dir.iterdir())
+              if p.is_dir() and RIG_ID.fullmatch(p.name) and (p / _LOCK).exists()}
+    if rig is None:
+        return stores
+    if rig not in stores:
+        raise LowgError(f"{runs_dir / rig}: no runs of rig {rig} (rigs with runs here: "
+                        f"{', '.join(stores) or 'none'})")
+    return {rig: stores[rig]}
+
+
+def rollback(runs_dir: str | Path, rig: str | None = None) -> tuple[str, str, str]:
+    """Roll back the deployed table of one rig (``rig``, or the only rig with runs in RUNS),
+    under its runs folder's lock, after its recovery (each finding a warning line): (rig
+    id, the run rolled back from, the run whose table is deployed now)."""
+    stores = rig_stores(runs_dir, rig)
+    if len(stores) != 1:
+        raise LowgError(f"{runs_dir}: holds the runs of rigs {', '.join(stores) or 'none'}: "
+                        "name one with --rig")
+    (rig_id, store), = stores.items()
+    with open_runs(store, rig_id) as runs:
+        for line in runs.recovered:
+            _warn(line)
+        old, now = runs.rollback()
+    return rig_id, old, now

@@ -1,0 +1,384 @@
+"""Several rigs, review gates, history and rollback (issue 11, Must show 1 to 4) on simulated
+rigs whose friction, damping and ripple are not the configured ones: a lab of two rigs in one
+folder; the demo beside a real rig; a drifted rig; tampered tables; rollbacks. Two nightlies
+at once and kill -9 (Must show 5): tests/test_faults.py."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+import tomli_w
+from test_identify import DAY, TOLERANCES
+
+from pipeline.config import DEFAULT_RIG_CONFIG, load_config
+from pipeline.nightly import run_nightly
+from pipeline.rigs import run_rigs
+from pipeline.runs import KILL_ENV, MARK, TABLE_FILES, history_row, open_runs, read_history
+from rig import LowgError
+from rig.experiments import EPOCH_NS, simulate_experiment
+from rig.recording import read_recording
+
+# Two rigs unlike the configured one (Coulomb 2 N m, viscous 0.05 N m s/rad, rod damping
+# 0.5 N m s/rad, ripple power 3e-4 (N m)^2 s): their configs keep the configured values,
+# the recordings say the truth.
+RIGS = {"B-7": ["friction.coulomb_pos_nm=2.6", "friction.coulomb_neg_nm=2.3",
+                "friction.viscous_nm_s_per_rad=0.07", "buffer.rod_damping_n_m_s_per_rad=0.8",
+                "ripple.noise_power=4e-4"],
+        "C-2": ["friction.coulomb_pos_nm=1.2", "friction.coulomb_neg_nm=1.5",
+                "friction.viscous_nm_s_per_rad=0.1", "buffer.rod_damping_n_m_s_per_rad=1.0",
+                "ripple.noise_power=2e-4"]}
+# The lab's criteria for its rigs (the operator's, docs/nightly.md): looser than the
+# paper's, so that the small tuning budget of these tests deploys; what is tested here is
+# which rig's table goes where. How far the tuning reaches on unseen rigs with the paper's
+# criteria: bench/unseen_rigs.py.
+CRITERIA = {"fluctuation_n": 3.0, "fluctuation_fraction_at_max_load": 0.01, "decay_s": 2.5,
+            "step_settle_s": 3.0}
+MASS_KG = 50.0
+
+
+def _config(path: Path, rig_id: str) -> None:
+    """data/rig.toml as the config of rig ``rig_id``, with the lab's criteria."""
+    doc = tomllib.loads(DEFAULT_RIG_CONFIG.read_text())
+    doc["rig"]["rig_id"] = rig_id
+    doc["validate"] |= CRITERIA
+    path.write_text(tomli_w.dumps(doc))
+
+
+def _simulate(day: Path, rig_id: str, truth: list[str], seed: int,
+              experiments: dict[str, float] = DAY) -> None:
+    """A day of rig ``rig_id`` with the true values ``truth``: ``<rig_id>_<experiment>.mcap``."""
+    cfg = load_config(overrides=[f"rig.rig_id={rig_id}", *truth])
+    for k, (experiment, duration) in enumerate(experiments.items()):
+        simulate_experiment(cfg.experiments(), experiment, MASS_KG,
+                            day / f"{rig_id}_{experiment}.mcap", duration_s=duration,
+                            seed=seed + k, start_ns=EPOCH_NS + k * 3600 * 10**9)
+
+
+def _lowg(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True,
+                          text=True, env=env)
+
+
+def _sets(overrides: list[str]) -> list[str]:
+    return [a for s in overrides for a in ("--set", s)]
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` (links followed), by relative path."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file()}
+
+
+def _one_line(done: subprocess.CompletedProcess, code: int, start: str) -> None:
+    assert done.returncode == code, done.stderr
+    assert "Traceback" not in done.stderr
+    assert len(done.stderr.splitlines()) == 1, done.stderr
+    assert done.stderr.startswith(start), done.stderr
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory, small):
+    """One night of a lab: B-7's and C-2's days (and one recording of D-1, which has no
+    config) in one folder, configs/B-7.toml and C-2.toml."""
+    tmp = tmp_path_factory.mktemp("lab")
+    day, configs = tmp / "day", tmp / "configs"
+    day.mkdir()
+    configs.mkdir()
+    for seed, (rig_id, truth) in enumerate(RIGS.items()):
+        _simulate(day, rig_id, truth, 100 * seed)
+        _config(configs / f"{rig_id}.toml", rig_id)
+    _simulate(day, "D-1", [], 7, {"hold": 6.0})
+    done = _lowg("nightly", "--logs", str(day), "--config", str(configs), "--runs",
+                 str(tmp / "runs"), "--quiet", *_sets(small))
+    return tmp, done
+
+
+def _run(store: Path) -> Path:
+    (run,) = [p for p in store.iterdir() if (p / "run.json").is_file()]
+    return run
+
+
+def test_two_rigs_one_night_each_in_its_own_runs_folder(lab):
+    # Must show 1: one run per rig in RUNS/<rig_id>/, each rig identified within the
+    # identify stage's tolerances of its own truth, each deployed table naming its rig; the
+    # rig without a config skipped and named; one verdict line per rig.
+    tmp, done = lab
+    assert done.returncode == 0, done.stderr
+    runs = tmp / "runs"
+    assert sorted(p.name for p in runs.iterdir()) == ["B-7", "C-2"]
+    lines = done.stdout.splitlines()
+    for rig_id in RIGS:
+        run = _run(runs / rig_id)
+        assert f"{rig_id}: deployed, run {run.name}" in lines
+        doc = json.loads((run / "run.json").read_text())
+        assert doc["rig_id"] == rig_id
+        assert sorted(Path(i["path"]).name for i in doc["inputs"]) == sorted(
+            f"{rig_id}_{e}.mcap" for e in DAY)
+        truth = read_recording(tmp / "day" / f"{rig_id}_friction_sweep.mcap",
+                               load_config().recording).truth
+        params = json.loads((run / "identify" / "identified.json").read_text())["parameters"]
+        for key, rel in TOLERANCES.items():
+            assert params[key]["identified"], (rig_id, key)
+            assert params[key]["value"] == pytest.approx(truth[key], rel=rel), (rig_id, key)
+        deployed = runs / rig_id / "deployed"
+        assert json.loads((deployed / "gains.json").read_text())["rig_id"] == rig_id
+        assert json.loads((deployed / MARK).read_text())["rig_id"] == rig_id
+        assert f'rig_id="{rig_id}"' in (deployed / "gains.csv").read_text().splitlines()[0]
+        assert f'#define LOWG_RIG_ID "{rig_id}"' in (deployed / "gains.h").read_text()
+    note = f"skipped: 1 recording(s) (D-1_hold.mcap) and no config D-1.toml in {tmp / 'configs'}"
+    assert lines[0] == f"D-1: {note}"
+    assert done.stderr == f"lowg: warning: rig D-1: {note}\n"
+
+
+def test_one_config_refuses_a_folder_of_several_rigs(lab):
+    # Must show 1: the same folder with a single config: exit 2, one line naming the
+    # recording, the foreign rig and the config's; nothing written.
+    tmp, _ = lab
+    config = tmp / "configs" / "B-7.toml"
+    done = _lowg("nightly", "--logs", str(tmp / "day"), "--config", str(config), "--runs",
+                 str(tmp / "runs-one"), "--quiet")
+    _one_line(done, 2, f"lowg: error: {tmp / 'day' / 'C-2_buffer_excitation.mcap'}: a recording "
+                       f"of rig C-2, not of rig B-7 ({config} [rig] rig_id)")
+    assert not (tmp / "runs-one").exists()
+
+
+def test_identify_never_mixes_rigs(lab, tmp_path):
+    tmp, _ = lab
+    other = tmp / "day" / "C-2_disturbance.mcap"
+    done = _lowg("identify", str(other), str(tmp / "day" / "B-7_disturbance.mcap"),
+                 "--config", str(tmp / "configs" / "B-7.toml"), "--out", str(tmp_path / "out"))
+    _one_line(done, 2, f"lowg: error: {other}: a recording of rig C-2, not of rig B-7 (the "
+                       "config's [rig] rig_id)")
+    assert not (tmp_path / "out" / "identified.json").exists()
+
+
+def test_a_rig_alone_gets_what_it_gets_in_the_lab_night(lab, small, tmp_path):
+    # The rigs run one after another; each rig's night depends on its config and recordings
+    # only: C-2 alone (--rig C-2) identifies and tunes exactly as in the night of both.
+    tmp, _ = lab
+    (night,) = run_rigs(tmp_path, logs=tmp / "day", config=tmp / "configs", rig="C-2",
+                        overrides=small)
+    assert night.code == 0
+    lab_run = _run(tmp / "runs" / "C-2")
+    for name in ("identify/identified.json", "tune/gains.json"):
+        alone, together = (json.loads((r / name).read_text()) for r in (night.run, lab_run))
+        key = "parameters" if name.startswith("identify") else "rows"
+        assert alone[key] == together[key], name
+
+
+def test_the_demo_beside_a_real_rig_leaves_its_table_alone(lab, tiny, tmp_path):
+    # Must show 2: the demo nightly (simulated rig cao2023-sim) on the lab's runs folder
+    # deploys into RUNS/cao2023-sim/; B-7's and C-2's folders stay byte-identical.
+    tmp, _ = lab
+    runs = tmp_path / "runs"
+    shutil.copytree(tmp / "runs", runs, symlinks=True)
+    before = {r: _tree(runs / r) for r in RIGS}
+    (night,) = run_rigs(runs, overrides=tiny)
+    assert night.code == 0
+    assert night.run.parent == runs / "cao2023-sim"
+    assert {r: _tree(runs / r) for r in RIGS} == before
+    table = json.loads((runs / "cao2023-sim" / "deployed" / "gains.json").read_text())
+    assert table["rig_id"] == "cao2023-sim"
+
+
+def test_a_runs_folder_of_the_layout_before_rig_ids_is_refused(lab, tmp_path):
+    # Its controller reads RUNS/deployed, which no night would update: one line, exit 2.
+    tmp, _ = lab
+    shutil.copytree(tmp / "runs" / "B-7", tmp_path / "old", symlinks=True)
+    before = _tree(tmp_path / "old")
+    done = _lowg("nightly", "--runs", str(tmp_path / "old"), "--quiet")
+    _one_line(done, 2, f"lowg: error: {tmp_path / 'old'}: a runs folder of one rig as lowg "
+                       "wrote it before rig ids")
+    assert _tree(tmp_path / "old") == before
+
+
+# -- a drifted rig: needs review, then accepted ---------------------------------------------
+
+@pytest.fixture(scope="module")
+def drifted(lab, small, tmp_path_factory):
+    """B-7's runs folder from the lab night, then three nights on a day of B-7 whose winding
+    Coulomb friction grew 40 % (2.6 -> 3.64 N m): as it comes (needs review), with
+    --accept-drift, and as it comes again. The deployed tables after each night."""
+    tmp, _ = lab
+    runs = tmp_path_factory.mktemp("drifted") / "runs"
+    shutil.copytree(tmp / "runs" / "B-7", runs / "B-7", symlinks=True)
+    day = runs.parent / "day"
+    day.mkdir()
+    _simulate(day, "B-7", [*RIGS["B-7"], "friction.coulomb_pos_nm=3.64"], 300)
+    night = ["nightly", "--logs", str(day), "--config", str(tmp / "configs" / "B-7.toml"),
+             "--runs", str(runs), "--quiet", *_sets(small)]
+    tables = [_tree(runs / "B-7" / "deployed")]
+    nights = []
+    for extra in ((), ("--accept-drift",)):
+        nights.append(_lowg(*night, *extra))
+        tables.append(_tree(runs / "B-7" / "deployed"))
+    (last,) = run_rigs(runs, logs=day, config=tmp / "configs" / "B-7.toml", overrides=small)
+    tables.append(_tree(runs / "B-7" / "deployed"))
+    return runs, nights, last, tables
+
+
+def _history(runs: Path) -> list[dict]:
+    return read_history(runs / "B-7")
+
+
+DRIFT = "friction.coulomb_pos_nm at 50 kg: "
+
+
+def test_a_drift_beyond_the_threshold_needs_review_and_deploys_nothing(drifted):
+    # Must show 3: exit 4, nothing deployed, the terminal and the report name the parameter.
+    runs, (review, _), _, tables = drifted
+    assert review.returncode == 4, review.stderr
+    assert tables[1] == tables[0]
+    out = review.stdout.splitlines()
+    (line,) = [x for x in out if x.startswith("  drift: ")]
+    assert line.startswith(f"  drift: {DRIFT}3.6")
+    assert "% off 2.59" in line
+    assert out[-1] == ("B-7: needs review, nothing deployed (the reasons above); "
+                       "--accept-drift deploys a table that only drift stopped")
+    row = _history(runs)[1]
+    assert (row["status"], row["passed"], row["deployed"]) == ("needs review", True, False)
+    run = runs / "B-7" / row["run_id"]
+    verdict = json.loads((run / "run.json").read_text())["verdict"]
+    assert [d.split(": ")[0] for d in verdict["drift"]] == [DRIFT[:-2]]
+    assert verdict["review"] == verdict["drift"]
+    page = (run / "report.html").read_text()
+    assert "NEEDS REVIEW" in page
+    assert DRIFT in page
+
+
+def test_accept_drift_deploys_and_says_so(drifted):
+    runs, (_, accepted), _, tables = drifted
+    assert accepted.returncode == 0, accepted.stderr
+    row = _history(runs)[2]
+    assert (row["status"], row["accepted_drift"], row["deployed"]) == ("passed", True, True)
+    assert accepted.stdout.splitlines()[-1] == f"B-7: deployed, run {row['run_id']} (drift " \
+                                               "accepted)"
+    assert any(x.startswith(f"  drift (accepted): {DRIFT}") for x in accepted.stdout.splitlines())
+    mark = json.loads(tables[2][MARK])
+    assert mark["run_id"] == row["run_id"]
+    assert mark["verdict"]["accepted_drift"]
+    assert mark["verdict"]["drift"][0].startswith(DRIFT)
+    assert {k: v for k, v in tables[2].items() if k != MARK} == {
+        n: (runs / "B-7" / row["run_id"] / "tune" / n).read_bytes() for n in TABLE_FILES}
+
+
+def test_after_an_accepted_drift_the_rig_is_compared_with_itself(drifted):
+    # The accepted run starts a new reference: the same drifted rig the next night passes.
+    runs, _, last, _ = drifted
+    assert last.code == 0
+    verdict = json.loads((last.run / "run.json").read_text())["verdict"]
+    assert verdict["drift"] == []
+    assert [h["deployed"] for h in _history(runs)] == [True, False, True, True]
+
+
+# -- the table's integrity and rollback -----------------------------------------------------
+
+def _tamper(path: Path) -> bytes:
+    """Set k_p of the first row to 40 V/(N m), content_sha256 left as it was; the bytes
+    before."""
+    before = path.read_bytes()
+    doc = json.loads(before)
+    doc["rows"][0]["kp_v_per_nm"] = 40.0
+    path.write_text(json.dumps(doc))
+    return before
+
+
+def test_a_tampered_table_is_refused_by_validate_and_report(lab, tmp_path):
+    tmp, _ = lab
+    run = tmp_path / "run"
+    shutil.copytree(_run(tmp / "runs" / "B-7"), run)
+    gains = run / "tune" / "gains.json"
+    _tamper(gains)
+    stale = f"{gains}: content_sha256 does not match the table's content (edited after export?)"
+    done = _lowg("validate", "--gains", str(gains), "--identified",
+                 str(run / "identify" / "identified.json"), "--config",
+                 str(run / "config.toml"), "--out", str(tmp_path / "out"))
+    _one_line(done, 2, f"lowg: error: {stale}")
+    assert not (tmp_path / "out").exists()
+    _one_line(_lowg("report", str(run)), 2, f"lowg: error: {stale}")
+
+
+def test_rollback_steps_back_through_the_deployed_tables(drifted, tmp_path):
+    # Must show 4: deployed tables of nights 1, 3, 4 (night 2 needed review). Each rollback
+    # puts the one before back byte for byte (night 1's made again from its run folder: the
+    # deploy of night 4 removed its copy), refuses a tampered table, and is recorded.
+    src, _, _, tables = drifted
+    runs = tmp_path / "runs"
+    shutil.copytree(src, runs, symlinks=True)
+    ids = [h["run_id"] for h in _history(runs)]
+    assert not (runs / "B-7" / f"deployed-{ids[0]}").exists()
+    done = _lowg("rollback", "--runs", str(runs))
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == (f"B-7: rolled back; deployed again: the table of run {ids[2]} (that "
+                           f"of {ids[3]} is kept beside it)\n")
+    assert _tree(runs / "B-7" / "deployed") == tables[2]
+    gains = runs / "B-7" / ids[0] / "tune" / "gains.json"
+    before = _tamper(gains)
+    _one_line(_lowg("rollback", "--runs", str(runs), "--rig", "B-7"), 2,
+              f"lowg: error: {gains}: content_sha256 does not match the table's content")
+    assert _tree(runs / "B-7" / "deployed") == tables[2]
+    gains.write_bytes(before)
+    assert _lowg("rollback", "--runs", str(runs)).returncode == 0
+    assert _tree(runs / "B-7" / "deployed") == tables[0]
+    _one_line(_lowg("rollback", "--runs", str(runs)), 2,
+              f"lowg: error: {runs / 'B-7'}: no table was deployed before that of {ids[0]}")
+    listed = json.loads(_lowg("history", "--runs", str(runs), "--json").stdout)["B-7"]
+    assert [h["deployed_now"] for h in listed] == [True, False, False, False]
+    assert [(h["rolled_back"] or {}).get("to") for h in listed] == [None, None, ids[0], ids[2]]
+    for h in listed:
+        assert {k: v for k, v in h.items() if k != "deployed_now"} == history_row(
+            runs / "B-7" / h["run_id"])
+
+
+def test_history_lists_every_rig_and_rollback_needs_a_rig_among_several(lab):
+    tmp, _ = lab
+    runs = tmp / "runs"
+    done = _lowg("history", "--runs", str(runs))
+    assert done.returncode == 0, done.stderr
+    heads = [x for x in done.stdout.splitlines() if not x.startswith(" ")]
+    assert heads == [f"B-7: 1 run ({runs / 'B-7'})", f"C-2: 1 run ({runs / 'C-2'})"]
+    row = done.stdout.splitlines()[1]
+    assert row.endswith("passed; deployed, deployed now")
+    assert "friction.coulomb_pos_nm 2.59" in done.stdout.splitlines()[2]
+    assert done.stdout.splitlines()[3].startswith("    judged peaks (N): 10kg/paper 0.")
+    _one_line(_lowg("rollback", "--runs", str(runs)), 2,
+              f"lowg: error: {runs}: holds the runs of rigs B-7, C-2: name one with --rig")
+    _one_line(_lowg("history", "--runs", str(runs), "--rig", "X-1"), 2,
+              f"lowg: error: {runs / 'X-1'}: no runs of rig X-1")
+
+
+def test_a_rollback_killed_before_it_recorded_is_recorded_by_the_next_open(drifted, tmp_path):
+    src, _, _, _ = drifted
+    runs = tmp_path / "runs"
+    shutil.copytree(src, runs, symlinks=True)
+    ids = [h["run_id"] for h in _history(runs)]
+    done = _lowg("rollback", "--runs", str(runs), env={**os.environ, KILL_ENV: "rolled-back"})
+    assert done.returncode == -9
+    assert os.readlink(runs / "B-7" / "deployed") == f"deployed-{ids[2]}"
+    assert not _history(runs)[3]["rolled_back"]
+    with open_runs(runs / "B-7", "B-7") as store:
+        assert store.recovered == [f"{runs / 'B-7' / ids[3]}: rolled back to {ids[2]} by a "
+                                   "rollback killed before it was recorded: recorded now"]
+    assert _history(runs)[3]["rolled_back"]["to"] == ids[2]
+
+
+def test_a_runs_folder_serves_one_rig(lab, tmp_path):
+    # C-2's night on B-7's runs folder (renamed by hand): refused before anything is
+    # written (the lock file aside), naming both rigs.
+    tmp, _ = lab
+    runs = tmp_path / "C-2"
+    shutil.copytree(tmp / "runs" / "B-7", runs, symlinks=True)
+    before = _tree(runs)
+    with pytest.raises(LowgError, match=f"^{runs}: the runs folder of rig B-7 \\(its deployed "
+                                        "table\\), not of rig C-2: a runs folder serves one rig$"):
+        run_nightly(runs, logs=tmp / "day", recordings=sorted((tmp / "day").glob("C-2_*")),
+                    config=tmp / "configs" / "C-2.toml")
+    after = _tree(runs)
+    for tree in (before, after):
+        tree.pop("nightly.lock")  # holds the pid of whoever took the lock last
+    assert after == before
