@@ -30,9 +30,9 @@ from pipeline.runs import open_runs, read_history
 
 
 def _store(run: Path, runs: Path, n: int) -> dict[str, float]:
-    """Seconds to open the store over n clones of ``run``: first (recording them all), then
-    again (nothing to do)."""
-    start = datetime(2026, 1, 1, 5, 15, tzinfo=UTC)
+    """Seconds to open the store over n clones of ``run``, a night each in the n days before
+    it: first (recording them all), then again (nothing to do); then reading the history."""
+    start = datetime.now(UTC).replace(hour=5, minute=15, second=0) - timedelta(days=n + 1)
     for k in range(n):
         stamp = (start + timedelta(days=k)).strftime("%Y%m%dT%H%M%SZ")
         shutil.copytree(run, runs / f"{stamp}-{k:08x}", copy_function=os.link)

@@ -228,11 +228,13 @@ def _rig_told(night) -> None:
         if line not in v.get("drift", []):
             print(f"  review: {line}")
     print(night.run / "report.html")
+    only_drift = set(v.get("review", [])) <= set(v.get("drift", []))
     verdict = {"passed": f"deployed, run {doc['run_id']}"
                          + (" (drift accepted)" if v.get("accepted_drift") else ""),
                "validation failed": "validation failed, nothing deployed",
-               "needs review": "needs review, nothing deployed (the reasons above); "
-                               "--accept-drift deploys a table that only drift stopped"}
+               "needs review": "needs review, nothing deployed (the reasons above)"
+                               + ("; --accept-drift deploys a table that only drift stopped"
+                                  if only_drift else "")}
     print(f"{night.rig_id}: {verdict[verdict_status(v)]}")
 
 
@@ -240,12 +242,16 @@ def _history(args) -> int:
     from .rigs import rig_stores
     from .runs import deployed_run, read_history
 
-    doc = {rig_id: [{**row, "deployed_now": row["run_id"] == deployed_run(store)}
-                    for row in read_history(store)]
-           for rig_id, store in rig_stores(args.runs, args.rig).items()}
+    doc = {}
+    for rig_id, store in rig_stores(args.runs, args.rig).items():
+        now = deployed_run(store)
+        doc[rig_id] = [{**row, "deployed_now": row["run_id"] == now}
+                       for row in read_history(store)]
     if args.json:
         print(dumps(doc), end="")
         return 0
+    if not doc:
+        print(f"{args.runs}: no runs of any rig")
     for rig_id, rows in doc.items():
         print(f"{rig_id}: {len(rows)} run{'s' * (len(rows) != 1)} ({Path(args.runs) / rig_id})")
         for row in rows:
@@ -448,21 +454,24 @@ def _nightly_parser(sub) -> None:
     n.set_defaults(run=_nightly)
 
 
+def _store_parser(sub, name: str, about: str, rig_help: str, run) -> argparse.ArgumentParser:
+    """A subcommand on the rigs' runs folders: --runs and --rig."""
+    c = sub.add_parser(name, help=about)
+    c.add_argument("--runs", default="runs", metavar="RUNS", help="runs folders (default runs)")
+    c.add_argument("--rig", metavar="ID", help=rig_help)
+    c.set_defaults(run=run)
+    return c
+
+
 def _history_parser(sub) -> None:
-    h = sub.add_parser("history", help="the runs of each rig: verdict, deployed, identified "
-                                       "values, judged peaks")
-    h.add_argument("--runs", default="runs", metavar="RUNS", help="runs folders (default runs)")
-    h.add_argument("--rig", metavar="ID", help="this rig only (default every rig in RUNS)")
-    h.add_argument("--json", action="store_true")
-    h.set_defaults(run=_history)
+    _store_parser(sub, "history", "the runs of each rig: verdict, deployed, identified values, "
+                  "judged peaks", "this rig only (default every rig in RUNS)", _history
+                  ).add_argument("--json", action="store_true")
 
 
 def _rollback_parser(sub) -> None:
-    b = sub.add_parser("rollback", help="deploy again the table deployed before the current "
-                                        "one")
-    b.add_argument("--runs", default="runs", metavar="RUNS", help="runs folders (default runs)")
-    b.add_argument("--rig", metavar="ID", help="the rig (needed when RUNS holds several)")
-    b.set_defaults(run=_rollback)
+    _store_parser(sub, "rollback", "deploy again the table deployed before the current one",
+                  "the rig (needed when RUNS holds several)", _rollback)
 
 
 def _sigint_to_main_thread() -> None:
