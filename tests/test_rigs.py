@@ -159,14 +159,18 @@ def test_identify_never_mixes_rigs(lab, tmp_path):
 
 def test_a_rig_alone_gets_what_it_gets_in_the_lab_night(lab, small, tmp_path):
     # The rigs run one after another; each rig's night depends on its config and recordings
-    # only: C-2 alone (--rig C-2) identifies and tunes exactly as in the night of both.
+    # only: C-2 alone (--rig C-2) identifies and tunes exactly as in the night of both (each
+    # in a process of its own: summation orders, e.g. of BLAS threads, are the process's).
     tmp, _ = lab
-    (night,) = run_rigs(tmp_path, logs=tmp / "day", config=tmp / "configs", rig="C-2",
-                        overrides=small)
-    assert night.code == 0
+    done = _lowg("nightly", "--logs", str(tmp / "day"), "--config", str(tmp / "configs"),
+                 "--rig", "C-2", "--runs", str(tmp_path), "--quiet", *_sets(small))
+    assert done.returncode == 0, done.stderr
+    assert done.stderr == ""  # D-1 is not named: only C-2 was asked for
+    assert [p.name for p in tmp_path.iterdir()] == ["C-2"]
     lab_run = _run(tmp / "runs" / "C-2")
     for name in ("identify/identified.json", "tune/gains.json"):
-        alone, together = (json.loads((r / name).read_text()) for r in (night.run, lab_run))
+        alone, together = (json.loads((r / name).read_text())
+                           for r in (_run(tmp_path / "C-2"), lab_run))
         key = "parameters" if name.startswith("identify") else "rows"
         assert alone[key] == together[key], name
 
