@@ -44,6 +44,8 @@ def _config(args):
 def _print_json(doc) -> int:
     print(dumps(doc), end="")
     return 0
+CANDIDATE = ("a candidate table: not validated, not deployed; lowg validate judges it, "
+             "lowg nightly deploys only tables that pass")
 
 
 def _model(args) -> int:
@@ -204,7 +206,8 @@ def _tune(args) -> int:
                               scheduler=args.scheduler, progress=bar)
     doc = write_gains(schedule, args.out, rig=rig, controller=cfg.controller, run_id=None,
                       provenance={"inputs": inputs, "config": str(cfg.path),
-                                  "config_sha256": file_sha256(cfg.path), "seed": cfg.tune.seed})
+                                  "config_sha256": file_sha256(cfg.path), "seed": cfg.tune.seed,
+                                  "candidate": CANDIDATE})
     if args.json:
         return _print_json({"gains_json": str(args.out / "gains.json"), **doc})
     for row in doc["rows"]:
@@ -217,31 +220,109 @@ def _tune(args) -> int:
               f"{row['score_pid_ff_n_s']:.3f}, default RBF-PID "
               f"{row['score_default_rbf_pid_n_s']:.3f}), worst stress case "
               f"{row['score_worst_case_n_s']:.3f}")
-    print(args.out / "gains.json", doc["content_sha256"])
+    print(args.out / "gains.json", doc["content_sha256"], f"({CANDIDATE})")
     return 0
 
 
 def _nightly(args) -> int:
-    from .nightly import run_nightly
+    from .rigs import run_rigs, worst
+
+    nights = run_rigs(args.runs, logs=args.logs, config=_config_path(args), overrides=args.set,
+                      rig=args.rig, quiet=args.quiet or args.json, accept_drift=args.accept_drift,
+                      command=sys.argv, done=None if args.json else _rig_told)
+    code = worst([n.code for n in nights])
+    if args.json:
+        _print_json({"exit_code": code, "rigs": [_rig_json(n) for n in nights]})
+    return code
+
+
+def _rig_json(night) -> dict:
+    """One rig's night as --json prints it."""
     from .runs import read_run
 
-    code, run = run_nightly(args.runs, logs=Path(args.logs) if args.logs else None,
-                            config=_config_path(args), overrides=args.set,
-                            quiet=args.quiet or args.json)
-    doc = read_run(run / "run.json")
-    if args.json:
-        _print_json({"run": str(run), "report": str(run / "report.html"), "exit_code": code,
-                     "verdict": doc["verdict"]})
-        return code
-    for failure in doc["verdict"]["failures"]:
+    doc = {"rig_id": night.rig_id, "exit_code": night.code, "error": night.error,
+           "note": night.note, "run": None, "report": None, "verdict": None}
+    if night.run is not None:
+        doc.update(run=str(night.run), report=str(night.run / "report.html"),
+                   verdict=read_run(night.run / "run.json")["verdict"])
+    return doc
+
+
+def _rig_told(night) -> None:
+    """One rig's night on the terminal: failures, parameters not identified, drift and
+    review reasons, the report, then one verdict line (stdout; an error on stderr)."""
+    from identify.result import read_identified
+
+    from .runs import read_run, verdict_status
+
+    if night.run is None:
+        if night.error:
+            print(f"lowg: error: rig {night.rig_id}: {night.error}", file=sys.stderr)
+        print(f"{night.rig_id}: {night.note or f'ended in an error (exit {night.code})'}")
+        return
+    doc = read_run(night.run / "run.json")
+    v = doc["verdict"]
+    params = read_identified(night.run / "identify" / "identified.json")["parameters"]
+    for failure in v["failures"]:
         print(f"  FAILED {failure}")
-    for name in doc["verdict"]["unidentified"]:
-        print(f"  not identified: {name}")
-    for drift in doc["verdict"]["drift"]:
-        print(f"  drift: {drift}")
-    print(f"{run / 'report.html'}")
-    print("passed, deployed" if code == 0 else "validation failed, nothing deployed")
-    return code
+    for name in v["unidentified"]:
+        note = params[name].get("note") or "no reason given"
+        print(f"  {name}: {note if 'not identified' in note else 'not identified: ' + note}")
+    for line in v.get("drift", []):
+        print(f"  drift{' (accepted)' if v.get('accepted_drift') else ''}: {line}")
+    for line in v.get("review", []):
+        if line not in v.get("drift", []):
+            print(f"  review: {line}")
+    print(night.run / "report.html")
+    only_drift = set(v.get("review", [])) <= set(v.get("drift", []))
+    verdict = {"passed": f"deployed, run {doc['run_id']}"
+                         + (" (drift accepted)" if v.get("accepted_drift") else ""),
+               "validation failed": "validation failed, nothing deployed",
+               "needs review": "needs review, nothing deployed (the reasons above)"
+                               + ("; --accept-drift deploys a table that only drift stopped"
+                                  if only_drift else "")}
+    print(f"{night.rig_id}: {verdict[verdict_status(v)]}")
+
+
+def _history(args) -> int:
+    from .rigs import rig_stores
+    from .runs import deployed_run, read_history
+
+    doc = {}
+    for rig_id, store in rig_stores(args.runs, args.rig).items():
+        now = deployed_run(store)
+        doc[rig_id] = [{**row, "deployed_now": row["run_id"] == now}
+                       for row in read_history(store)]
+    if args.json:
+        print(dumps(doc), end="")
+        return 0
+    if not doc:
+        print(f"{args.runs}: no runs of any rig")
+    for rig_id, rows in doc.items():
+        print(f"{rig_id}: {len(rows)} run{'s' * (len(rows) != 1)} ({Path(args.runs) / rig_id})")
+        for row in rows:
+            flags = ["deployed" if row["deployed"] else "not deployed"]
+            flags += ["drift accepted"] * row["accepted_drift"]
+            if row["rolled_back"]:
+                flags.append(f"rolled back {row['rolled_back']['at']} to "
+                             f"{row['rolled_back']['to']}")
+            flags += ["deployed now"] * row["deployed_now"]
+            print(f"  {row['created_at']}  {row['run_id']}  {row['status']}; {', '.join(flags)}")
+            print("    identified: " + (", ".join(f"{k} {v:.4g}" for k, v in
+                                                    row["parameters"].items()) or "none"))
+            print("    judged peaks (N): " + (", ".join(
+                f"{k} {'-' if v is None else f'{v:.3g}'}" for k, v in row["metrics"].items()
+                if not k.endswith("/stress")) or "none"))
+    return 0
+
+
+def _rollback(args) -> int:
+    from .rigs import rollback
+
+    rig_id, old, now = rollback(args.runs, args.rig)
+    print(f"{rig_id}: rolled back; deployed again: the table of run {now} (that of {old} is "
+          "kept beside it)")
+    return 0
 
 
 def _validate(args) -> int:
@@ -374,12 +455,25 @@ COMMANDS = {
              ["lowg tune --identified RUN/identify/identified.json --out tuned/",
               "lowg tune --config RUN/config.toml --identified RUN/identify/identified.json "
               "--out tuned/ --jobs 2"]),
-    "nightly": ("identify, tune, validate, report, deploy",
-                "The whole job in a new run folder RUNS/<UTC time>-<hash>/: identify, tune, "
-                "validate, report; the table deployed to RUNS/deployed only on a pass "
-                "(docs/nightly.md). Without --logs it simulates a day first.",
+    "nightly": ("identify, tune, validate, report, deploy: each rig in RUNS/<rig_id>/",
+                "The whole job, each rig in a new run folder RUNS/<rig_id>/<UTC time>-<hash>/: "
+                "identify, tune, validate, report; the table deployed to "
+                "RUNS/<rig_id>/deployed only when it passes validation and the review gates, "
+                "else exit 1 (failed) or 4 (needs review) (docs/nightly.md). Without --logs "
+                "it simulates a day first.",
                 ["lowg nightly", "lowg nightly --logs /data/2026-12-14 --runs /srv/lowg/runs",
+                 "lowg nightly --logs /data/2026-12-14 --config /etc/lowg/rigs/",
+                 "lowg nightly --logs /data/2026-12-14 --accept-drift",
                  "LOWG_RUNS=/srv/lowg/runs lowg nightly -q --json"]),
+    "history": ("the runs of each rig: verdict, deployed, identified values, judged peaks",
+                "List each rig's finished runs from its history: time, status, deployed, "
+                "drift accepted, rolled back, identified values and judged peaks; the run "
+                "deployed now is marked.",
+                ["lowg history", "lowg history --runs /srv/lowg/runs --rig B-7 --json"]),
+    "rollback": ("deploy again the table deployed before the current one",
+                 "Put back the table deployed before the current one, checked as a deploy "
+                 "checks it, in one atomic swap, recorded in the history (docs/nightly.md).",
+                 ["lowg rollback", "lowg rollback --runs /srv/lowg/runs --rig B-7"]),
     "validate": ("validate a gain table on the identified plant",
                  "Validate a complete gain table on the identified plant: every row in every "
                  "scenario, over the stress set and the identified intervals; exit 1 when it "
@@ -412,12 +506,12 @@ def _common() -> argparse.ArgumentParser:
     return common
 
 
-def _configured() -> argparse.ArgumentParser:
+def _configured(config_help: str | None = None) -> argparse.ArgumentParser:
     """The options of every subcommand that reads the rig config: --config, --set."""
     cfg = argparse.ArgumentParser(add_help=False)
     cfg.add_argument("--config", metavar="FILE",
-                     help=f"rig config (default ${CONFIG_ENV}, else the packaged data/rig.toml; "
-                          "a run's RUN/config.toml reruns a stage as it ran)")
+                     help=config_help or f"rig config (default ${CONFIG_ENV}, else the packaged "
+                     "data/rig.toml; a run's RUN/config.toml reruns a stage as it ran)")
     cfg.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                      help="override a config value, e.g. friction.coulomb_pos_nm=1.5 "
                           "(repeatable)")
@@ -435,10 +529,12 @@ def runs_default() -> str:
     return os.environ.get(RUNS_ENV) or "runs"
 
 
-def _subcommand(sub, name: str, *, config: bool = True, json: bool = True):
+def _subcommand(sub, name: str, *, config: bool = True, json: bool = True,
+                config_help: str | None = None):
     """A subparser with the common options, its description and examples."""
     help_line, description, examples = COMMANDS[name]
-    parents = [_common(), *([_configured()] if config else []), *([_json_flag()] if json else [])]
+    parents = [_common(), *([_configured(config_help)] if config else []),
+               *([_json_flag()] if json else [])]
     return sub.add_parser(name, help=help_line, description=textwrap.fill(description, 79),
                           parents=parents,
                           formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -483,11 +579,18 @@ def _parser() -> argparse.ArgumentParser:
                    help="run the tasks on this Dask cluster, e.g. tcp://10.0.0.5:8786")
     t.add_argument("--out", type=_folder, required=True, metavar="DIR")
     t.set_defaults(run=_tune)
-    n = _subcommand(sub, "nightly")
+    n = _subcommand(sub, "nightly", config_help="rig config, or a folder of <rig_id>.toml, "
+                    f"one per rig (default ${CONFIG_ENV}, else the packaged data/rig.toml)")
     n.add_argument("--logs", metavar="DIR", help="the day's recordings (default: simulate one)")
     n.add_argument("--runs", type=_folder, default=runs_default(), metavar="RUNS",
-                   help=f"run folders (default ${RUNS_ENV}, else runs)")
+                   help=f"runs folders, one per rig (default ${RUNS_ENV}, else runs)")
+    n.add_argument("--rig", metavar="ID", help="only this rig of the config folder")
+    n.add_argument("--accept-drift", action="store_true",
+                   help="deploy a table that passed validation but drifted from the history "
+                        "(recorded as accepted)")
     n.set_defaults(run=_nightly)
+    _store_parser(sub, "history", "this rig only (default every rig in RUNS)", _history)
+    _store_parser(sub, "rollback", "the rig (needed when RUNS holds several)", _rollback)
     v = _subcommand(sub, "validate")
     v.add_argument("--gains", required=True, metavar="gains.json")
     v.add_argument("--identified", required=True, metavar="identified.json")
@@ -504,6 +607,15 @@ def _parser() -> argparse.ArgumentParser:
                    help="RUN/report-standalone.html with plotly.js inside: one file to mail")
     p.set_defaults(run=_report)
     return ap
+
+
+def _store_parser(sub, name: str, rig_help: str, run) -> None:
+    """A subcommand on the rigs' runs folders: --runs and --rig."""
+    c = _subcommand(sub, name, config=False, json=name == "history")
+    c.add_argument("--runs", default=runs_default(), metavar="RUNS",
+                   help=f"runs folders, one per rig (default ${RUNS_ENV}, else runs)")
+    c.add_argument("--rig", metavar="ID", help=rig_help)
+    c.set_defaults(run=run)
 
 
 def _sigint_to_main_thread() -> None:

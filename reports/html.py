@@ -25,7 +25,7 @@ from identify.result import FORMATS_READ
 from rig.atomic import atomic_write
 from rig.errors import LowgError
 from rig.jsonio import read_json
-from tune.export import FORMAT as GAINS_FORMAT
+from tune.table import read_gains
 
 from . import details
 from ._cells import NA, bullets, e, interval, num, pct, table, text
@@ -144,7 +144,8 @@ class _Report:
         self.validation = _json(run_dir / "validate" / "validation.json",
                                 VALIDATION_FORMATS)
         self.identified = _json(run_dir / "identify" / "identified.json", FORMATS_READ)
-        self.gains = _json(run_dir / "tune" / "gains.json", (GAINS_FORMAT,))
+        gains = run_dir / "tune" / "gains.json"  # through the one reader: intact or refused
+        self.gains = read_gains(gains) if gains.is_file() else None
         self.context = _json(run_dir / "context.json") or {}
         self.cases = self.traces()
         self.criteria = Limits.of(self.validation, self.cases)
@@ -164,11 +165,14 @@ class _Report:
         if not v:
             verdict = f'<div class="verdict bad">Verdict: not available</div>{NA}'
         else:
-            ok = bool(v.get("passed"))
+            review = v.get("status") == "needs review"
+            ok = bool(v.get("passed")) and not review
+            label = "NEEDS REVIEW" if review else "PASSED" if ok else "FAILED"
             deployed = "deployed" if v.get("deployed") else "not deployed"
             verdict = (f'<div class="verdict {"ok" if ok else "bad"}"><span class="'
-                       f'{"pass" if ok else "fail"}">{"PASSED" if ok else "FAILED"}</span>: '
-                       f"the new gain table was {deployed}.</div>")
+                       f'{"pass" if ok else "fail"}">{label}</span>: the new gain table '
+                       f'{"passed validation and " if review else ""}was {deployed}'
+                       f'{" (drift accepted)" if v.get("accepted_drift") else ""}.</div>')
         reasons = why(self.validation, self.criteria) if self.validation else NA
         left_out = [f"{i.get('path')}: {i.get('error', 'not read')}"
                     for i in self.run.get("inputs", []) if not i.get("used", i.get("read", True))]
@@ -176,6 +180,7 @@ class _Report:
             ("Parameters the day could not identify (configured values kept)",
              (v or {}).get("unidentified"), "every parameter identified"),
             ("Drift against past runs", (v or {}).get("drift"), "no drift"),
+            ("Needs review: what stopped the deployment", (v or {}).get("review"), None),
             ("Recordings left out", left_out, None),
             ("Runs folder: found and repaired", self.run.get("recovered"), None)))
         changed = changes(self.gains, self.identified, self.context)
@@ -199,7 +204,7 @@ class _Report:
         # keeps a re-render (lowg report RUN) byte-identical.
         stages = ", ".join(f"{k} {s.get('seconds', 0):.1f} s"
                            for k, s in self.run.get("stages", {}).items() if k != "report")
-        facts = {"created": self.run.get("created_at"),
+        facts = {"rig": self.run.get("rig_id"), "created": self.run.get("created_at"),
                  "recordings": self.run.get("logs") or "simulated day",
                  "config": self.run.get("config"), "overrides": self.run.get("overrides"),
                  "seed": self.run.get("seed"), "stages": stages or None,

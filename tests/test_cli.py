@@ -63,7 +63,8 @@ def test_python_m_pipeline_runs_the_cli():
 
 
 COMMANDS = ("model", "reproduce", "simulate", "inspect", "identify", "tune", "nightly",
-            "validate", "firmware", "report")
+            "history", "rollback", "validate", "firmware", "report")
+NO_CONFIG = ("report", "history", "rollback")  # they read run folders, not the rig config
 
 
 def test_every_subcommand_is_listed_and_tested():
@@ -82,9 +83,10 @@ def test_help_has_a_description_examples_and_the_common_options(command):
     assert " ".join(DEFINED[command][1].split()) in text
     examples = run.stdout.split("examples:\n", 1)[1]
     assert examples.count(f"lowg {command}") >= 1
-    for option in ("-v, --verbose", "-q, --quiet", "--json"):
+    for option in ("-v, --verbose", "-q, --quiet"):
         assert option in run.stdout
-    if command != "report":  # the one command that reads no config
+    assert ("--json" in run.stdout) == (command != "rollback")  # it prints no results
+    if command not in NO_CONFIG:
         assert "--config FILE" in run.stdout
         assert "--set TABLE.KEY=VALUE" in run.stdout
 

@@ -18,12 +18,14 @@ from pipeline.config import DEFAULT_RIG_CONFIG
 from pipeline.nightly import run_nightly
 from reports.html import render_report
 from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
+from tune.export import content_sha256
 
 CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          "--window-size=1280,1600")
-FIGURES = 8  # error, trends, gains over time, friction, ripple, buffer, sensitivity, schedule
+FIGURES = 9  # error, trends, gains over time, friction, ripple, buffer, model check,
+# sensitivity, schedule
 DRAWN = """return [...document.querySelectorAll('.plotly-graph-div')].filter(
     d => d.classList.contains('js-plotly-plot') && d.querySelector('svg.main-svg')).length"""
 
@@ -82,6 +84,9 @@ def sparse_run(report_run, tmp_path_factory) -> Path:
     doc = json.loads((run / "run.json").read_text())
     doc["inputs"].append({"path": "x.mcap", "read": False, "error": "<img src=x onerror=bad()>"})
     _write_json(run / "run.json", doc)
+    identified = json.loads((run / "identify" / "identified.json").read_text())
+    del identified["model_check"]  # identified before the check on held-out data existed
+    _write_json(run / "identify" / "identified.json", identified)
     return run
 
 
@@ -291,6 +296,7 @@ def test_diverged_figures_are_words_not_sentinels(report_run, tmp_path):
     _write_json(run / "validate" / "validation.json", val)
     gains = json.loads((run / "tune" / "gains.json").read_text())
     gains["rows"][0]["score_pid_n_s"] = 2000.0
+    gains["content_sha256"] = content_sha256(gains)  # as the export writes such a table
     _write_json(run / "tune" / "gains.json", gains)
     text = render_report(run).read_text()
     table = text.split('<details id="table">')[1].split("</details>")[0]
@@ -307,7 +313,6 @@ def test_model_check_section_from_a_hand_made_check(browser, report_run, tmp_pat
     the fit figures in a table, recorded against predicted overlaid."""
     run = tmp_path / report_run.name
     shutil.copytree(report_run, run)
-    assert "identified before the check on held-out data" in render_report(run).read_text()
     doc = json.loads((run / "identify" / "identified.json").read_text())
     doc["model_check"] = {"floor_pct": 80.0, "passed": True, "recordings": [
         {"recording": "a.mcap", "fit_tension_pct": 97.25, "fit_speed_pct": 91.5,
@@ -326,7 +331,7 @@ def test_model_check_section_from_a_hand_made_check(browser, report_run, tmp_pat
     assert "<td>a.mcap</td><td>97.2 %</td><td>91.5 %</td><td>95.1 %</td><td>0.31</td>" in section
     assert "<td>b.mcap</td><td>88.0 %</td><td>85.0 %</td><td>—</td>" in section
     assert "80.0 %" in section
-    assert [e for e in _open(browser, run / "report.html", FIGURES + 1)
+    assert [e for e in _open(browser, run / "report.html", FIGURES)
             if e["level"] == "SEVERE"] == []
     fig = _figure(browser, "model-check")
     a = [tr for tr in fig["data"] if tr["visible"] is True]
@@ -344,8 +349,9 @@ def test_report_without_optional_pieces_renders(browser, sparse_run):
     assert "Previous run's values: not available" in text
     assert "Deployed table before this run: not available" in text
     assert "The fit band: not available" in text
+    assert "identified before the check on held-out data" in text
     n = text.count('class="plotly-graph-div"')
-    assert n == FIGURES - 1  # no buffer fit
+    assert n == FIGURES - 2  # no buffer fit, no model check
     assert [e for e in _open(browser, sparse_run / "report.html", n) if e["level"] == "SEVERE"] \
         == []
     # one run in the history: its time axis spans days, not milliseconds
