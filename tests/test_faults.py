@@ -36,6 +36,7 @@ from pipeline.runs import (
     read_history,
     read_run,
 )
+from reports.html import ASSETS
 
 RIG = "cao2023-sim"  # the default config's rig: its runs folder is RUNS/cao2023-sim
 
@@ -107,7 +108,7 @@ def _tree_bytes(folder: Path) -> dict[str, bytes]:
 
 def _finished(runs: Path) -> list[Path]:
     return sorted(p for p in runs.iterdir() if p.is_dir() and not p.is_symlink()
-                  and not p.suffix and not p.name.startswith("deployed"))
+                  and not p.suffix and not p.name.startswith("deployed") and p.name != ASSETS)
 
 
 def _night(runs: Path, logs: Path, tiny: list[str], capsys) -> tuple[Path, list[str]]:
