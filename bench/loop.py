@@ -26,6 +26,7 @@ from rig import FeedForward, simulate
 from rig.margins import LoopModel
 from rig.metrics import moving_average
 from tune.export import controller_of_row
+from tune.table import read_gains
 
 DELAYS = (0.0, 1.0, 2.0)
 LAGS_S = (0.0, 0.002, 0.005)
@@ -46,13 +47,13 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     run = args.run or sorted(p for p in Path("runs").glob("2*") if p.is_dir())[-1]
-    gains = json.loads((run / "tune" / "gains.json").read_text())
+    gains = read_gains(run / "tune" / "gains.json")
     rig = rig_with(CFG.rig, read_identified(run / "identify" / "identified.json"))
     seeds = range(args.seeds)
     out = []
     for row in gains["rows"]:
         base = rig.at_mass(row["mass_kg"])
-        tuned = controller_of_row(CFG.controller, row)
+        tuned = controller_of_row(gains, row)
         pid_ff = CFG.controller.pid_controller(FeedForward.from_motor(base.motor))
         for delay, lag in itertools.product(DELAYS, LAGS_S):
             plant = base.replace(loop=base.loop.replace(delay_periods=delay,

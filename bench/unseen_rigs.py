@@ -28,6 +28,7 @@ from rig import FeedForward, LoopParams, simulate
 from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
 from rig.metrics import moving_average
 from tune.export import controller_of_row
+from tune.table import read_gains
 
 
 def draw_rig(rng: np.random.Generator) -> list[str]:
@@ -71,11 +72,11 @@ def main() -> None:
             t0 = time.perf_counter()
             code, run = run_nightly(Path(tmp) / f"runs{k}", logs=day)
             wall = time.perf_counter() - t0
-            gains = json.loads((run / "tune" / "gains.json").read_text())
+            gains = read_gains(run / "tune" / "gains.json")
             entry = {"rig": overrides, "nightly_exit": code, "nightly_s": wall, "loads": []}
             for row in gains["rows"]:
                 plant = truth.rig.at_mass(row["mass_kg"])
-                tuned = controller_of_row(base.controller, row)
+                tuned = controller_of_row(gains, row)
                 pid_ff = base.controller.pid_controller(FeedForward.from_motor(plant.motor))
                 res = {"mass_kg": row["mass_kg"]}
                 for name, loop in loops(plant.loop).items():
