@@ -9,7 +9,7 @@ largest 10 ms-averaged peak; and the paper's PID + FF on the same plant and loop
 
     .venv/bin/python bench/loop.py [--run RUN] [--seeds N] [--json]
 
-RUN: a nightly run folder (default: the newest under runs/); its identified rig is the
+RUN: a nightly run folder (default: the newest under runs/<rig_id>/); its identified rig is the
 plant, its table the controller.
 """
 
@@ -46,7 +46,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    run = args.run or sorted(p for p in Path("runs").glob("2*") if p.is_dir())[-1]
+    run = args.run or max((p for p in Path("runs").glob("*/2*") if p.is_dir()),
+                                  key=lambda p: p.name)
     gains = read_gains(run / "tune" / "gains.json")
     rig = rig_with(CFG.rig, read_identified(run / "identify" / "identified.json"))
     seeds = range(args.seeds)
