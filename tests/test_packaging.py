@@ -19,14 +19,16 @@ SKIP = shutil.ignore_patterns(".venv", ".git", "__pycache__", "build", "dist", "
 
 
 def test_every_package_is_in_pyproject():
-    """pyproject.toml lists the packages by name (data/ is mapped as pipeline.data): a new
-    one must be added there, or a wheel would ship without it."""
+    """pyproject.toml lists the packages by name (data/ is mapped as pipeline.data; the
+    folders of data files, data/day and tune/firmware/c, are packages too): a new one must
+    be added there, or a wheel would ship without it."""
     listed = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
     found = {".".join(p.parent.relative_to(REPO).parts)
              for p in REPO.glob("*/**/__init__.py")
              if ".venv" not in p.parts and p.parent.relative_to(REPO).parts[0] not in (
                  "data", "tests", "bench")}
-    assert set(listed["packages"]) == found | {"pipeline.data"}
+    assert set(listed["packages"]) == found | {"pipeline.data", "pipeline.data.day",
+                                                "tune.firmware.c"}
     assert listed["package-dir"] == {"pipeline.data": "data"}
 
 
