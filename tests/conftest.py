@@ -1,7 +1,16 @@
+import signal
+
 import pytest
 
 from pipeline.config import load_config
 from rig.paper import PaperSetup
+
+# The tests send SIGINT to lowg as a terminal would. Started as a background job of a
+# non-interactive shell, pytest inherits SIGINT ignored and would hand that on to every lowg
+# it starts (an ignored signal stays ignored through exec, and lowg, as a Unix program does,
+# keeps it so): take Python's own handler back first.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")
@@ -18,11 +27,13 @@ def setup(cfg):
 
 @pytest.fixture(scope="session")
 def dask_cluster():
-    """A Dask LocalCluster of two one-thread worker processes on 127.0.0.1."""
+    """A Dask LocalCluster of two one-thread worker processes on 127.0.0.1. Its scheduler's
+    HTTP server on a free port: without an address it tries dask's 8787 first and warns
+    (an error here) when another cluster or program holds it."""
     from distributed import LocalCluster
 
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster:
+                      dashboard_address="127.0.0.1:0") as cluster:
         yield cluster
 
 
