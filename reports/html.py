@@ -533,8 +533,11 @@ class _Report:
 
     def drift(self) -> str:
         drift = self.context.get("drift") or []
-        return table(["parameter", "value", "reference", "change", "threshold"],
-                     [[d.get("parameter"), num(d.get("value")), num(d.get("reference")),
+        return table(["parameter", "load", "value", "reference (median)", "runs", "change",
+                      "threshold"],
+                     [[d.get("parameter"),
+                       "every load" if d.get("load_kg") is None else f"{d['load_kg']:g} kg",
+                       num(d.get("value")), num(d.get("reference")), d.get("runs"),
                        pct(100 * d["change_fraction"]), pct(100 * d["threshold"])]
                       for d in drift]) if drift else "<p>None.</p>"
 

@@ -253,6 +253,7 @@ def test_a_drift_beyond_the_threshold_needs_review_and_deploys_nothing(drifted):
     page = (run / "report.html").read_text()
     assert "NEEDS REVIEW" in page
     assert DRIFT in page
+    assert "<tr><td>friction.coulomb_pos_nm</td><td>50 kg</td>" in page  # the drift table
 
 
 def test_accept_drift_deploys_and_says_so(drifted):
