@@ -1,7 +1,9 @@
 """Benchmark of identification: its speed, and how often its 95 % intervals hold the truth.
 
-Speed: a simulated 10-minute day (300 s friction sweep, 150 s buffer excitation, 100 s
-hold, 50 s disturbance at 50 kg, about 3 million messages), then a day of three loads
+Speed: a simulated 10-minute day (300 s friction sweep, 150 s buffer excitation, 140 s
+hold, 10 s disturbance at 50 kg, about 3 million messages; the disturbance's acceleration
+step drives the load ever faster, and at 50 kg the 72 V drive runs out of voltage about
+20 s after it), then a day of three loads
 (10, 30, 50 kg, every experiment at its default duration, Coulomb friction 1.7 / 2.3 /
 2.9 N m), each read and identified.
 
@@ -26,7 +28,7 @@ from pipeline.config import load_config
 from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
 from rig.recording import read_recording
 
-DAY_S = {"friction_sweep": 300.0, "buffer_excitation": 150.0, "hold": 100.0, "disturbance": 50.0}
+DAY_S = {"friction_sweep": 300.0, "buffer_excitation": 150.0, "hold": 140.0, "disturbance": 10.0}
 DEMO_S = dict.fromkeys(DEFAULT_DURATIONS_S, 6.0)
 DEMO_SET = ["scenarios.sweep_ramp_m_s2=0.3"]  # the staircase fits in 6 s (data/README.md)
 SPREAD = {  # other rigs, as tests/test_identify.py's

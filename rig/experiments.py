@@ -78,6 +78,19 @@ def truth_of(p: RigParams, sensors: SensorModel, seed: int) -> dict[str, float]:
     return truth
 
 
+def _at_the_limit(r, p: RigParams) -> str:
+    """Why a run diverged, when the drive was out of voltage just before (its last finite
+    0.1 s): a load driven too fast for the drive's limit (back-EMF), not the loop."""
+    ok = np.isfinite(r.traces["voltage_v"][0])
+    last = np.nonzero(ok)[0][-100:]
+    if not len(last) or np.max(np.abs(r.traces["voltage_v"][0][last])) < (
+            0.999 * p.loop.voltage_limit_v):
+        return ""
+    speed = abs(r.traces["load_velocity_m_s"][0][last[-1]])
+    return (f", the drive at its {p.loop.voltage_limit_v:g} V limit with the load at "
+            f"{speed:.2g} m/s (a shorter duration keeps it slower)")
+
+
 def simulate_experiment(setup: ExperimentSetup, experiment: str, mass_kg: float, out: Path, *,
                         duration_s: float | None = None, seed: int = 0,
                         start_ns: int = EPOCH_NS) -> Path:
@@ -90,7 +103,8 @@ def simulate_experiment(setup: ExperimentSetup, experiment: str, mass_kg: float,
     r = simulate(p, ctrl, scenario, seed, sensors=setup.sensors, settings=setup.simulator)
     if np.isfinite(r.diverged_at_s[0]):
         raise SimulationError(f"{experiment} at {mass_kg:g} kg: the rig's {ctrl.kind} loop "
-                              f"diverged at {r.diverged_at_s[0]:.3f} s ({p.loop.describe()})")
+                              f"diverged at {r.diverged_at_s[0]:.3f} s{_at_the_limit(r, p)} "
+                              f"({p.loop.describe()})")
     tr = {name: trace[0] for name, trace in r.traces.items()}
     measured = setup.sensors.measure(tr, noise_streams(seed)["recorded_sensors"])
     ts = setup.controller.sample_time_s

@@ -47,6 +47,26 @@ def test_user_mistakes_are_one_line_exit_2(args, message):
     assert run.stderr.strip() == f"lowg: error: {message}"
 
 
+def test_a_disturbance_too_long_for_the_drive_is_one_line(tmp_path):
+    # The disturbance's 0.1 m/s^2 step at 3 s speeds the load up for as long as it runs: at
+    # 50 kg the 72 V drive (38 V to hold, about 24 V per m/s of back-EMF) is out of voltage
+    # from about 1.4 m/s on, and the tension is lost after. The line says so, with the
+    # load's speed then (the step's, v = 0.1 (t - 3) m/s, the sine adding under 0.01), and
+    # nothing is written.
+    out = tmp_path / "d.mcap"
+    run = lowg("simulate", "--experiment", "disturbance", "--mass", "50", "--duration", "40",
+               "--out", str(out))
+    assert run.returncode == 2
+    (line,) = run.stderr.splitlines()
+    assert line.startswith("lowg: error: disturbance at 50 kg: the rig's pid loop diverged at ")
+    assert "the drive at its 72 V limit with the load at " in line
+    diverged_s = float(line.split("diverged at ")[1].split(" s")[0])
+    speed_m_s = float(line.split("the load at ")[1].split(" m/s")[0])
+    assert speed_m_s == pytest.approx(0.1 * (diverged_s - 3.0), abs=0.06)  # 2 digits
+    assert speed_m_s > (72.0 - 38.0) / 24.0
+    assert not out.exists()
+
+
 def test_version_is_the_installed_one():
     from importlib.metadata import version
 
