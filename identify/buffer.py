@@ -3,7 +3,7 @@
 The rod angle th comes from the code disk. Equation error with a state-variable filter:
 the same zero-phase low-pass L (Butterworth, forward and backward) is applied to the
 tension and to the angle, and L F is regressed on [1, (L th)'', (L th)', L th], the
-derivatives of the smooth L th by central differences. L is linear and time invariant, so
+derivatives of the smooth L th by five-point central differences. L is linear and time invariant, so
 it commutes with the derivatives and biases nothing, while it removes the code disk's
 quantisation noise that the second derivative would amplify. Block standard errors.
 
@@ -78,6 +78,20 @@ class BufferFit:
         return {**self.shared, k: est}
 
 
+def _derivatives(x: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """x' and x'' by five-point central differences: on a sinusoid of frequency w their
+    relative errors are (w T)^4/30 and (w T)^4/90, against (w T)^2/6 and (w T)^2/3 for
+    np.gradient applied twice (1e-4 at the chirp's 3 Hz and a 1 ms step: a bias beyond the
+    fit's own interval on eta_h). The two samples at each end (cut with the filter's start
+    up) by np.gradient."""
+    d1 = np.gradient(x, ts)
+    d2 = np.gradient(d1, ts)
+    d1[2:-2] = (x[:-4] - 8.0 * x[1:-3] + 8.0 * x[3:-1] - x[4:]) / (12.0 * ts)
+    d2[2:-2] = (-x[:-4] + 16.0 * x[1:-3] - 30.0 * x[2:-2] + 16.0 * x[3:-1] - x[4:]) / (
+        12.0 * ts**2)
+    return d1, d2
+
+
 def _filtered(r: Recording, s: BufferSettings, force_lag_s: float
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """[(L G th)'', (L G th)', L G th], L F_m and the time of one excitation, filter
@@ -87,8 +101,7 @@ def _filtered(r: Recording, s: BufferSettings, force_lag_s: float
     sos = scipy.signal.butter(4, s.filter_hz, fs=1 / ts, output="sos")
     th = scipy.signal.sosfiltfilt(sos, first_order_lag(r.data["rod_angle_rad"].to_numpy(),
                                                        force_lag_s, ts))
-    d1 = np.gradient(th, ts)
-    d2 = np.gradient(d1, ts)
+    d1, d2 = _derivatives(th, ts)
     cut = round(2.0 / s.filter_hz / ts)  # the filter's start-up at both ends
     f = scipy.signal.sosfiltfilt(sos, r.data["tension_n"].to_numpy())
     return (np.column_stack([d2, d1, th])[cut:-cut], f[cut:-cut],
