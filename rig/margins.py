@@ -14,7 +14,11 @@ L = r C(z) G(z). Definitions as python-control's ``stability_margins`` and MATLA
 ``allmargin``: the gain margin 1/|L| where the phase crosses -180 deg (the smallest above
 1), the phase margin 180 deg + arg L where |L| = 1 (the smallest), the delay margin
 PM / (w_c T) in control periods: the extra delay the loop tolerates beyond the configured
-one; M_s = max |1/(1 + L)|. Stability from the closed loop's eigenvalues.
+one; M_s = max |1/(1 + L)|. Stability from the closed loop's eigenvalues: all inside the
+circle of radius STABLE_RADIUS = 1 - 1e-9. A mode on the unit circle is not asymptotically
+stable, and with k_i = 0 the incremental PID has one by structure (the voltage it holds):
+its radius computes as 1 or 1 - 2e-16 by rounding alone, so the tuner and the validation
+could judge the same corner of a learned gains' box differently.
 """
 
 import math
@@ -28,7 +32,9 @@ from .controllers import PIDGains
 from .linear import FORCE_SENSOR, discretise, loop_state_space
 from .params import RigParams
 
-__all__ = ["LoopModel", "MarginLimits", "Margins", "loop_margins"]
+__all__ = ["STABLE_RADIUS", "LoopModel", "MarginLimits", "Margins", "loop_margins"]
+
+STABLE_RADIUS = 1.0 - 1e-9  # the closed loop's eigenvalues within this, or unstable
 
 
 @dataclass(frozen=True)
@@ -158,8 +164,8 @@ class LoopModel:
         return m
 
     def stable(self, gains: PIDGains) -> bool:
-        """Whether the closed loop's eigenvalues lie inside the unit circle."""
-        return bool(np.max(np.abs(np.linalg.eigvals(self.closed_loop(gains)))) < 1.0)
+        """Whether the closed loop's eigenvalues lie within STABLE_RADIUS."""
+        return bool(np.max(np.abs(np.linalg.eigvals(self.closed_loop(gains)))) < STABLE_RADIUS)
 
     def margins(self, gains: PIDGains) -> Margins:
         """Gain, phase and delay margins and M_s of the loop closed by ``gains``."""
@@ -171,8 +177,8 @@ class LoopModel:
             return []
         radius = np.max(np.abs(np.linalg.eigvals(np.stack([self.closed_loop(g)
                                                             for g in many]))), axis=1)
-        return [self._margins(g) if rho < 1.0 else UNSTABLE for g, rho in zip(many, radius,
-                                                                             strict=True)]
+        return [self._margins(g) if rho < STABLE_RADIUS else UNSTABLE
+                for g, rho in zip(many, radius, strict=True)]
 
     def _margins(self, gains: PIDGains) -> Margins:
         loop = self.loop_response(gains)
