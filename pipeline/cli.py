@@ -42,8 +42,11 @@ def _config(args):
 
 
 def _print_json(doc) -> int:
+    """A subcommand's results as one JSON document on stdout; exit status 0."""
     print(dumps(doc), end="")
     return 0
+
+
 CANDIDATE = ("a candidate table: not validated, not deployed; lowg validate judges it, "
              "lowg nightly deploys only tables that pass")
 
@@ -65,8 +68,7 @@ def _model(args) -> int:
         "tf_buffer": tf_buffer(p).as_dict(),
     }
     if args.json:
-        print(dumps(doc), end="")
-        return 0
+        return _print_json(doc)
     b = doc["buffer"]
     print(f"load {p.mass_kg:g} kg, weight {p.weight_n:g} N ({cfg.path})")
     print(f"  K1 {p.k1_n_per_m / 1e3:.4f} N/mm   K2 {p.k2_n_per_m / 1e3:.4f} N/mm")
@@ -90,8 +92,7 @@ def _reproduce(args) -> int:
     cfg = _config(args)
     rows = figures(PaperSetup(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator))
     if args.json:
-        print(dumps([r.__dict__ for r in rows]), end="")
-        return 0
+        return _print_json([r.__dict__ for r in rows])
     print(f"The paper's figures and ours ({cfg.path}):")
     for r in rows:
         print(f"  [{r.section}] {r.what}\n      paper: {r.paper}\n      ours:  {r.ours}")
@@ -138,8 +139,7 @@ def _inspect(args) -> int:
         "signals": [c for c in rec.data.columns if c != "time_s"],
     }
     if args.json:
-        print(dumps(doc), end="")
-        return 0
+        return _print_json(doc)
     parts = f" ({len(rec.parts)} parts)" if len(rec.parts) > 1 else ""
     print(f"{rec.path}: valid {kind} recording{parts}, {rec.duration_s:.3f} s")
     print(f"  rig {rec.rig['rig_id']}, load {rec.load_mass_kg:g} kg, experiment "
@@ -294,8 +294,7 @@ def _history(args) -> int:
         doc[rig_id] = [{**row, "deployed_now": row["run_id"] == now}
                        for row in read_history(store)]
     if args.json:
-        print(dumps(doc), end="")
-        return 0
+        return _print_json(doc)
     if not doc:
         print(f"{args.runs}: no runs of any rig")
     for rig_id, rows in doc.items():
