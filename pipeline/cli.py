@@ -355,7 +355,7 @@ def _firmware(args) -> int:
 
     cfg = _config(args)
     doc = read_gains(Path(args.gains))
-    folder = write_firmware(doc, Path(args.out), rig=cfg.rig, scenarios=cfg.scenarios,
+    folder = write_firmware(doc, args.out, rig=cfg.rig, scenarios=cfg.scenarios,
                             simulator=cfg.simulator, sensors=cfg.sensors, seed=args.seed)
     if args.json:
         return _print_json({"folder": str(folder.path), "rig_id": doc["rig_id"],
@@ -597,8 +597,8 @@ def _parser() -> argparse.ArgumentParser:
     v.set_defaults(run=_validate)
     f = _subcommand(sub, "firmware")
     f.add_argument("--gains", required=True, metavar="gains.json")
-    f.add_argument("--out", required=True, metavar="DIR")
-    f.add_argument("--seed", type=int, default=0, help="noise seed of the golden runs")
+    f.add_argument("--out", type=_folder, required=True, metavar="DIR")
+    f.add_argument("--seed", type=_seed, default=0, help="noise seed of the golden runs")
     f.set_defaults(run=_firmware)
     p = _subcommand(sub, "report", config=False)
     p.add_argument("run_dir", metavar="RUN")

@@ -410,7 +410,8 @@ def _bad_input(tmp: Path, runs: Path, case: str) -> tuple[list[str], str]:
                 f"{tmp / 'rig.toml'}: not a TOML text file")
     outs = {"simulate": ["simulate", "--experiment", "hold", "--mass", "30", "--out"],
             "identify": ["identify", rec, "--out"], "nightly": ["nightly", "--runs"],
-            "validate": _gains(tmp, runs, lambda d: None)[:-1]}
+            "validate": _gains(tmp, runs, lambda d: None)[:-1],
+            "firmware": ["firmware", "--gains", str(run / "tune" / "gains.json"), "--out"]}
     for command, args in outs.items():
         if case == f"{command} output under a file":
             return ([*args, str(afile / "out")],
@@ -424,9 +425,10 @@ def _bad_input(tmp: Path, runs: Path, case: str) -> tuple[list[str], str]:
     if case == "simulate --masses 30,abc":
         return (["simulate", "--day", str(tmp / "day"), "--masses", "30,abc"],
                 "argument --masses: '30,abc' is not comma-separated masses in kg")
-    if case == "simulate --seed -1":
-        return ([*outs["simulate"], str(tmp / "x.mcap"), "--seed", "-1"],
-                "argument --seed: '-1' is not a whole number of at least 0")
+    for command, out in (("simulate", tmp / "x.mcap"), ("firmware", tmp / "fw")):
+        if case == f"{command} --seed -1":
+            return ([*outs[command], str(out), "--seed", "-1"],
+                    "argument --seed: '-1' is not a whole number of at least 0")
     sets = {"no loads": ("tune.loads_kg=[]", "[tune] loads_kg = [] needs at least two loads"),
             "no signals": ("recording.signals=[]", "[recording] signals is empty: map at least "
                                                    "the required signals"),
@@ -460,9 +462,11 @@ def _bad_input(tmp: Path, runs: Path, case: str) -> tuple[list[str], str]:
 
 BAD_INPUT = ["config a folder", "config a binary file", "simulate output under a file",
              "identify output under a file", "validate output under a file",
-             "nightly output under a file", "nightly --logs a missing folder",
+             "nightly output under a file", "firmware output under a file",
+             "nightly --logs a missing folder",
              "simulate --out a folder", "simulate --masses 30,abc",
-             "simulate --seed -1", "--set: not TABLE.KEY=VALUE", "--set: no loads",
+             "simulate --seed -1", "firmware --seed -1", "--set: not TABLE.KEY=VALUE",
+             "--set: no loads",
              "--set: no signals", "--set: a load twice",
              "--set: the largest load left out", "--set: no robustness check",
              "--set: a lax pass rate", "--set: a bad value", "a gains row missing a key",
