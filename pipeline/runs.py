@@ -41,7 +41,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from identify.result import read_identified
-from reports.validate import FORMAT as VALIDATION_FORMAT
+from reports.validate import FORMATS_READ as VALIDATION_FORMATS
 from rig.errors import LowgError
 from rig.jsonio import read_json, write_json
 from tune.table import read_gains
@@ -54,8 +54,6 @@ __all__ = ["DEPLOYED_FORMAT", "EXIT_STATUS", "KILL_ENV", "MARK", "RUN_FORMAT", "
            "judged_peaks", "kill_point", "open_runs", "read_history", "read_run", "verdict_status"]
 
 RUN_FORMAT = "lowg-run/1"
-# validation.json as lowg writes it, and as runs before the loop model did
-VALIDATION_FORMATS = ("lowg-validation/1", VALIDATION_FORMAT)
 DEPLOYED_FORMAT = "lowg-deployed/1"
 KILL_ENV = "LOWG_KILL_AT"  # fault injection: the step at which the nightly kills itself
 TABLE_FILES = ("gains.json", "gains.csv", "gains.h")

@@ -5,14 +5,16 @@ table against the deployed one."""
 from tune.objective import Objective
 
 from ._cells import DIVERGED, NA, change, e, interval, metric, num, pct, settle, table, text
+from .validate import JUDGED
 
-__all__ = ["adaptation_table", "gain_table", "margins_table", "metrics_tables",
+__all__ = ["CONTROLLERS", "adaptation_table", "gain_table", "margins_table", "metrics_tables",
            "parameters_table", "plants_table", "robustness_table", "stress_table"]
 
 PAPER_DEVIATION_PCT = 60.0  # the paper's improvement over its PID: peak deviation
 PAPER_SETTLING_PCT = 50.0  # and settling time
+# The validation's controllers (reports.validate.CONTROLLERS) by the names the report uses.
 CONTROLLERS = {"pid": "PID (paper)", "pid_ff": "PID + FF", "frozen": "tuned, learning frozen",
-               "rbf_pid_ff": "tuned RBF-PID + FF"}
+               JUDGED: "tuned RBF-PID + FF"}
 MARGINS = {"gain_margin": "gain margin", "phase_margin_deg": "phase margin (deg)",
            "delay_margin_periods": "delay margin (periods)", "sensitivity_peak": "M_s"}
 METRICS = {"peak_error_n": "peak error (N)", "rms_error_n": "rms error (N)",
@@ -69,7 +71,7 @@ def metrics_tables(val: dict | None) -> str:
         for c in mine:
             imp = (_improvement(improvement.get((mass, c["scenario"]), {}), c["metrics"],
                                 pid.get(c["scenario"], {}))
-                   if c["controller"] == "rbf_pid_ff" else ["—", "—"])
+                   if c["controller"] == JUDGED else ["—", "—"])
             rows.append([c["scenario"], CONTROLLERS.get(c["controller"], c["controller"]),
                          *_cells(c["metrics"]), _pass(c),
                          ("; ".join(c.get("failures", [])), "note"), *imp])

@@ -11,8 +11,10 @@ one (not strict JSON, another format, a truncated traces.npz) is a LowgError nam
 file.
 """
 
+import contextlib
 import tomllib
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -29,16 +31,17 @@ from tune.table import read_gains
 
 from . import details
 from ._cells import NA, bullets, e, interval, num, pct, table, text
-from .summary import VALIDATION_FORMATS, Limits, by_load, case_key, changes, onset, why, worst_first
+from .details import CONTROLLERS
+from .summary import Limits, by_load, case_key, changes, onset, why, worst_first
+from .validate import FORMATS_READ as VALIDATION_FORMATS
+from .validate import JUDGED
 
 __all__ = ["ASSETS", "render_report"]
 
 ASSETS = "assets"  # beside the run folders: RUNS/assets/plotly-<version>.min.js
 MAX_POINTS = 1200  # per displayed trace: 600 min/max buckets, finer than a plot's pixels
-CONTROLLERS = {"pid": "PID (paper)", "pid_ff": "PID + FF", "frozen": "tuned, learning frozen",
-               "rbf_pid_ff": "tuned RBF-PID + FF"}
-COLOURS = {"pid": "#d62728", "pid_ff": "#ff7f0e", "frozen": "#2ca02c", "rbf_pid_ff": "#1f77b4"}
-SHOWN = ("pid", "rbf_pid_ff")  # drawn at first; the others one legend click away
+COLOURS = {"pid": "#d62728", "pid_ff": "#ff7f0e", "frozen": "#2ca02c", JUDGED: "#1f77b4"}
+SHOWN = ("pid", JUDGED)  # drawn at first; the others one legend click away
 GAINS = {"kp_v_per_nm": "k_p (V/(N m))", "ki_v_per_nm_s": "k_i (V/(N m s))",
          "kd_v_s_per_nm": "k_d (V s/(N m))"}
 SCHEDULE = ("kp_v_per_nm", "ki_v_per_nm_s", "kd_v_s_per_nm", "eta_p", "eta_i", "eta_d",
@@ -90,23 +93,23 @@ def render_report(run_dir: Path, *, standalone: bool = False) -> Path:
              ("model-check", "The identified model on held-out data", report.model_check),
              ("sensitivity", "Sensitivity of the loop", report.sensitivity),
              ("schedule", "Gain schedule over load", report.schedule)]
-    details = [("metrics", "Metrics by load", report.metrics),
-               ("margins", "Stability margins", report.margins),
-               ("stress", "Stress set", report.stress),
-               ("adaptation", "What the adaptation adds", report.adaptation),
-               ("robustness", "Robustness", report.robustness),
-               ("plants", "Each row's plant", report.plants),
-               ("parameters", "Identified parameters", report.parameters),
-               ("table", "Gain table: new against deployed", report.gain_table),
-               ("drift", "Drift flags", report.drift),
-               ("run", "The run", report.facts)]
+    tables = [("metrics", "Metrics by load", report.metrics),
+              ("margins", "Stability margins", report.margins),
+              ("stress", "Stress set", report.stress),
+              ("adaptation", "What the adaptation adds", report.adaptation),
+              ("robustness", "Robustness", report.robustness),
+              ("plants", "Each row's plant", report.plants),
+              ("parameters", "Identified parameters", report.parameters),
+              ("table", "Gain table: new against deployed", report.gain_table),
+              ("drift", "Drift flags", report.drift),
+              ("run", "The run", report.facts)]
     title = f"lowg nightly run {report.run.get('run_id', run_dir.name)}"
-    nav = " ".join(f'<a href="#{key}">{e(name)}</a>' for key, name, _ in plots + details)
+    nav = " ".join(f'<a href="#{key}">{e(name)}</a>' for key, name, _ in plots + tables)
     body = "\n".join(f'<section id="{key}"><h2>{e(name)}</h2>\n{part()}</section>'
                      for key, name, part in plots)
     body += "\n<h2>Details</h2>\n" + "\n".join(
         f'<details id="{key}"><summary>{e(name)}</summary>\n{part()}</details>'
-        for key, name, part in details)
+        for key, name, part in tables)
     if standalone:
         script, missing = f"<script>{get_plotlyjs()}</script>", ""
     else:
@@ -302,7 +305,7 @@ class _Report:
         groups, fig = [], make_subplots(rows=3, cols=1, shared_xaxes=True,
                                         subplot_titles=list(GAINS.values()))
         for (mass, scenario), by_controller in self.cases.items():
-            rbf = by_controller.get("rbf_pid_ff", {})
+            rbf = by_controller.get(JUDGED, {})
             if not all(k in rbf for k in GAINS):
                 continue
             for row, key in enumerate(GAINS, 1):
@@ -324,17 +327,14 @@ class _Report:
         if not path.is_file():
             return {}
         cases: dict = {}
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                for key in npz.files:
-                    parts = key.split("/")
-                    if len(parts) != 4:  # the margins' curves
-                        continue
-                    mass, scenario, controller, signal = parts
-                    cases.setdefault((mass, scenario), {}).setdefault(controller, {})[
-                        signal] = npz[key]
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            raise LowgError(f"{path}: cannot be read as validation traces ({exc})") from None
+        with _traces(path) as npz:
+            for key in npz.files:
+                parts = key.split("/")
+                if len(parts) != 4:  # the margins' curves
+                    continue
+                mass, scenario, controller, signal = parts
+                cases.setdefault((mass, scenario), {}).setdefault(controller, {})[signal] = \
+                    npz[key]
         return dict(sorted(cases.items(), key=lambda kv: case_key("/".join(kv[0]))))
 
     def npz(self, *keys: str) -> tuple[np.ndarray, ...] | None:
@@ -343,13 +343,10 @@ class _Report:
         path = self.dir / "validate" / "traces.npz"
         if not path.is_file():
             return None
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                if not all(k in npz.files for k in keys):
-                    return None
-                return tuple(npz[k] for k in keys)
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            raise LowgError(f"{path}: cannot be read as validation traces ({exc})") from None
+        with _traces(path) as npz:
+            if not all(k in npz.files for k in keys):
+                return None
+            return tuple(npz[k] for k in keys)
 
     def friction(self) -> str:
         df = _csv(self.dir / "identify" / "friction_fit.csv")
@@ -540,6 +537,16 @@ class _Report:
                        num(d.get("value")), num(d.get("reference")), d.get("runs"),
                        pct(100 * d["change_fraction"]), pct(100 * d["threshold"])]
                       for d in drift]) if drift else "<p>None.</p>"
+
+
+@contextlib.contextmanager
+def _traces(path: Path) -> Iterator[np.lib.npyio.NpzFile]:
+    """validate/traces.npz open; a LowgError naming it if it is damaged."""
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            yield npz
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise LowgError(f"{path}: cannot be read as validation traces ({exc})") from None
 
 
 def _json(path: Path, formats: tuple[str, ...] = ()):

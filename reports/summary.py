@@ -9,15 +9,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from reports.validate import FORMAT as VALIDATION_FORMAT
-
 from ._cells import DIVERGED, NA, e, metric, num, pct, settle, table
+from .validate import JUDGED
 
-__all__ = ["VALIDATION_FORMATS", "Limits", "by_load", "case_key", "changes", "onset", "why",
-           "worst_first"]
+__all__ = ["Limits", "by_load", "case_key", "changes", "onset", "why", "worst_first"]
 
-VALIDATION_FORMATS = ("lowg-validation/1", VALIDATION_FORMAT)  # /1: runs before the loop model
-JUDGED = "rbf_pid_ff"
 BAND, BAND_MAX = "#1a7f37", "#8250df"  # the +-1 N band, the 0.2 % band at the largest load
 GAIN_KEYS = {"kp_v_per_nm": "k_p", "ki_v_per_nm_s": "k_i", "kd_v_s_per_nm": "k_d",
              "derivative_filter_s": "derivative filter", "eta_p": "eta_p", "eta_i": "eta_i",

@@ -43,9 +43,11 @@ from rig.stress import StressSettings, stress_cases
 from tune.export import controller_of_row, row_at
 from tune.grid import worst_margins
 
-__all__ = ["FORMAT", "ValidateSettings", "adaptation", "case_metrics", "validate_gains"]
+__all__ = ["FORMAT", "FORMATS_READ", "ValidateSettings", "adaptation", "case_metrics",
+           "validate_gains"]
 
 FORMAT = "lowg-validation/2"
+FORMATS_READ = ("lowg-validation/1", FORMAT)  # /1: runs before the loop model
 CONTROLLERS = ("pid", "pid_ff", "frozen", "rbf_pid_ff")
 JUDGED = "rbf_pid_ff"
 GAIN_SIGNALS = ("kp_v_per_nm", "ki_v_per_nm_s", "kd_v_s_per_nm")
