@@ -47,7 +47,7 @@ from .progress import Bar
 from .review import drift, drift_line, identified_values, model_check_failures
 from .runs import EXIT_STATUS, RUN_FORMAT, Runs, judged_peaks, kill_point, open_runs
 
-__all__ = ["run_nightly", "write_validation"]
+__all__ = ["day_recordings", "run_nightly", "write_validation"]
 
 _PACKAGES = ("lowg", "numpy", "scipy", "numba", "cvxpy", "joblib", "pandas", "mcap",
              "plotly", "distributed")
@@ -121,13 +121,15 @@ def _simulate_day(cfg: LowgConfig, day: Path) -> None:
                             start_ns=EPOCH_NS + k * 3600 * 10**9)
 
 
-def _day_paths(logs: Path, log: logging.Logger) -> list[Path]:
-    """The recordings of a day's folder (other entries logged and ignored)."""
+def day_recordings(logs: Path, log: logging.Logger | None = None) -> list[Path]:
+    """The recordings of a day's folder (other entries ignored, and logged to ``log``); a
+    LowgError when it is no folder or holds no recording."""
     if not logs.is_dir():
         raise LowgError(f"{logs}: no such folder of recordings")
     paths, others = find_recordings(logs)
-    for other in others:
-        log.warning("%s: not a recording (.mcap file or rosbag2 folder): ignored", other)
+    if log is not None:
+        for other in others:
+            log.warning("%s: not a recording (.mcap file or rosbag2 folder): ignored", other)
     if not paths:
         raise LowgError(f"{logs}: no recording in the folder (.mcap files, rosbag2 folders)")
     return paths
@@ -309,7 +311,7 @@ def _identify_stage(cfg: LowgConfig, work: Path, req: _Request, log: logging.Log
                     ) -> tuple[dict, list[dict]]:
     """identify/ of the day's recordings: (identified.json, what each input was)."""
     day = req.logs if req.logs is not None else work / "day"
-    paths = req.recordings if req.recordings is not None else _day_paths(day, log)
+    paths = req.recordings if req.recordings is not None else day_recordings(day, log)
     recs, inputs = _read_day(cfg, day, paths, log)
     result, fit_data = _identify_day(cfg, recs, inputs, log)
     write_outputs(result, fit_data, work / "identify")

@@ -19,11 +19,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rig.errors import ConfigError, LowgError
-from rig.recording import find_recordings, read_topics
+from rig.recording import read_topics
 from rig.recording.identity import rig_facts
 
 from .config import LowgConfig, load_config
-from .nightly import run_nightly
+from .nightly import day_recordings, run_nightly
 from .outputs import out_folder
 from .runs import open_runs
 
@@ -149,12 +149,7 @@ def run_rigs(runs_dir: str | Path, *, logs: str | Path | None = None,
     by_rig: dict[str, list[Path]] = {}
     if logs is not None:
         logs = Path(logs)
-        if not logs.is_dir():
-            raise LowgError(f"{logs}: no such folder of recordings")
-        paths, _ = find_recordings(logs)
-        if not paths:
-            raise LowgError(f"{logs}: no recording in the folder (.mcap files, rosbag2 "
-                            "folders)")
+        paths = day_recordings(logs)
         by_rig, unknown = _group(paths, configs)
         if not several:
             (mine, cfg), = configs.items()

@@ -286,7 +286,7 @@ class Runs:
         if current is None or not self.link.exists():
             raise LowgError(f"{self.link}: no table deployed by lowg here, nothing to roll "
                             "back")
-        chain = [h["run_id"] for h in self.history() if h["deployed"] and not h["rolled_back"]]
+        chain = self._deployed_chain()
         if current not in chain:
             raise LowgError(f"{self.link} points to the table of {current}, which the history "
                             "does not record as deployed")
@@ -469,6 +469,10 @@ class Runs:
     def _deployed_run(self) -> str | None:
         return deployed_run(self.path)
 
+    def _deployed_chain(self) -> list[str]:
+        """The runs whose tables were deployed and not rolled back, oldest first."""
+        return [h["run_id"] for h in self.history() if h["deployed"] and not h["rolled_back"]]
+
     def _reconcile(self, folder: Path, row: dict | None, is_deployed: bool, *,
                    quiet: bool) -> bool:
         """Record a finished run the history lacks, and complete the record (history row
@@ -500,7 +504,7 @@ class Runs:
     def _complete_rollback(self, deployed_run: str | None) -> None:
         """The record follows the link: deployed runs after the one it points to, not marked
         rolled back, were rolled back by a rollback killed before it recorded it."""
-        chain = [h["run_id"] for h in self.history() if h["deployed"] and not h["rolled_back"]]
+        chain = self._deployed_chain()
         if deployed_run not in chain or not self.link.exists():
             return
         for later in chain[chain.index(deployed_run) + 1:]:
