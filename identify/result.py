@@ -161,16 +161,21 @@ def _load_model_problem(name: str, m) -> str | None:
     return None
 
 
+def _check_parameters(parameters: dict, where: str) -> None:
+    """Each entry of a ``parameters`` object valid, or a LowgError at ``where.<name>``."""
+    for name, entry in parameters.items():
+        problem = _parameter_problem(entry)
+        if problem:
+            raise LowgError(f"{where}.{name} {problem}")
+
+
 def check_identified(doc, path: Path) -> dict:
     """``doc`` if it is a valid lowg-identified/1 or /2 document; a LowgError naming the file
     and the key otherwise."""
     if not isinstance(doc, dict) or doc.get("format") not in FORMATS_READ \
             or not isinstance(doc.get("parameters"), dict):
         raise LowgError(f"{path}: not a {' or '.join(FORMATS_READ)} file")
-    for name, entry in doc["parameters"].items():
-        problem = _parameter_problem(entry)
-        if problem:
-            raise LowgError(f"{path}: parameters.{name} {problem}")
+    _check_parameters(doc["parameters"], f"{path}: parameters")
     loads = doc.get("loads", [])
     if not isinstance(loads, list):
         raise LowgError(f"{path}: loads is not a list")
@@ -178,10 +183,7 @@ def check_identified(doc, path: Path) -> dict:
         if not (isinstance(load, dict) and _number(load.get("load_mass_kg"))
                 and load["load_mass_kg"] > 0 and isinstance(load.get("parameters"), dict)):
             raise LowgError(f"{path}: loads[{k}] is not {{load_mass_kg, parameters}}")
-        for name, entry in load["parameters"].items():
-            problem = _parameter_problem(entry)
-            if problem:
-                raise LowgError(f"{path}: loads[{k}].parameters.{name} {problem}")
+        _check_parameters(load["parameters"], f"{path}: loads[{k}].parameters")
     models = doc.get("load_models", {})
     if not isinstance(models, dict):
         raise LowgError(f"{path}: load_models is not an object")
