@@ -272,6 +272,13 @@ class RigParams:
         return dataclasses.replace(self, **changes)
 
 
+def _keys_of(table: str, values: dict[str, float]) -> dict[str, float]:
+    """The values of one config table among dotted names, by their key in it
+    (``{"friction.coulomb_pos_nm": x}`` -> ``{"coulomb_pos_nm": x}`` for "friction")."""
+    return {k.removeprefix(f"{table}."): v for k, v in values.items()
+            if k.startswith(f"{table}.")}
+
+
 @dataclass(frozen=True)
 class RigConfig:
     """The rig as configured: geometry, motor, friction and ripple for any load."""
@@ -312,7 +319,6 @@ class RigConfig:
         if "buffer.stiffness_n_per_rad" in values:
             raise ConfigError("buffer.stiffness_n_per_rad holds at a load: give it as a "
                               "load curve")
-        f = {k.split(".", 1)[1]: v for k, v in values.items() if k.startswith("friction.")}
         ripple = self.ripple
         if "ripple.noise_power" in values:
             ripple = dataclasses.replace(ripple, noise_power=values["ripple.noise_power"])
@@ -323,11 +329,10 @@ class RigConfig:
         ov = dataclasses.replace(
             ov, inertia_kg_m=values.get("buffer.inertia_kg_m", ov.inertia_kg_m),
             damping_n_s_per_rad=values.get("buffer.damping_n_s_per_rad", ov.damping_n_s_per_rad))
-        loop = self.loop.replace(**{k.split(".", 1)[1]: v for k, v in values.items()
-                                    if k.startswith("loop.")})
-        return dataclasses.replace(self, friction=dataclasses.replace(self.friction, **f),
-                                   ripple=ripple, buffer_override=ov, loop=loop,
-                                   load_curves=tuple(load_curves))
+        friction = dataclasses.replace(self.friction, **_keys_of("friction", values))
+        loop = self.loop.replace(**_keys_of("loop", values))
+        return dataclasses.replace(self, friction=friction, ripple=ripple, buffer_override=ov,
+                                   loop=loop, load_curves=tuple(load_curves))
 
     def at_mass(self, mass_kg: float) -> RigParams:
         """The plant holding a load of ``mass_kg`` (the spring seat set so T_p = m g), the
@@ -340,8 +345,7 @@ class RigConfig:
         weight_n = mass_kg * self.gravity_m_s2
         curve = {c.name: c.at(mass_kg) for c in self.load_curves}
         friction, ripple = self.friction, self.ripple
-        f = {k.split(".", 1)[1]: v for k, v in curve.items() if k.startswith("friction.")}
-        if f:
+        if f := _keys_of("friction", curve):
             friction = dataclasses.replace(friction, **f)
         if "ripple.noise_power" in curve:
             ripple = dataclasses.replace(ripple, noise_power=curve["ripple.noise_power"])
