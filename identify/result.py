@@ -9,12 +9,11 @@ load: no ``loads``, no ``load_models``).
 """
 
 import itertools
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from rig import LowgError, RigConfig
-from rig.jsonio import read_json, write_json
+from rig.jsonio import is_number, read_json, write_json
 from rig.params import LOAD_CURVE_PARAMETERS, LoadCurve
 
 __all__ = ["FORMAT", "FORMATS_READ", "KINDS", "Estimate", "IdentifiedRig", "check_identified",
@@ -112,10 +111,6 @@ class IdentifiedRig:
         return write_json(path, self.as_dict())
 
 
-def _number(x) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-
-
 def _parameter_problem(entry) -> str | None:
     """What is wrong with one entry of ``parameters``, or None."""
     if not isinstance(entry, dict):
@@ -123,11 +118,11 @@ def _parameter_problem(entry) -> str | None:
     if not isinstance(entry.get("identified"), bool):
         return "has no true/false 'identified'"
     value, ci = entry.get("value"), entry.get("ci95")
-    if not (value is None or _number(value)):
+    if not (value is None or is_number(value)):
         return f"value {value!r} is not a number or null"
     if entry["identified"] and value is None:
         return "is identified but has no value"
-    if ci is not None and not (isinstance(ci, list) and len(ci) == 2 and all(map(_number, ci))
+    if ci is not None and not (isinstance(ci, list) and len(ci) == 2 and all(map(is_number, ci))
                                and ci[0] <= ci[1]):
         return f"ci95 {ci!r} is not [low, high]"
     if not isinstance(entry.get("unit", ""), str):
@@ -136,7 +131,7 @@ def _parameter_problem(entry) -> str | None:
 
 
 def _numbers(x, n: int | None = None) -> bool:
-    return isinstance(x, list) and (n is None or len(x) == n) and all(map(_number, x))
+    return isinstance(x, list) and (n is None or len(x) == n) and all(map(is_number, x))
 
 
 def _load_model_problem(name: str, m) -> str | None:
@@ -156,7 +151,7 @@ def _load_model_problem(name: str, m) -> str | None:
                     for c, v in zip(ci, values, strict=True)))):
         return f"ci95 {ci!r} is not null or one positive [low, high] around each value"
     slope = m.get("outside_slope_per_kg", 0.0)
-    if not (_number(slope) and slope >= 0):
+    if not (is_number(slope) and slope >= 0):
         return f"outside_slope_per_kg {slope!r} is not a number >= 0"
     return None
 
@@ -180,7 +175,7 @@ def check_identified(doc, path: Path) -> dict:
     if not isinstance(loads, list):
         raise LowgError(f"{path}: loads is not a list")
     for k, load in enumerate(loads):
-        if not (isinstance(load, dict) and _number(load.get("load_mass_kg"))
+        if not (isinstance(load, dict) and is_number(load.get("load_mass_kg"))
                 and load["load_mass_kg"] > 0 and isinstance(load.get("parameters"), dict)):
             raise LowgError(f"{path}: loads[{k}] is not {{load_mass_kg, parameters}}")
         _check_parameters(load["parameters"], f"{path}: loads[{k}].parameters")
@@ -196,13 +191,13 @@ def check_identified(doc, path: Path) -> dict:
         raise LowgError(f"{path}: ripple_harmonics is not a list")
     for k, h in enumerate(harmonics):
         if not (isinstance(h, dict) and isinstance(h.get("order"), int) and h["order"] >= 1
-                and _number(h.get("amplitude_nm")) and _number(h.get("phase_rad"))):
+                and is_number(h.get("amplitude_nm")) and is_number(h.get("phase_rad"))):
             raise LowgError(f"{path}: ripple_harmonics[{k}] is not {{order, amplitude_nm, "
                             "phase_rad}")
     for key, value in (("buffer.load_mass_kg", (doc.get("buffer") or {}).get("load_mass_kg")
                         if isinstance(doc.get("buffer", {}), dict) else "?"),
                        ("reference_load_mass_kg", doc.get("reference_load_mass_kg"))):
-        if not (value is None or (_number(value) and value > 0)):
+        if not (value is None or (is_number(value) and value > 0)):
             raise LowgError(f"{path}: {key} {value!r} is not a load in kg or null")
     return doc
 

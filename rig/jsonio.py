@@ -7,13 +7,19 @@ naming the file.
 """
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 from .atomic import atomic_write
 from .errors import LowgError
 
-__all__ = ["dumps", "read_json", "write_json"]
+__all__ = ["dumps", "is_number", "read_json", "write_json"]
+
+
+def is_number(x: Any) -> bool:
+    """Whether a value read from JSON is a finite number (true and false are not)."""
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
 
 
 def dumps(doc: Any) -> str:

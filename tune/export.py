@@ -212,10 +212,6 @@ def write_gains(schedule: GainSchedule, out: Path, *, rig: RigConfig,
     return doc
 
 
-def _is_number(v: object) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def loop_of(doc: Mapping) -> LoopParams:
     """The loop the table was tuned and validated in."""
     return LoopParams(**{k: math.inf if v is None else v for k, v in doc["loop"].items()})

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from rig.errors import LowgError
-from rig.jsonio import read_json
+from rig.jsonio import is_number, read_json
 
 from .export import (
     CONTENT_KEYS,
@@ -34,10 +34,6 @@ COLUMNS = ROW_UNITS  # every row's numeric fields and their units
 
 class GainsError(LowgError, ValueError):
     """A gain table that is not a complete, intact lowg-gains/2 table (names file and key)."""
-
-
-def _number(x) -> bool:
-    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
 
 
 def _same(a: float, b: float) -> bool:
@@ -74,7 +70,7 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
         raise fail("controller is not an object")
     for key in CONTROLLER_KEYS:
         v = ctrl.get(key)
-        if not _number(v) or (key == "dead_zone_samples" and not isinstance(v, int)):
+        if not is_number(v) or (key == "dead_zone_samples" and not isinstance(v, int)):
             raise fail(f"controller.{key} {v!r} is not a finite number"
                        + (" of samples" if key == "dead_zone_samples" else ""))
     if not ctrl["sample_time_s"] > 0:
@@ -87,7 +83,7 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
             raise fail(f"controller.{key} {ctrl.get(key)!r} is not one of {', '.join(legal)}")
     for key in LOOP_KEYS:
         v = loop.get(key, "missing") if isinstance(loop, dict) else "missing"
-        if not (_number(v) or (v is None and key == "voltage_limit_v")):
+        if not (is_number(v) or (v is None and key == "voltage_limit_v")):
             raise fail(f"loop.{key} {v!r} is not a number")
     if not isinstance(units, dict):
         raise fail("units is not an object")
@@ -107,7 +103,7 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
         extra = [c for c in row if c not in units and c != "learning"]
         if extra:
             raise fail(f"rows[{k}].{extra[0]} is not a column of the table's units")
-        bad = [c for c in units if not _number(row[c])]
+        bad = [c for c in units if not is_number(row[c])]
         if bad:
             raise fail(f"rows[{k}].{bad[0]} {row[bad[0]]!r} is not a finite number")
         if row["learning"] not in LEARNING:
