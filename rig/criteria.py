@@ -76,12 +76,13 @@ def failures(m: Mapping[str, float | None], scenario: str, mass_kg: float, weigh
     out = []
     if scenario == "step":
         if abs(m["steady_error_n"]) > limit:
-            out.append(f"steady error {m['steady_error_n']:.3g} N beyond {limit:.3g} N")
+            out.append(f"steady error {_beyond(m['steady_error_n'], limit)}")
         if m["settle_1n_s"] is None or m["settle_1n_s"] > c.step_settle_s:
             out.append(f"settling into 1 N {_s(m['settle_1n_s'])} beyond {c.step_settle_s:g} s")
         return out
     if m["peak_error_n"] is None or m["peak_error_n"] > limit:
-        out.append(f"peak error {_n(m['peak_error_n'])} beyond {limit:.3g} N")
+        out.append("peak error none" if m["peak_error_n"] is None
+                   else f"peak error {_beyond(m['peak_error_n'], limit)}")
     if scenario == "paper" and (m["settle_1n_s"] is None or m["settle_1n_s"] > c.decay_s):
         out.append(f"disturbance decayed into 1 N {_s(m['settle_1n_s'])} beyond {c.decay_s:g} s")
     return out
@@ -91,5 +92,10 @@ def _s(t: float | None) -> str:
     return "never" if t is None else f"after {t:.3g} s"
 
 
-def _n(x: float | None) -> str:
-    return "none" if x is None else f"{x:.3g} N"
+def _beyond(value_n: float, limit_n: float) -> str:
+    """'<value> N beyond <limit> N', the value with the digits that tell it from the limit
+    (3 significant, up to 6: 1.0004 N beyond 1 N, not 1 N beyond 1 N)."""
+    digits = 3
+    while digits < 6 and f"{abs(value_n):.{digits}g}" == f"{limit_n:.{digits}g}":
+        digits += 1
+    return f"{value_n:.{digits}g} N beyond {limit_n:.3g} N"

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from rig import FeedForward, FrictionParams, RippleParams
+from rig.criteria import failures
 from tune.objective import Objective
 
 
@@ -25,3 +26,19 @@ def test_objective_ranks_and_penalises(cfg):
     np.testing.assert_array_equal(res["diverged"], [0, 0, 2])
     assert res["score"][2] == pytest.approx(obj.divergence_penalty)
     assert res["score"][1] < res["score"][0] < res["score"][2]
+
+
+def test_a_broken_criterion_names_a_value_that_differs_from_its_limit(cfg):
+    # A peak of 1.0004 N at 30 kg breaks the 1 N criterion; at 3 significant digits both
+    # read "1", so the phrase takes the digits that tell them apart. At 50 kg the limit is
+    # 0.2 % of m g (0.98 N).
+    crit = cfg.validate.criteria()
+    base = {"rms_error_n": 0.1, "settle_1n_s": 0.0, "steady_error_n": 0.0}
+    assert crit.peak_limit_n(30.0, 294.0) == 1.0
+    assert failures({**base, "peak_error_n": 1.0004}, "sweep", 30.0, 294.0, crit) == [
+        "peak error 1.0004 N beyond 1 N"]
+    assert failures({**base, "peak_error_n": 0.986}, "sweep", 50.0, 490.0, crit) == [
+        "peak error 0.986 N beyond 0.98 N"]
+    assert failures({**base, "peak_error_n": 0.9999}, "sweep", 30.0, 294.0, crit) == []
+    assert failures({**base, "peak_error_n": 1.0, "steady_error_n": -1.00002}, "step",
+                    30.0, 294.0, crit) == ["steady error -1.00002 N beyond 1 N"]
