@@ -7,13 +7,17 @@ the compiled simulator does with the row's controller (learning on) in the paper
 (section 4.3's disturbance) and the sweep, over several noise seeds: diverged runs and the
 largest 10 ms-averaged peak; and the paper's PID + FF on the same plant and loop.
 
-    .venv/bin/python bench/loop.py [--run RUN] [--seeds N] [--json]
+    .venv/bin/python bench/loop.py [--run RUN] [--seeds N] [--coulomb-off] [--json]
+
+With --coulomb-off the plant's Coulomb and Stribeck friction are 0 (viscous kept): what is
+left of the peaks is the ripple's.
 
 RUN: a nightly run folder (default: the newest under runs/<rig_id>/); its identified rig is the
 plant, its table the controller.
 """
 
 import argparse
+import dataclasses
 import itertools
 import json
 from pathlib import Path
@@ -44,6 +48,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", type=Path)
     ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--coulomb-off", action="store_true",
+                    help="the plant without Coulomb and Stribeck friction")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     run = args.run or max((p for p in Path("runs").glob("*/2*") if p.is_dir()),
@@ -54,6 +60,10 @@ def main() -> None:
     out = []
     for row in gains["rows"]:
         base = rig.at_mass(row["mass_kg"])
+        if args.coulomb_off:
+            base = base.replace(friction=dataclasses.replace(
+                base.friction, coulomb_pos_nm=0.0, coulomb_neg_nm=0.0, stribeck_pos_nm=0.0,
+                stribeck_neg_nm=0.0))
         tuned = controller_of_row(gains, row)
         pid_ff = CFG.controller.pid_controller(FeedForward.from_motor(base.motor))
         for delay, lag in itertools.product(DELAYS, LAGS_S):
@@ -71,7 +81,8 @@ def main() -> None:
     if args.json:
         print(json.dumps(out, indent=2))
         return
-    print(f"table {gains['content_sha256'][:12]} of {run}; {args.seeds} seeds per case")
+    print(f"table {gains['content_sha256'][:12]} of {run}; {args.seeds} seeds per case"
+          + ("; Coulomb and Stribeck friction off" if args.coulomb_off else ""))
     print("load  delay lag | margins: stable  DM   M_s | diverged paper/sweep | peak paper "
           "(PID+FF)   sweep (PID+FF)")
     for e in out:

@@ -11,7 +11,16 @@ FF (paper gains) on the same plant and loop. Printed per rig and load: divergenc
 10 ms-averaged peak ratio tuned / PID + FF (the issue's targets: no divergence, at most
 0.6 with the delay and lag, at most 0.5 in the ideal loop).
 
-    .venv/bin/python bench/unseen_rigs.py [--rigs N] [--seeds N] [--seed S] [--json]
+With ``--oracle``, beside the table: the best that any fixed PID + FF the table could hold
+reaches on the true rig, knowing its truth (a bound, not a controller): PIDs on a wide grid
+of integral corners, derivative times and filters, at fractions of the largest k_p that
+keeps the margin limits on the rig's own loop, each run like the table; printed per load,
+the smallest ratio in the ideal loop, the smallest with the delay and lag, and the pair of
+the one PID that is best against both targets at once (max of ratio/target), none
+diverging in any of the three loops.
+
+    .venv/bin/python bench/unseen_rigs.py [--rigs N] [--seeds N] [--seed S] [--delays D ...]
+        [--oracle] [--json]
 """
 
 import argparse
@@ -24,21 +33,31 @@ import numpy as np
 
 from pipeline.config import load_config
 from pipeline.nightly import run_nightly
-from rig import FeedForward, LoopParams, simulate
+from rig import Controller, FeedForward, LoopParams, PIDGains, simulate
 from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
+from rig.margins import LoopModel
 from rig.metrics import moving_average
 from tune.export import controller_of_row
+from tune.grid import margin_limited_kp
 from tune.table import read_gains
 
+TARGETS = {"ideal": 0.5, "delay 1 + lag 2 ms": 0.6}  # the issue's ratio targets
+# The oracle's PIDs: integral corners (rad/s), derivative times and filters (s), fractions
+# of the margin-limited k_p.
+ORACLE_CORNERS_RAD_S = (25.0, 50.0, 100.0, 200.0, 400.0, 800.0)
+ORACLE_DERIVATIVE_TIMES_S = (0.0, 0.00015, 0.0003, 0.0005, 0.0008, 0.0012, 0.002)
+ORACLE_FILTERS_S = (0.0, 0.0005)
+ORACLE_KP_FRACTIONS = (0.6, 0.8, 1.0)
 
-def draw_rig(rng: np.random.Generator) -> list[str]:
-    """Config overrides of one unseen rig (its truth)."""
+
+def draw_rig(rng: np.random.Generator, delays: list[float]) -> list[str]:
+    """Config overrides of one unseen rig (its truth), its delay one of ``delays``."""
     return [f"friction.coulomb_pos_nm={rng.uniform(1.0, 3.5):.3f}",
             f"friction.coulomb_neg_nm={rng.uniform(1.0, 3.5):.3f}",
             f"friction.viscous_nm_s_per_rad={rng.uniform(0.02, 0.1):.4f}",
             f"buffer.rod_damping_n_m_s_per_rad={rng.uniform(0.3, 0.8):.3f}",
             f"ripple.noise_power={rng.uniform(1e-4, 6e-4):.2e}",
-            f"loop.delay_periods={rng.choice([1.0, 2.0])}",
+            f"loop.delay_periods={rng.choice(delays)}",
             f"loop.force_sensor_lag_s={rng.uniform(0.0005, 0.002):.5f}",
             f"loop.accel_sensor_lag_s={rng.uniform(0.0005, 0.002):.5f}"]
 
@@ -56,6 +75,10 @@ def main() -> None:
     ap.add_argument("--rigs", type=int, default=3)
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--delays", type=float, nargs="+", default=[1.0, 2.0],
+                    help="the delays (control periods) a rig is drawn with")
+    ap.add_argument("--oracle", action="store_true",
+                    help="also the best fixed PID + FF within the margins, knowing the truth")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
@@ -63,7 +86,7 @@ def main() -> None:
     out = []
     with tempfile.TemporaryDirectory(prefix="lowg-unseen-") as tmp:
         for k in range(args.rigs):
-            overrides = draw_rig(rng)
+            overrides = draw_rig(rng, args.delays)
             truth = load_config(overrides=overrides)
             day = Path(tmp) / f"day{k}"
             for j, exp in enumerate(DEFAULT_DURATIONS_S):
@@ -80,12 +103,10 @@ def main() -> None:
                 pid_ff = base.controller.pid_controller(FeedForward.from_motor(plant.motor))
                 res = {"mass_kg": row["mass_kg"]}
                 for name, loop in loops(plant.loop).items():
-                    seeds = list(range(args.seeds))
-                    r = simulate(plant.replace(loop=loop), [tuned] * len(seeds)
-                                 + [pid_ff] * len(seeds), truth.scenarios.paper_validation(6.0),
-                                 seeds * 2, signals=["tension_n", "reference_n"],
-                                 settings=truth.simulator)
-                    res[name] = _ratio(r, args.seeds)
+                    res[name] = _ratio(_peaks(truth, plant.replace(loop=loop),
+                                              [tuned, pid_ff], args.seeds))
+                if args.oracle:
+                    res["oracle"] = oracle(truth, plant, pid_ff, args.seeds)
                 entry["loads"].append(res)
             out.append(entry)
     if args.json:
@@ -96,19 +117,65 @@ def main() -> None:
         print(f"  nightly exit {e['nightly_exit']} in {e['nightly_s']:.0f} s")
         for res in e["loads"]:
             cells = [f"{name}: {v['diverged']} div, peak {v['tuned_peak_n']:.3f} / "
-                     f"{v['pid_ff_peak_n']:.3f} = {v['ratio']:.2f}" for name, v in res.items()
-                     if name != "mass_kg"]
+                     f"{v['pid_ff_peak_n']:.3f} = {v['ratio']:.2f}"
+                     for name, v in res.items() if name not in ("mass_kg", "oracle")]
             print(f"  {res['mass_kg']:4g} kg  " + "  |  ".join(cells))
+            if "oracle" in res:
+                o = res["oracle"]
+                print(f"           oracle ({o['candidates']} PIDs): best ideal "
+                      f"{o['best_ideal']:.2f}, best delay + lag {o['best_delay_lag']:.2f}; "
+                      f"best at both: {o['joint'][0]:.2f} / {o['joint'][1]:.2f} "
+                      f"({o['joint_gains']})")
 
 
-def _ratio(r, n_seeds: int) -> dict:
-    """Tuned (first half of the batch) against PID + FF (second half): worst over seeds."""
+def _peaks(truth, plant, controllers: list, n_seeds: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each controller's 10 ms-averaged peak (N, from the disturbance on) on each of n_seeds
+    seeds in section 4.3's case, and whether it diverged: two (controllers, seeds) arrays."""
+    seeds = list(range(n_seeds))
+    r = simulate(plant, [c for c in controllers for _ in seeds],
+                 truth.scenarios.paper_validation(6.0), seeds * len(controllers),
+                 signals=["tension_n", "reference_n"], settings=truth.simulator)
     e = np.abs(moving_average(r.tension_error_n, 10)[:, r.time_s >= 3.0])
-    peaks = np.nanmax(e, axis=1)
-    diverged = np.isfinite(r.diverged_at_s)
-    tuned, pid_ff = peaks[:n_seeds], peaks[n_seeds:]
-    return {"diverged": int(diverged[:n_seeds].sum()), "tuned_peak_n": float(tuned.max()),
+    shape = (len(controllers), n_seeds)
+    return np.nanmax(e, axis=1).reshape(shape), np.isfinite(r.diverged_at_s).reshape(shape)
+
+
+def _ratio(peaks_diverged) -> dict:
+    """The table (first controller) against PID + FF (second): worst over seeds."""
+    peaks, diverged = peaks_diverged
+    tuned, pid_ff = peaks
+    return {"diverged": int(diverged[0].sum()), "tuned_peak_n": float(tuned.max()),
             "pid_ff_peak_n": float(pid_ff.max()), "ratio": float(np.max(tuned / pid_ff))}
+
+
+def oracle(truth, plant, pid_ff: Controller, n_seeds: int) -> dict:
+    """The best ratios of fixed PID + FF within the margin limits on the rig's own loop."""
+    model = LoopModel(plant, pid_ff.sample_time_s)
+    pairs = [(w, t, f) for w in ORACLE_CORNERS_RAD_S for t in ORACLE_DERIVATIVE_TIMES_S
+             for f in ORACLE_FILTERS_S if t > 0 or f == 0]
+    gains = []
+    for f in ORACLE_FILTERS_S:
+        ws = [(w, t) for w, t, ff in pairs if ff == f]
+        kp_lim = margin_limited_kp(model, [w for w, _ in ws], [t for _, t in ws],
+                                   truth.margins, filter_s=f)
+        gains += [PIDGains(q * k, q * k * w, q * k * t, f)
+                  for (w, t), k in zip(ws, kp_lim, strict=True) if np.isfinite(k)
+                  for q in ORACLE_KP_FRACTIONS]
+    pids = [Controller("pid", g, pid_ff.sample_time_s, pid_ff.feedforward) for g in gains]
+    ratios, diverged = {}, np.zeros(len(pids), bool)
+    for name, loop in loops(plant.loop).items():
+        peaks, div = _peaks(truth, plant.replace(loop=loop), [*pids, pid_ff], n_seeds)
+        ratios[name] = np.max(peaks[:-1] / peaks[-1], axis=1)
+        diverged |= div[:-1].any(axis=1)
+    ideal, delay_lag = (np.where(diverged, np.inf, ratios[n]) for n in TARGETS)
+    joint = int(np.argmin(np.maximum(ideal / TARGETS["ideal"],
+                                     delay_lag / TARGETS["delay 1 + lag 2 ms"])))
+    g = gains[joint]
+    return {"candidates": len(pids), "best_ideal": float(ideal.min()),
+            "best_delay_lag": float(delay_lag.min()),
+            "joint": [float(ideal[joint]), float(delay_lag[joint])],
+            "joint_gains": f"kp {g.kp_v_per_nm:.3g}, ki {g.ki_v_per_nm_s:.3g}, "
+                           f"kd {g.kd_v_s_per_nm:.2g}, filter {g.derivative_filter_s:g} s"}
 
 
 if __name__ == "__main__":
