@@ -14,7 +14,8 @@ objective seed, the others over one seed each, in turn) + 100 N s for each valid
 criterion (rig.criteria) a run breaks in the paper's case, the sweep or the step to m g; the
 score is
 mean_c J_c + max_c J_c. So the finalist that breaks the fewest criteria over the stress set
-wins, the robust J deciding among equals. The screen: J(paper's case), nominal plant.
+wins, the robust J deciding among equals. The screen: J(paper's case), nominal plant,
+every objective seed.
 """
 
 import dataclasses
@@ -197,10 +198,11 @@ def _colony_net(load: _Load) -> RBFNet:
 
 def _screen(load: _Load, nets: Sequence[RBFNet], which: Sequence[tuple[int, int]]
             ) -> np.ndarray:
-    """Screening scores of some (point, net) candidates on the nominal plant (first
-    objective seed): the paper's case."""
+    """Screening scores of some (point, net) candidates on the nominal plant, every
+    objective seed: the paper's case. (On one seed the ripple's extremes, which set the
+    peaks, ranked PIDs of nearly equal merit by the noise: docs/tune.md.)"""
     _, seeds = load.draws()
-    return load.case_score(load.plant, load.candidates(nets, which), seeds[1:2], ("paper",),
+    return load.case_score(load.plant, load.candidates(nets, which), seeds[1:], ("paper",),
                            judged=False)[0]
 
 
