@@ -21,7 +21,7 @@ import numpy as np
 
 from identify.result import read_identified, relative_half_widths, rig_with
 from pipeline.config import load_config
-from reports.validate import _scenarios
+from reports.validate import judged_scenarios
 from rig import simulate
 from rig.jsonio import read_json
 from rig.metrics import moving_average
@@ -57,7 +57,7 @@ def main() -> None:
         ctrl = controller_of_row(gains, row)
         for case in stress_cases(nominal, cfg.stress, relative_half_widths(identified)):
             for name in SCENARIOS:
-                sc, start_s = _scenarios(cfg.scenarios, cfg.validate)[name]
+                sc, start_s = judged_scenarios(cfg.scenarios, cfg.validate)[name]
                 r = simulate(case.plant, [ctrl] * len(seeds), sc, seeds,
                              signals=["tension_n", "reference_n"], settings=cfg.simulator)
                 e = moving_average(r.tension_error_n, max(1, round(cfg.validate.average_s

@@ -116,7 +116,10 @@ def stress_table(val: dict | None) -> str:
                      ("pass", "pass") if not fails else ("FAIL", "fail"),
                      ("; ".join(fails), "note")])
     return ("<p>The tuned controller on each plant of the stress set (and halfway "
-            "between rows, the interpolated controller); every case is judged.</p>\n"
+            "between rows, the interpolated controller); every case is judged, each on one "
+            "realisation of the noise (<code>[validate] seed</code>): a peak near its limit "
+            "may pass on one and fail on another (over many: "
+            "<code>bench/noise_seeds.py</code>, docs/nightly.md).</p>\n"
             + table(head, rows))
 
 

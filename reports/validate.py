@@ -44,7 +44,7 @@ from tune.export import controller_of_row, row_at
 from tune.grid import worst_margins
 
 __all__ = ["FORMAT", "FORMATS_READ", "ValidateSettings", "adaptation", "case_metrics",
-           "validate_gains"]
+           "judged_scenarios", "validate_gains"]
 
 FORMAT = "lowg-validation/2"
 FORMATS_READ = ("lowg-validation/1", FORMAT)  # /1: runs before the loop model
@@ -80,7 +80,7 @@ class ValidateSettings:
                         self.max_load_kg, self.decay_s, self.step_settle_s)
 
 
-def _scenarios(sc: ScenarioConfig, s: ValidateSettings) -> dict[str, tuple[Scenario, float]]:
+def judged_scenarios(sc: ScenarioConfig, s: ValidateSettings) -> dict[str, tuple[Scenario, float]]:
     """Each validation scenario with the time its metrics start, s."""
     return {"paper": (sc.paper_validation(s.paper_s), sc.step_time_s),
             "sweep": (sc.sweep(), 1.0),
@@ -108,7 +108,7 @@ class _Runner:
 
     def __init__(self, scenarios: ScenarioConfig, simulator: SimSettings,
                  s: ValidateSettings) -> None:
-        self.cases = _scenarios(scenarios, s)
+        self.cases = judged_scenarios(scenarios, s)
         self.simulator, self.s = simulator, s
 
     def run(self, plants: RigParams | Sequence[RigParams], controllers: Sequence[Controller],
