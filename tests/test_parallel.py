@@ -59,7 +59,10 @@ def test_the_progress_bar_draws_on_a_terminal_unless_quiet(quiet):
     with os.fdopen(slave, "w") as tty:
         _draw(quiet, tty)
         tty.write("end")
-    drawn = os.read(master, 4096).decode()
+    drawn = b""
+    while not drawn.endswith(b"end"):  # a pty hands over what it holds, maybe not all
+        drawn += os.read(master, 4096)
+    drawn = drawn.decode()
     os.close(master)
     bar = "tune [######" in drawn and "1/4" in drawn and "load 10 kg: part 1/6" in drawn
     assert bar is not quiet
