@@ -28,7 +28,7 @@ from identify.result import read_identified, rig_with
 from pipeline.config import load_config
 from rig import FeedForward, simulate
 from rig.margins import LoopModel
-from rig.metrics import moving_average
+from rig.metrics import averaged_peaks
 from tune.export import controller_of_row
 from tune.table import read_gains
 
@@ -39,9 +39,9 @@ LAGS_S = (0.0, 0.002, 0.005)
 def _peaks(plant, ctrl, scenario, seeds, start_s):
     r = simulate(plant, ctrl, scenario, list(seeds), signals=["tension_n", "reference_n"],
                  settings=CFG.simulator)
-    e = moving_average(r.tension_error_n, 10)[:, r.time_s >= start_s]
     diverged = int(np.isfinite(r.diverged_at_s).sum())
-    return diverged, float(np.nanmax(np.abs(e))) if diverged < len(seeds) else None
+    return diverged, (float(np.max(averaged_peaks(r.tension_error_n, r.time_s, 10, start_s)))
+                      if diverged < len(seeds) else None)
 
 
 def main() -> None:

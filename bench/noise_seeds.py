@@ -24,7 +24,7 @@ from pipeline.config import load_config
 from reports.validate import judged_scenarios
 from rig import simulate
 from rig.jsonio import read_json
-from rig.metrics import moving_average
+from rig.metrics import averaged_peaks
 from rig.stress import stress_cases
 from tune.export import controller_of_row
 from tune.table import read_gains
@@ -49,20 +49,21 @@ def main() -> None:
               for c in read_json(run / "validate" / "validation.json")["cases"]
               if c["judged"]}
     criteria = cfg.validate.criteria()
+    scenarios = judged_scenarios(cfg.scenarios, cfg.validate)
+    samples = max(1, round(cfg.validate.average_s / cfg.controller.sample_time_s))
+    spreads = relative_half_widths(identified)
     seeds = list(range(FIRST_SEED, FIRST_SEED + args.seeds))
     out = []
     for row in gains["rows"]:
         nominal = rig.at_mass(row["mass_kg"])
         limit = criteria.peak_limit_n(nominal.mass_kg, nominal.weight_n)
         ctrl = controller_of_row(gains, row)
-        for case in stress_cases(nominal, cfg.stress, relative_half_widths(identified)):
+        for case in stress_cases(nominal, cfg.stress, spreads):
             for name in SCENARIOS:
-                sc, start_s = judged_scenarios(cfg.scenarios, cfg.validate)[name]
+                sc, start_s = scenarios[name]
                 r = simulate(case.plant, [ctrl] * len(seeds), sc, seeds,
                              signals=["tension_n", "reference_n"], settings=cfg.simulator)
-                e = moving_average(r.tension_error_n, max(1, round(cfg.validate.average_s
-                                                                  / ctrl.sample_time_s)))
-                peaks = np.abs(e[:, r.time_s >= start_s]).max(axis=1)
+                peaks = averaged_peaks(r.tension_error_n, r.time_s, samples, start_s)
                 out.append({"mass_kg": row["mass_kg"], "stress": case.name, "scenario": name,
                             "limit_n": limit, "validation_peak_n": judged.get(
                                 (row["mass_kg"], case.name, name)),

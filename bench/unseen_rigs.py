@@ -36,7 +36,7 @@ from pipeline.nightly import run_nightly
 from rig import Controller, FeedForward, LoopParams, PIDGains, simulate
 from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
 from rig.margins import LoopModel
-from rig.metrics import moving_average
+from rig.metrics import averaged_peaks
 from tune.export import controller_of_row
 from tune.grid import margin_limited_kp
 from tune.table import read_gains
@@ -135,9 +135,9 @@ def _peaks(truth, plant, controllers: list, n_seeds: int) -> tuple[np.ndarray, n
     r = simulate(plant, [c for c in controllers for _ in seeds],
                  truth.scenarios.paper_validation(6.0), seeds * len(controllers),
                  signals=["tension_n", "reference_n"], settings=truth.simulator)
-    e = np.abs(moving_average(r.tension_error_n, 10)[:, r.time_s >= 3.0])
     shape = (len(controllers), n_seeds)
-    return np.nanmax(e, axis=1).reshape(shape), np.isfinite(r.diverged_at_s).reshape(shape)
+    return (averaged_peaks(r.tension_error_n, r.time_s, 10, 3.0).reshape(shape),
+            np.isfinite(r.diverged_at_s).reshape(shape))
 
 
 def _ratio(peaks_diverged) -> dict:
@@ -151,11 +151,10 @@ def _ratio(peaks_diverged) -> dict:
 def oracle(truth, plant, pid_ff: Controller, n_seeds: int) -> dict:
     """The best ratios of fixed PID + FF within the margin limits on the rig's own loop."""
     model = LoopModel(plant, pid_ff.sample_time_s)
-    pairs = [(w, t, f) for w in ORACLE_CORNERS_RAD_S for t in ORACLE_DERIVATIVE_TIMES_S
-             for f in ORACLE_FILTERS_S if t > 0 or f == 0]
     gains = []
-    for f in ORACLE_FILTERS_S:
-        ws = [(w, t) for w, t, ff in pairs if ff == f]
+    for f in ORACLE_FILTERS_S:  # a derivative filter only where there is a derivative
+        ws = [(w, t) for w in ORACLE_CORNERS_RAD_S for t in ORACLE_DERIVATIVE_TIMES_S
+              if t > 0 or f == 0]
         kp_lim = margin_limited_kp(model, [w for w, _ in ws], [t for _, t in ws],
                                    truth.margins, filter_s=f)
         gains += [PIDGains(q * k, q * k * w, q * k * t, f)
@@ -167,9 +166,10 @@ def oracle(truth, plant, pid_ff: Controller, n_seeds: int) -> dict:
         peaks, div = _peaks(truth, plant.replace(loop=loop), [*pids, pid_ff], n_seeds)
         ratios[name] = np.max(peaks[:-1] / peaks[-1], axis=1)
         diverged |= div[:-1].any(axis=1)
-    ideal, delay_lag = (np.where(diverged, np.inf, ratios[n]) for n in TARGETS)
-    joint = int(np.argmin(np.maximum(ideal / TARGETS["ideal"],
-                                     delay_lag / TARGETS["delay 1 + lag 2 ms"])))
+    masked = {n: np.where(diverged, np.inf, ratios[n]) for n in TARGETS}
+    ideal, delay_lag = masked.values()
+    joint = int(np.argmin(np.max([masked[n] / target for n, target in TARGETS.items()],
+                                 axis=0)))
     g = gains[joint]
     return {"candidates": len(pids), "best_ideal": float(ideal.min()),
             "best_delay_lag": float(delay_lag.min()),

@@ -5,12 +5,19 @@ All take the error e = F - F_ref in N at the controller samples, time in s.
 
 import numpy as np
 
-__all__ = ["moving_average", "peak_abs", "settling_time_s", "steady_error"]
+__all__ = ["averaged_peaks", "moving_average", "peak_abs", "settling_time_s", "steady_error"]
 
 
 def peak_abs(e: np.ndarray, t: np.ndarray, after_s: float = 0.0) -> float:
     """max |e| from after_s on, N."""
     return float(np.max(np.abs(e[t >= after_s])))
+
+
+def averaged_peaks(e: np.ndarray, t: np.ndarray, samples: int, after_s: float = 0.0
+                   ) -> np.ndarray:
+    """Each run's (row's) max |moving average of e over ``samples``| from after_s on, N;
+    NaN samples (after a divergence) left out."""
+    return np.nanmax(np.abs(moving_average(e, samples)[..., t >= after_s]), axis=-1)
 
 
 def steady_error(e: np.ndarray, t: np.ndarray, last_s: float = 0.5) -> float:

@@ -7,6 +7,7 @@ import pytest
 
 from rig import FeedForward, FrictionParams, RippleParams
 from rig.criteria import failures
+from rig.metrics import averaged_peaks
 from tune.objective import Objective
 
 
@@ -42,3 +43,15 @@ def test_a_broken_criterion_names_a_value_that_differs_from_its_limit(cfg):
     assert failures({**base, "peak_error_n": 0.9999}, "sweep", 30.0, 294.0, crit) == []
     assert failures({**base, "peak_error_n": 1.0, "steady_error_n": -1.00002}, "step",
                     30.0, 294.0, crit) == ["steady error -1.00002 N beyond 1 N"]
+
+
+def test_averaged_peaks_closed_form():
+    # A 1 N pulse of 5 samples averaged over 10 samples peaks at 0.5 N; a 2 N pulse before
+    # after_s does not count; samples lost to a divergence (NaN) are left out.
+    t = np.arange(100) * 1e-3
+    e = np.zeros((2, 100))
+    e[:, 10:12] = 2.0
+    e[:, 50:55] = -1.0
+    e[1, 90:] = np.nan
+    np.testing.assert_allclose(averaged_peaks(e, t, 10, after_s=0.03), [0.5, 0.5], rtol=1e-12)
+    np.testing.assert_allclose(averaged_peaks(e, t, 1), [2.0, 2.0], rtol=1e-12)
