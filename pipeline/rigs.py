@@ -12,13 +12,13 @@ ids (each rig's result depends on its config and recordings alone: one after ano
 alone, the same); a rig with recordings but no config is skipped and named.
 """
 
-import re
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from rig.errors import ConfigError, LowgError
+from rig.ids import is_rig_id
 from rig.recording import read_topics
 from rig.recording.identity import rig_facts
 
@@ -27,10 +27,9 @@ from .nightly import day_recordings, run_nightly
 from .outputs import out_folder
 from .runs import open_runs
 
-__all__ = ["RIG_ID", "SEVERITY", "RigNight", "rig_configs", "rig_of", "rig_stores",
+__all__ = ["SEVERITY", "RigNight", "rig_configs", "rig_of", "rig_stores",
            "rollback", "run_rigs", "worst"]
 
-RIG_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")  # a rig id names a folder
 # Exit statuses, the worst first: a night's status is the worst of its rigs' (interrupted,
 # internal failure, bad input, validation failed, needs review, busy, deployed).
 SEVERITY = (130, 3, 2, 1, 4, 75, 0)
@@ -54,14 +53,6 @@ def worst(codes: Sequence[int]) -> int:
     return min(codes, key=lambda c: SEVERITY.index(c) if c in SEVERITY else -1, default=0)
 
 
-def _checked_rig_id(cfg: LowgConfig) -> str:
-    rig_id = cfg.rig.rig_id
-    if not (isinstance(rig_id, str) and RIG_ID.fullmatch(rig_id)):
-        raise ConfigError(f"{cfg.path}: [rig] rig_id = {rig_id!r} cannot name a runs folder "
-                          "(letters, digits and . _ -, starting with a letter or digit)")
-    return rig_id
-
-
 def rig_configs(config: str | Path | None, overrides: Sequence[str] = ()
                 ) -> tuple[dict[str, LowgConfig], bool]:
     """The rigs' configs by rig id, and whether ``config`` was a folder of them (a file, or
@@ -69,7 +60,7 @@ def rig_configs(config: str | Path | None, overrides: Sequence[str] = ()
     path = None if config is None else Path(config)
     if path is None or not path.is_dir():
         cfg = load_config(path, overrides)
-        return {_checked_rig_id(cfg): cfg}, False
+        return {cfg.rig.rig_id: cfg}, False
     files = sorted(p for p in path.iterdir() if p.suffix == ".toml" and p.is_file()
                    and not p.name.startswith("."))
     if not files:
@@ -77,7 +68,7 @@ def rig_configs(config: str | Path | None, overrides: Sequence[str] = ()
     configs = {}
     for file in files:
         cfg = load_config(file, overrides)
-        if _checked_rig_id(cfg) != file.stem:
+        if cfg.rig.rig_id != file.stem:
             raise ConfigError(f"{file}: [rig] rig_id = {cfg.rig.rig_id!r} is not the file's "
                               "name (a config folder holds one <rig_id>.toml per rig)")
         configs[file.stem] = cfg
@@ -200,7 +191,7 @@ def rig_stores(runs_dir: str | Path, rig: str | None = None) -> dict[str, Path]:
         raise LowgError(f"{runs_dir}: no such runs folder")
     _refuse_old_layout(runs_dir)
     stores = {p.name: p for p in sorted(runs_dir.iterdir())
-              if p.is_dir() and RIG_ID.fullmatch(p.name) and (p / _LOCK).exists()}
+              if p.is_dir() and is_rig_id(p.name) and (p / _LOCK).exists()}
     if rig is None:
         return stores
     if rig not in stores:

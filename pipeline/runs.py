@@ -30,7 +30,6 @@ import fcntl
 import itertools
 import json
 import os
-import re
 import shutil
 import signal
 import socket
@@ -43,6 +42,7 @@ from pathlib import Path
 from identify.result import read_identified
 from reports.validate import FORMATS_READ as VALIDATION_FORMATS
 from rig.errors import LowgError
+from rig.ids import is_run_id
 from rig.jsonio import read_json, write_json
 from tune.table import read_gains
 
@@ -61,7 +61,6 @@ MARK = "deployed.json"  # beside a deployed table: the run and verdict that let 
 # A run's verdict and its exit status (docs/nightly.md): passed (deployed), validation
 # failed, needs review (passed validation, stopped by a review gate).
 EXIT_STATUS = {"passed": 0, "validation failed": 1, "needs review": 4}
-_RUN_ID = re.compile(r"\d{8}T\d{6}Z-[0-9a-f]{8}(-\d+)?")
 _SCHEMA_VERSION = 2  # PRAGMA user_version of history.sqlite; another is rebuilt from the runs
 _SCHEMA = ("CREATE TABLE IF NOT EXISTS runs (run_id TEXT PRIMARY KEY, created_at TEXT NOT "
            "NULL, passed INTEGER NOT NULL, deployed INTEGER NOT NULL, status TEXT NOT NULL, "
@@ -434,7 +433,7 @@ class Runs:
         self._render_missing_reports()
 
     def _finished(self) -> list[Path]:
-        return sorted(p for p in self.path.iterdir() if p.is_dir() and _RUN_ID.fullmatch(p.name))
+        return sorted(p for p in self.path.iterdir() if p.is_dir() and is_run_id(p.name))
 
     def _remove_deploy_leftovers(self) -> None:
         for p in sorted(self.path.glob(".deployed-*")):

@@ -1,6 +1,6 @@
 """The error hierarchy of lowg: one root, subclasses that also refine a builtin."""
 
-__all__ = ["ConfigError", "LowgError", "SimulationError"]
+__all__ = ["ConfigError", "LowgError", "SimulationError", "shown"]
 
 
 class LowgError(Exception):
@@ -15,3 +15,10 @@ class ConfigError(LowgError, ValueError):
 
 class SimulationError(LowgError, ValueError):
     """A simulation was asked for with inputs that do not fit together."""
+
+
+def shown(value: object, limit: int = 60) -> str:
+    """``value`` as a message quotes it: its repr (newlines and control characters escaped,
+    so the message stays one line), cut to ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit - 3]}..."

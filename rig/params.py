@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._fields import param, validate
-from .errors import ConfigError
+from .errors import ConfigError, shown
+from .ids import RIG_ID_RULE, is_rig_id
 from .loop import LoopParams
 
 __all__ = [
@@ -296,6 +297,9 @@ class RigConfig:
     loop: LoopParams = dataclasses.field(default_factory=LoopParams)
 
     def __post_init__(self) -> None:
+        if not is_rig_id(self.rig_id):
+            raise ConfigError(f"[rig] rig_id = {shown(self.rig_id)} cannot name a rig "
+                              f"({RIG_ID_RULE})")
         validate(self, "rig")
         if self.mass_min_kg > self.mass_max_kg:
             raise ConfigError(

@@ -12,7 +12,8 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from rig.errors import LowgError
+from rig.errors import LowgError, shown
+from rig.ids import RIG_ID_RULE, is_rig_id, is_run_id
 from rig.jsonio import is_number, read_json
 
 from .export import (
@@ -48,7 +49,8 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
                 sample_time_s: float | None = None) -> dict:
     """``doc`` if it is a complete lowg-gains/2 table, else a :class:`GainsError`.
 
-    Complete: the format and every content key; the ``controller`` constants finite numbers
+    Complete: the format and every content key; the rig id a rig id, the run id null or
+    a run id (:mod:`rig.ids`); the ``controller`` constants finite numbers
     (``sample_time_s`` equal to the controller's, s, when given) and its rules legal values;
     the ``loop`` numbers (a voltage limit of null: none); ``units`` naming every column with
     the unit lowg writes; ``rows`` a non-empty list, each row exactly the table's columns
@@ -65,6 +67,12 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
     for key in (*CONTENT_KEYS, "content_sha256"):
         if key not in doc:
             raise fail(f"has no {key}")
+    # The ids reach a C header, file names, HTML and terminals: nothing but their patterns.
+    if not is_rig_id(doc["rig_id"]):
+        raise fail(f"rig_id {shown(doc['rig_id'])} is not a rig id ({RIG_ID_RULE})")
+    if doc["run_id"] is not None and not is_run_id(doc["run_id"]):
+        raise fail(f"run_id {shown(doc['run_id'])} is neither null (a lowg tune candidate) "
+                   "nor a run id (YYYYMMDDThhmmssZ-xxxxxxxx)")
     ctrl, loop, units, rows = doc["controller"], doc["loop"], doc["units"], doc["rows"]
     if not isinstance(ctrl, dict):
         raise fail("controller is not an object")

@@ -14,6 +14,8 @@ import json
 from collections.abc import Mapping
 
 from rig.controllers import HIDDEN, INPUTS
+from rig.errors import shown
+from rig.ids import is_rig_id, is_run_id
 
 from ..export import CONTROLLER_COLUMNS, FORMAT_VERSION
 
@@ -42,7 +44,9 @@ def _real(v: float) -> str:
 
 
 def _c_string(s: str | None) -> str:
-    return json.dumps(s or "")  # a JSON string of printable ASCII is a C string literal
+    """A C string literal of an id, a hash or the format name (printable ASCII without
+    quotes or backslashes, which JSON's quoting leaves as they are)."""
+    return json.dumps(s or "")
 
 
 def _row(row: Mapping[str, float]) -> str:
@@ -60,6 +64,10 @@ def _row(row: Mapping[str, float]) -> str:
 
 def gains_header(doc: Mapping) -> str:
     """The text of gains.h for the lowg-gains/2 document ``doc``."""
+    if not is_rig_id(doc["rig_id"]) or not (doc["run_id"] is None or is_run_id(doc["run_id"])):
+        # The ids go into a C comment and string literals: only a checked table gets here.
+        raise ValueError(f"gains_header of a table whose ids are not checked: rig_id "
+                         f"{shown(doc['rig_id'])}, run_id {shown(doc['run_id'])}")
     c, loop, rows = doc["controller"], doc["loop"], doc["rows"]
     limit = loop["voltage_limit_v"]
     units = doc["units"]

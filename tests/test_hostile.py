@@ -1,0 +1,81 @@
+"""The second fault campaign (issue 23): hostile and unlucky input. Each case ends in one
+line naming the file and key, its documented exit status and no traceback, and writes
+nothing it should not. Cases of the runs store are in tests/test_faults.py beside it."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pipeline.config import DEFAULT_RIG_CONFIG
+from tune.export import content_sha256, gain_table
+from tune.firmware.header import gains_header
+
+# Item 1: strings that would run code once written raw into gains.h's first comment.
+INJECTION = ('B-7 */ __attribute__((constructor)) static void f(void){extern int '
+             'system(const char*); system("touch pwned");} /*')
+
+
+def _lowg(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, check=False)
+
+
+def _one_line(done: subprocess.CompletedProcess, code: int, start: str) -> None:
+    assert done.returncode == code, done.stderr
+    assert "Traceback" not in done.stderr
+    assert len(done.stderr.splitlines()) == 1, done.stderr
+    assert done.stderr.startswith(start), done.stderr
+
+
+@pytest.fixture(scope="module")
+def table(cfg, hand_schedule):
+    """A complete two-row table of the default rig from a run."""
+    return gain_table(hand_schedule((10.0, 50.0)), cfg.rig, cfg.controller,
+                      run_id="20261221T000000Z-0badcafe")
+
+
+def _forged(table: dict, key: str, value) -> dict:
+    """``table`` with ``key`` set to ``value`` and its hash recomputed, as an attacker can."""
+    doc = {**table, key: value}
+    doc["content_sha256"] = content_sha256(doc)
+    return doc
+
+
+FORGED = {"rig_id code": ("rig_id", INJECTION, "is not a rig id"),
+          "run_id code": ("run_id", INJECTION.replace("B-7", "20261221T000000Z-0badcafe"),
+                          "is neither null"),
+          "rig_id an object": ("rig_id", {"a": "b"}, "is not a rig id"),
+          "run_id a number": ("run_id", 5, "is neither null"),
+          "rig_id a newline": ("rig_id", "B-7\nlowg: error: forged", "is not a rig id")}
+
+
+@pytest.mark.parametrize("case", list(FORGED))
+def test_a_table_whose_ids_are_not_ids_is_refused_before_any_file(table, tmp_path, case):
+    key, value, said = FORGED[case]
+    gains = tmp_path / "gains.json"
+    gains.write_text(json.dumps(_forged(table, key, value)))
+    done = _lowg("firmware", "--gains", str(gains), "--out", str(tmp_path / "fw"), cwd=tmp_path)
+    _one_line(done, 2, f"lowg: error: {gains}: {key} ")
+    assert said in done.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["gains.json"]  # no fw, no pwned
+
+
+def test_the_header_is_never_written_from_unchecked_ids(table):
+    with pytest.raises(ValueError, match="ids are not checked"):
+        gains_header(_forged(table, "rig_id", INJECTION))
+    assert gains_header(table).startswith("/* gains.h: the gain table of rig cao2023-sim, run "
+                                          "20261221T000000Z-0badcafe.\n")
+
+
+@pytest.mark.parametrize("rig_id", [INJECTION, "", "a/../b", "é"])
+def test_a_config_whose_rig_id_is_not_an_id_is_refused_by_every_command(tmp_path, rig_id):
+    text = DEFAULT_RIG_CONFIG.read_text()
+    config = tmp_path / "rig.toml"
+    config.write_text(text.replace('rig_id = "cao2023-sim"', f"rig_id = {json.dumps(rig_id)}"))
+    done = _lowg("tune", "--config", str(config), "--out", str(tmp_path / "tuned"), cwd=tmp_path)
+    _one_line(done, 2, f"lowg: error: {config}: [rig] rig_id = ")
+    assert "cannot name a rig" in done.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rig.toml"]
