@@ -94,7 +94,7 @@ def test_the_controller_comes_from_the_table_as_it_was_tuned(cfg, written):
 
 def test_the_content_hash_changes_whenever_anything_the_controller_reads_changes(written):
     # Every leaf of the content, moved by a relative 1e-9 (a lower bound down, the rest
-    # up; a count by one, a string edited): the hash changes; and every leaf the
+    # up; a count by one, a string edited, still an id): the hash changes; and every leaf the
     # controller or the header reads is one of them. The provenance is not hashed.
     _, doc = written
     base_header = gains_header(doc)
@@ -113,7 +113,7 @@ def test_the_content_hash_changes_whenever_anything_the_controller_reads_changes
         step = -1e-9 if "_min_" in str(leaf) else 1e-9
         node[leaf] = (v * (1 + step) if isinstance(v, float) and v else 1e-9
                       if isinstance(v, float) else v + 1 if isinstance(v, int)
-                      else "counter" if v == "literal" else (v or "") + "x")
+                      else "counter" if v == "literal" else (v or "") + "-2")
         assert content_sha256(moved) != doc["content_sha256"], path
         moved["content_sha256"] = content_sha256(moved)
         changed = gains_header(moved) != base_header
