@@ -15,8 +15,8 @@ import json
 import numpy as np
 import scipy.optimize
 
-from pipeline.config import load_config
-from tune import aco_minimize, excitation, rbf_bounds, rbf_fitness
+from lowg.pipeline.config import load_config
+from lowg.tune import aco_minimize, excitation, rbf_bounds, rbf_fitness
 
 
 def sphere(x):

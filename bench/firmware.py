@@ -112,7 +112,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="lowg-bench-") as tmp:
         folder = Path(tmp) / "firmware"
         t0 = time.perf_counter()
-        run = subprocess.run([sys.executable, "-m", "pipeline.cli", "firmware", "--gains",
+        run = subprocess.run([sys.executable, "-m", "lowg", "firmware", "--gains",
                               str(args.gains), "--out", str(folder)], capture_output=True,
                              text=True)
         export_s = time.perf_counter() - t0

@@ -24,13 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from identify.result import read_identified, rig_with
-from pipeline.config import load_config
-from rig import FeedForward, simulate
-from rig.margins import LoopModel
-from rig.metrics import averaged_peaks
-from tune.export import controller_of_row
-from tune.table import read_gains
+from lowg.identify.result import read_identified, rig_with
+from lowg.pipeline.config import load_config
+from lowg.rig import FeedForward, simulate
+from lowg.rig.margins import LoopModel
+from lowg.rig.metrics import averaged_peaks
+from lowg.tune.export import controller_of_row
+from lowg.tune.table import read_gains
 
 DELAYS = (0.0, 1.0, 2.0)
 LAGS_S = (0.0, 0.002, 0.005)

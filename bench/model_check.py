@@ -13,10 +13,10 @@ import json
 import tempfile
 from pathlib import Path
 
-from identify.run import identify
-from pipeline.config import load_config
-from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
-from rig.recording import read_recording
+from lowg.identify.run import identify
+from lowg.pipeline.config import load_config
+from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
+from lowg.rig.recording import read_recording
 
 RIGS = {"configured": [],
         "other": ["friction.coulomb_pos_nm=3.0", "friction.coulomb_neg_nm=1.2",

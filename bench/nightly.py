@@ -28,10 +28,10 @@ import time
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
-from pipeline.config import load_config
-from pipeline.rigs import rig_of
-from pipeline.runs import open_runs, read_history
-from reports.html import render_report
+from lowg.pipeline.config import load_config
+from lowg.pipeline.rigs import rig_of
+from lowg.pipeline.runs import open_runs, read_history
+from lowg.reports.html import render_report
 
 DRAWN = """return [...document.querySelectorAll('.plotly-graph-div')].filter(
     d => d.classList.contains('js-plotly-plot') && d.querySelector('svg.main-svg')).length"""
@@ -104,7 +104,7 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="lowg-bench-") as tmp:
         t0 = time.perf_counter()
-        run = subprocess.run([sys.executable, "-m", "pipeline.cli", "nightly", "--runs", tmp,
+        run = subprocess.run([sys.executable, "-m", "lowg", "nightly", "--runs", tmp,
                               "--quiet"], capture_output=True, text=True)
         wall = time.perf_counter() - t0
         if run.returncode not in (0, 1):

@@ -19,15 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-from identify.result import read_identified, relative_half_widths, rig_with
-from pipeline.config import load_config
-from reports.validate import judged_scenarios
-from rig import simulate
-from rig.jsonio import read_json
-from rig.metrics import averaged_peaks
-from rig.stress import stress_cases
-from tune.export import controller_of_row
-from tune.table import read_gains
+from lowg.identify.result import read_identified, relative_half_widths, rig_with
+from lowg.pipeline.config import load_config
+from lowg.reports.validate import judged_scenarios
+from lowg.rig import simulate
+from lowg.rig.jsonio import read_json
+from lowg.rig.metrics import averaged_peaks
+from lowg.rig.stress import stress_cases
+from lowg.tune.export import controller_of_row
+from lowg.tune.table import read_gains
 
 SCENARIOS = ("paper", "sweep")  # the judged scenarios with a peak criterion
 FIRST_SEED = 1000  # away from the validation's and the tuner's seeds

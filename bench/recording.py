@@ -19,17 +19,17 @@ import time
 import tomllib
 from pathlib import Path
 
-from pipeline.config import load_config
-from rig._fields import build
-from rig.experiments import simulate_experiment
-from rig.recording import (
+from lowg.pipeline.config import load_config
+from lowg.rig._fields import build
+from lowg.rig.experiments import simulate_experiment
+from lowg.rig.recording import (
     TOPICS,
     RecordingConfig,
     read_recording,
     read_topics,
     read_topics_generic,
 )
-from rig.recording.ros2bag import write_bag
+from lowg.rig.recording.ros2bag import write_bag
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "recordings.md"
 

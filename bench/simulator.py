@@ -28,8 +28,8 @@ import numba
 import numpy as np
 from scipy.integrate import solve_ivp
 
-import rig
-from pipeline.config import LowgConfig, load_config
+from lowg import rig
+from lowg.pipeline.config import LowgConfig, load_config
 
 MASS_KG = 50.0
 DURATION_S = 10.0

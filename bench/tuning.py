@@ -27,9 +27,9 @@ def closed_loop_runs(cfg) -> tuple[int, int]:
     and the halfway loads (the nominal case on every objective seed, the others on the
     first) in the paper's case, the sweep and the step; three baselines on every objective
     seed in the paper's case and the sweep."""
-    from rig.margins import LoopModel
-    from rig.stress import stress_cases
-    from tune.grid import grid_points
+    from lowg.rig.margins import LoopModel
+    from lowg.rig.stress import stress_cases
+    from lowg.tune.grid import grid_points
 
     s = cfg.tune
     paper_s, sweep_s, step_s = s.validation_s, cfg.scenarios.sweep().duration_s, s.step_s
@@ -49,8 +49,8 @@ def closed_loop_runs(cfg) -> tuple[int, int]:
 
 
 def child(jobs: int) -> dict:
-    from pipeline.config import load_config
-    from tune.run import tune_loads
+    from lowg.pipeline.config import load_config
+    from lowg.tune.run import tune_loads
 
     cfg = load_config()
     t0 = time.perf_counter()

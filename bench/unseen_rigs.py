@@ -31,15 +31,15 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.config import load_config
-from pipeline.nightly import run_nightly
-from rig import Controller, FeedForward, LoopParams, PIDGains, simulate
-from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
-from rig.margins import LoopModel
-from rig.metrics import averaged_peaks
-from tune.export import controller_of_row
-from tune.grid import margin_limited_kp
-from tune.table import read_gains
+from lowg.pipeline.config import load_config
+from lowg.pipeline.nightly import run_nightly
+from lowg.rig import Controller, FeedForward, LoopParams, PIDGains, simulate
+from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
+from lowg.rig.margins import LoopModel
+from lowg.rig.metrics import averaged_peaks
+from lowg.tune.export import controller_of_row
+from lowg.tune.grid import margin_limited_kp
+from lowg.tune.table import read_gains
 
 TARGETS = {"ideal": 0.5, "delay 1 + lag 2 ms": 0.6}  # the ratio targets
 # The oracle's PIDs: integral corners (rad/s), derivative times and filters (s), fractions

@@ -1,2 +1,3 @@
-"""The packaged defaults, installed as ``pipeline.data`` (pyproject.toml maps this folder):
-``rig.toml``, the default rig config, and ``day/``, the small simulated demo day. No code."""
+"""The packaged defaults, installed as ``lowg.pipeline.data`` (pyproject.toml maps this
+folder): ``rig.toml``, the default rig config, and ``day/``, the small simulated demo day.
+No code."""

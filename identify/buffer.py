@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.signal
 
-from rig._fields import param, validate
-from rig.recording import Recording
+from lowg.rig._fields import param, validate
+from lowg.rig.recording import Recording
 
 from .loads import ALPHA, LoadModel, fit_line, kind_knots, load_basis
 from .result import Estimate

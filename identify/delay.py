@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig import MotorParams
-from rig._fields import param, validate
-from rig.recording import Recording
+from lowg.rig import MotorParams
+from lowg.rig._fields import param, validate
+from lowg.rig.recording import Recording
 
 from .result import Estimate
 from .signals import fit_linear

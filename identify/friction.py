@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig import FrictionParams, MotorParams
-from rig._fields import param, validate
-from rig.recording import Recording
+from lowg.rig import FrictionParams, MotorParams
+from lowg.rig._fields import param, validate
+from lowg.rig.recording import Recording
 
 from .loads import LoadModel, choose_kind, kind_knots, load_basis
 from .result import Estimate

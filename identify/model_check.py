@@ -35,11 +35,11 @@ import numpy as np
 import pandas as pd
 import scipy.stats
 
-from rig import Controller, PIDGains, RigConfig, simulate
-from rig._fields import param, validate
-from rig.recording import Recording
-from rig.scenarios import AccelTable, Scenario, StartState
-from rig.simulator import SimSettings
+from lowg.rig import Controller, PIDGains, RigConfig, simulate
+from lowg.rig._fields import param, validate
+from lowg.rig.recording import Recording
+from lowg.rig.scenarios import AccelTable, Scenario, StartState
+from lowg.rig.simulator import SimSettings
 
 from .signals import derivative
 

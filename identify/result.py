@@ -12,9 +12,9 @@ import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rig import LowgError, RigConfig
-from rig.jsonio import is_number, read_json, write_json
-from rig.params import LOAD_CURVE_PARAMETERS, LoadCurve
+from lowg.rig import LowgError, RigConfig
+from lowg.rig.jsonio import is_number, read_json, write_json
+from lowg.rig.params import LOAD_CURVE_PARAMETERS, LoadCurve
 
 __all__ = ["FORMAT", "FORMATS_READ", "KINDS", "Estimate", "IdentifiedRig", "check_identified",
            "describe_plant", "model_parameters", "read_identified", "relative_half_widths",

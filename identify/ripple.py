@@ -24,8 +24,8 @@ import numpy as np
 import scipy.signal
 import scipy.stats
 
-from rig._fields import param, validate
-from rig.errors import ConfigError
+from lowg.rig._fields import param, validate
+from lowg.rig.errors import ConfigError
 
 from .friction import FrictionData, HarmonicFit
 from .loads import LoadModel, choose_kind

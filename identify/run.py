@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rig import RigConfig
-from rig._fields import param, validate
-from rig.atomic import atomic_write
-from rig.errors import LowgError
-from rig.recording import Recording
-from rig.simulator import SimSettings
+from lowg.rig import RigConfig
+from lowg.rig._fields import param, validate
+from lowg.rig.atomic import atomic_write
+from lowg.rig.errors import LowgError
+from lowg.rig.recording import Recording
+from lowg.rig.simulator import SimSettings
 
 from .buffer import BufferSettings, fit_buffer
 from .delay import DelaySettings, fit_delay

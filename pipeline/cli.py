@@ -13,10 +13,10 @@ from importlib.metadata import version
 from multiprocessing import resource_tracker
 from pathlib import Path
 
-from rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
-from rig.errors import LowgError
-from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS
-from rig.jsonio import dumps
+from lowg.rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
+from lowg.rig.errors import LowgError
+from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS
+from lowg.rig.jsonio import dumps
 
 from .config import load_config
 from .outputs import out_file, out_folder
@@ -87,7 +87,7 @@ def _poly(coeffs) -> str:
 
 
 def _reproduce(args) -> int:
-    from rig.paper import PaperSetup, figures
+    from lowg.rig.paper import PaperSetup, figures
 
     cfg = _config(args)
     rows = figures(PaperSetup(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator))
@@ -100,7 +100,7 @@ def _reproduce(args) -> int:
 
 
 def _simulate(args) -> int:
-    from rig.experiments import simulate_experiment
+    from lowg.rig.experiments import simulate_experiment
 
     cfg = _config(args)
     setup = cfg.experiments()
@@ -125,7 +125,7 @@ def _simulate(args) -> int:
 
 
 def _inspect(args) -> int:
-    from rig.recording import read_recording
+    from lowg.rig.recording import read_recording
 
     cfg = _config(args)
     rec = read_recording(args.file, cfg.recording, salvage=args.salvage)
@@ -160,8 +160,8 @@ def _inspect(args) -> int:
 
 
 def _identify(args) -> int:
-    from identify.run import identify, write_outputs
-    from rig.recording import read_recording
+    from lowg.identify.run import identify, write_outputs
+    from lowg.rig.recording import read_recording
 
     cfg = _config(args)
     recs = [read_recording(path, cfg.recording) for path in args.recordings]
@@ -187,9 +187,9 @@ def _identify(args) -> int:
 
 
 def _tune(args) -> int:
-    from identify.result import read_identified, relative_half_widths, rig_with
-    from tune.export import file_sha256, write_gains
-    from tune.run import tune_loads
+    from lowg.identify.result import read_identified, relative_half_widths, rig_with
+    from lowg.tune.export import file_sha256, write_gains
+    from lowg.tune.run import tune_loads
 
     cfg = _config(args)
     rig, identified = cfg.rig, None
@@ -251,7 +251,7 @@ def _rig_json(night) -> dict:
 def _rig_told(night) -> None:
     """One rig's night on the terminal: failures, parameters not identified, drift and
     review reasons, the report, then one verdict line (stdout; an error on stderr)."""
-    from identify.result import read_identified
+    from lowg.identify.result import read_identified
 
     from .runs import read_run, verdict_status
 
@@ -325,9 +325,9 @@ def _rollback(args) -> int:
 
 
 def _validate(args) -> int:
-    from identify.result import read_identified, rig_with
-    from reports.validate import validate_gains
-    from tune.table import read_gains
+    from lowg.identify.result import read_identified, rig_with
+    from lowg.reports.validate import validate_gains
+    from lowg.tune.table import read_gains
 
     from .nightly import write_validation
 
@@ -350,8 +350,8 @@ def _validate(args) -> int:
 
 
 def _firmware(args) -> int:
-    from tune.firmware import write_firmware
-    from tune.table import read_gains
+    from lowg.tune.firmware import write_firmware
+    from lowg.tune.table import read_gains
 
     cfg = _config(args)
     doc = read_gains(Path(args.gains))
@@ -369,7 +369,7 @@ def _firmware(args) -> int:
 
 
 def _report(args) -> int:
-    from reports.html import render_report
+    from lowg.reports.html import render_report
 
     run = Path(args.run_dir)
     if not (run / "run.json").is_file():

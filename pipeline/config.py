@@ -9,9 +9,9 @@ from dataclasses import dataclass, field
 from importlib.resources import files
 from pathlib import Path
 
-from identify.run import IdentifySettings
-from reports.validate import ValidateSettings
-from rig import (
+from lowg.identify.run import IdentifySettings
+from lowg.reports.validate import ValidateSettings
+from lowg.rig import (
     BufferGeometry,
     BufferOverride,
     ControllerConfig,
@@ -24,20 +24,20 @@ from rig import (
     SensorModel,
     SimSettings,
 )
-from rig._fields import build, param, validate
-from rig.errors import ConfigError, LowgError
-from rig.experiments import ExperimentSetup
-from rig.margins import MarginLimits
-from rig.recording import RecordingConfig
-from rig.stress import StressSettings
-from tune.run import TuneSettings
+from lowg.rig._fields import build, param, validate
+from lowg.rig.errors import ConfigError, LowgError
+from lowg.rig.experiments import ExperimentSetup
+from lowg.rig.margins import MarginLimits
+from lowg.rig.recording import RecordingConfig
+from lowg.rig.stress import StressSettings
+from lowg.tune.run import TuneSettings
 
 __all__ = ["DEFAULT_RIG_CONFIG", "DEMO_DAY", "LowgConfig", "load_config"]
 
-# Package data (the repository's data/, installed as pipeline.data): found the same way in a
+# Package data (the repository's data/, installed as lowg.pipeline.data): found the same way in a
 # clone's editable install, a regular install and a wheel.
-DEFAULT_RIG_CONFIG = Path(files("pipeline.data") / "rig.toml")
-DEMO_DAY = Path(files("pipeline.data") / "day")  # the small simulated day (data/README.md)
+DEFAULT_RIG_CONFIG = Path(files("lowg.pipeline.data") / "rig.toml")
+DEMO_DAY = Path(files("lowg.pipeline.data") / "day")  # the small simulated day (data/README.md)
 RIG_TABLES = {"buffer": BufferGeometry, "buffer_override": BufferOverride, "motor": MotorParams,
               "friction": FrictionParams, "ripple": RippleParams, "loop": LoopParams}
 

@@ -30,17 +30,17 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from identify.result import describe_plant, read_identified, relative_half_widths, rig_with
-from identify.run import IdentifyError, identify, write_outputs
-from reports.validate import validate_gains
-from rig.atomic import atomic_write
-from rig.errors import LowgError
-from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
-from rig.jsonio import write_json
-from rig.recording import content_sha256, find_recordings, read_recording
-from tune.export import file_sha256, write_gains
-from tune.run import tune_loads
-from tune.table import read_gains
+from lowg.identify.result import describe_plant, read_identified, relative_half_widths, rig_with
+from lowg.identify.run import IdentifyError, identify, write_outputs
+from lowg.reports.validate import validate_gains
+from lowg.rig.atomic import atomic_write
+from lowg.rig.errors import LowgError
+from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
+from lowg.rig.jsonio import write_json
+from lowg.rig.recording import content_sha256, find_recordings, read_recording
+from lowg.tune.export import file_sha256, write_gains
+from lowg.tune.run import tune_loads
+from lowg.tune.table import read_gains
 
 from .config import LowgConfig, load_config
 from .progress import Bar
@@ -338,7 +338,7 @@ def _verdict(validation: dict, identified: dict, flags: list[dict], accept_drift
 def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created: datetime,
            req: _Request) -> tuple[int, Path]:
     """The stages, in the work folder, then the commit and the report."""
-    from reports.html import render_report
+    from lowg.reports.html import render_report
 
     stages = _Stages(log, req.quiet, cfg.rig.rig_id)
     if req.logs is None:

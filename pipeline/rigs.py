@@ -17,10 +17,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from rig.errors import ConfigError, LowgError
-from rig.ids import is_rig_id
-from rig.recording import read_topics
-from rig.recording.identity import rig_facts
+from lowg.rig.errors import ConfigError, LowgError
+from lowg.rig.ids import is_rig_id
+from lowg.rig.recording import read_topics
+from lowg.rig.recording.identity import rig_facts
 
 from .config import LowgConfig, load_config
 from .nightly import day_recordings, run_nightly

@@ -39,12 +39,12 @@ from contextlib import closing
 from datetime import UTC, datetime
 from pathlib import Path
 
-from identify.result import read_identified
-from reports.validate import FORMATS_READ as VALIDATION_FORMATS
-from rig.errors import LowgError
-from rig.ids import is_run_id
-from rig.jsonio import read_json, write_json
-from tune.table import read_gains
+from lowg.identify.result import read_identified
+from lowg.reports.validate import FORMATS_READ as VALIDATION_FORMATS
+from lowg.rig.errors import LowgError
+from lowg.rig.ids import is_run_id
+from lowg.rig.jsonio import read_json, write_json
+from lowg.tune.table import read_gains
 
 from .outputs import out_folder
 from .review import harmonic_amplitudes, identified_values, load_values
@@ -519,7 +519,7 @@ class Runs:
 
     def _render_missing_reports(self) -> None:
         """The report of a finished run killed before rendering it."""
-        from reports.html import render_report
+        from lowg.reports.html import render_report
 
         for folder in (p for p in self._finished() if not (p / "report.html").exists()):
             try:

@@ -2,7 +2,7 @@
 the adaptation's effect, robustness, each row's plant, the identified parameters, the gain
 table against the deployed one."""
 
-from tune.objective import Objective
+from lowg.tune.objective import Objective
 
 from ._cells import DIVERGED, NA, change, e, interval, metric, num, pct, settle, table, text
 from .validate import JUDGED

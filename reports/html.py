@@ -23,11 +23,11 @@ import plotly.graph_objects as go
 from plotly.offline import get_plotlyjs, get_plotlyjs_version
 from plotly.subplots import make_subplots
 
-from identify.result import FORMATS_READ
-from rig.atomic import atomic_write
-from rig.errors import LowgError
-from rig.jsonio import read_json
-from tune.table import read_gains
+from lowg.identify.result import FORMATS_READ
+from lowg.rig.atomic import atomic_write
+from lowg.rig.errors import LowgError
+from lowg.rig.jsonio import read_json
+from lowg.tune.table import read_gains
 
 from . import details
 from ._cells import NA, bullets, e, interval, num, pct, table, text

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from identify.result import model_parameters, relative_half_widths, rig_with
-from rig import (
+from lowg.identify.result import model_parameters, relative_half_widths, rig_with
+from lowg.rig import (
     Controller,
     ControllerConfig,
     FeedForward,
@@ -33,15 +33,15 @@ from rig import (
     Scenario,
     ScenarioConfig,
 )
-from rig import simulate as simulate_batch
-from rig._fields import param, validate
-from rig.criteria import SCENARIOS, Criteria, case_metrics, failures
-from rig.margins import LoopModel, MarginLimits
-from rig.metrics import moving_average
-from rig.simulator import SimSettings
-from rig.stress import StressSettings, stress_cases
-from tune.export import controller_of_row, row_at
-from tune.grid import worst_margins
+from lowg.rig import simulate as simulate_batch
+from lowg.rig._fields import param, validate
+from lowg.rig.criteria import SCENARIOS, Criteria, case_metrics, failures
+from lowg.rig.margins import LoopModel, MarginLimits
+from lowg.rig.metrics import moving_average
+from lowg.rig.simulator import SimSettings
+from lowg.rig.stress import StressSettings, stress_cases
+from lowg.tune.export import controller_of_row, row_at
+from lowg.tune.grid import worst_margins
 
 __all__ = ["FORMAT", "FORMATS_READ", "ValidateSettings", "adaptation", "case_metrics",
            "judged_scenarios", "validate_gains"]

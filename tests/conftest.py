@@ -2,8 +2,8 @@ import signal
 
 import pytest
 
-from pipeline.config import load_config
-from rig.paper import PaperSetup
+from lowg.pipeline.config import load_config
+from lowg.rig.paper import PaperSetup
 
 # The tests send SIGINT to lowg as a terminal would. Started as a background job of a
 # non-interactive shell, pytest inherits SIGINT ignored and would hand that on to every lowg
@@ -45,12 +45,12 @@ def hand_schedule(cfg):
     the model-based start net and the motor's feed-forward; the tuner's scores zero."""
     import dataclasses
 
-    from rig import FeedForward, PIDGains, RBFNet
-    from rig.margins import LoopModel
-    from tune.export import TUNER_COLUMNS
-    from tune.grid import row_box
-    from tune.run import UNITS
-    from tune.schedule import GainSchedule
+    from lowg.rig import FeedForward, PIDGains, RBFNet
+    from lowg.rig.margins import LoopModel
+    from lowg.tune.export import TUNER_COLUMNS
+    from lowg.tune.grid import row_box
+    from lowg.tune.run import UNITS
+    from lowg.tune.schedule import GainSchedule
 
     def make(masses=(10.0, 50.0), *, eta=(30.0, 5.0, 100.0), dead_zone_n=0.5,
              filter_s=0.0, rig=None, controller=None):

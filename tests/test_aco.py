@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tune import aco_minimize
+from lowg.tune import aco_minimize
 
 
 def sphere(x):

@@ -8,7 +8,7 @@ import pytest
 
 
 def lowg(*args):
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "lowg", *args], capture_output=True,
                           text=True, check=False)
 
 
@@ -75,8 +75,8 @@ def test_version_is_the_installed_one():
     assert run.stdout.strip() == f"lowg {version('lowg')}"
 
 
-def test_python_m_pipeline_runs_the_cli():
-    run = subprocess.run([sys.executable, "-m", "pipeline", "model", "--mass", "30", "--json"],
+def test_python_m_lowg_runs_the_cli():
+    run = subprocess.run([sys.executable, "-m", "lowg", "model", "--mass", "30", "--json"],
                          capture_output=True, text=True, check=False)
     assert run.returncode == 0, run.stderr
     assert json.loads(run.stdout)["weight_n"] == pytest.approx(30 * 9.8)
@@ -88,14 +88,14 @@ NO_CONFIG = ("report", "history", "rollback")  # they read run folders, not the 
 
 
 def test_every_subcommand_is_listed_and_tested():
-    from pipeline.cli import COMMANDS as DEFINED
+    from lowg.pipeline.cli import COMMANDS as DEFINED
 
     assert set(DEFINED) == set(COMMANDS)
 
 
 @pytest.mark.parametrize("command", COMMANDS)
 def test_help_has_a_description_examples_and_the_common_options(command):
-    from pipeline.cli import COMMANDS as DEFINED
+    from lowg.pipeline.cli import COMMANDS as DEFINED
 
     run = lowg(command, "--help")
     assert run.returncode == 0, run.stderr
@@ -113,7 +113,7 @@ def test_help_has_a_description_examples_and_the_common_options(command):
 
 def test_a_closed_pipe_is_no_traceback():
     # the reader closes before lowg writes: the write fails with EPIPE
-    with subprocess.Popen([sys.executable, "-m", "pipeline", "inspect",
+    with subprocess.Popen([sys.executable, "-m", "lowg", "inspect",
                            "data/day/hold_30kg.mcap", "--json"], stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE) as p:
         p.stdout.close()
@@ -135,7 +135,7 @@ def test_a_bad_set_names_the_override(override, message):
 
 def test_set_and_config_environment_reach_every_reader(tmp_path, monkeypatch):
     """LOWG_CONFIG is the default --config; --set applies on top of it."""
-    from pipeline.config import DEFAULT_RIG_CONFIG
+    from lowg.pipeline.config import DEFAULT_RIG_CONFIG
 
     other = tmp_path / "rig.toml"
     other.write_text(DEFAULT_RIG_CONFIG.read_text().replace(

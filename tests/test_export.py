@@ -11,8 +11,8 @@ import sys
 import numpy as np
 import pytest
 
-from rig import ConfigError, simulate
-from tune.export import (
+from lowg.rig import ConfigError, simulate
+from lowg.tune.export import (
     CONTROLLER_COLUMNS,
     CONTROLLER_KEYS,
     FORMAT,
@@ -24,8 +24,8 @@ from tune.export import (
     row_at,
     write_gains,
 )
-from tune.firmware.header import gains_header
-from tune.table import GainsError, read_gains
+from lowg.tune.firmware.header import gains_header
+from lowg.tune.table import GainsError, read_gains
 
 RUN_ID = "20261215T000000Z-0badcafe"
 
@@ -71,8 +71,8 @@ def test_the_table_holds_every_constant_of_the_controller_with_the_configured_va
 def test_the_controller_comes_from_the_table_as_it_was_tuned(cfg, written):
     # The row's controller, built from the table alone, is the configured one with the
     # row's values: the kernel gets the same numbers either way.
-    from rig import PIDGains
-    from tune.grid import GridPoint
+    from lowg.rig import PIDGains
+    from lowg.tune.grid import GridPoint
 
     _, doc = written
     row = doc["rows"][1]
@@ -205,7 +205,7 @@ def test_a_bad_table_is_one_line_naming_file_and_key(written, tmp_path):
         path.write_text(json.dumps(bad))
         with pytest.raises(GainsError, match=message):
             read_gains(path)
-    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "firmware", "--gains",
+    run = subprocess.run([sys.executable, "-m", "lowg", "firmware", "--gains",
                           str(tmp_path / "edited.json"), "--out", str(tmp_path / "fw")],
                          capture_output=True, text=True, check=False)
     assert run.returncode == 2

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.nightly import run_nightly
-from pipeline.runs import (
+from lowg.pipeline.nightly import run_nightly
+from lowg.pipeline.runs import (
     KILL_ENV,
     MARK,
     TABLE_FILES,
@@ -36,7 +36,7 @@ from pipeline.runs import (
     read_history,
     read_run,
 )
-from reports.html import ASSETS
+from lowg.reports.html import ASSETS
 
 RIG = "cao2023-sim"  # the default config's rig: its runs folder is RUNS/cao2023-sim
 
@@ -64,7 +64,7 @@ def _start(*args: str, kill_at: str | None = None) -> tuple[subprocess.Popen, li
     :func:`_wait` ends them with it."""
     env = {**os.environ, KILL_ENV: kill_at} if kill_at else None
     files = [tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")]
-    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", *args], stdout=files[0],
+    proc = subprocess.Popen([sys.executable, "-m", "lowg", *args], stdout=files[0],
                             stderr=files[1], env=env, start_new_session=True)
     return proc, files
 

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.config import DEFAULT_RIG_CONFIG
-from tune.export import gain_table, row_at, write_gains
-from tune.firmware import write_firmware
-from tune.firmware.header import ROW_SCALARS
+from lowg.pipeline.config import DEFAULT_RIG_CONFIG
+from lowg.tune.export import gain_table, row_at, write_gains
+from lowg.tune.firmware import write_firmware
+from lowg.tune.firmware.header import ROW_SCALARS
 
 STRICT = ["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wfloat-conversion",
           "-Wdouble-promotion"]
@@ -181,7 +181,7 @@ def test_the_c_interpolation_is_the_tables_rule(folders, tmp_path):
 
 
 def _lowg(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "lowg", *args], capture_output=True,
                           text=True, check=False)
 
 

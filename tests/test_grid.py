@@ -6,9 +6,9 @@ import itertools
 import numpy as np
 import pytest
 
-from rig import ConfigError, FeedForward, PIDGains, RBFNet
-from rig.margins import LoopModel
-from tune.grid import (
+from lowg.rig import ConfigError, FeedForward, PIDGains, RBFNet
+from lowg.rig.margins import LoopModel
+from lowg.tune.grid import (
     box_of,
     finalists,
     grid_points,
@@ -17,7 +17,7 @@ from tune.grid import (
     margin_limited_kp,
     score_candidates,
 )
-from tune.objective import Objective
+from lowg.tune.objective import Objective
 
 AXES = {"kp_fraction": (0.5, 1.0), "integral_corner_rad_s": (50.0, 200.0),
         "derivative_time_s": (0.0, 0.00015), "eta_p": (0.0, 30.0), "eta_i": (0.0, 5.0),

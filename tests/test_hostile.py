@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.config import DEFAULT_RIG_CONFIG
-from tune.export import content_sha256, gain_table
-from tune.firmware.header import gains_header
+from lowg.pipeline.config import DEFAULT_RIG_CONFIG
+from lowg.tune.export import content_sha256, gain_table
+from lowg.tune.firmware.header import gains_header
 
 # Item 1: strings that would run code once written raw into gains.h's first comment.
 INJECTION = ('B-7 */ __attribute__((constructor)) static void f(void){extern int '
@@ -19,7 +19,7 @@ INJECTION = ('B-7 */ __attribute__((constructor)) static void f(void){extern int
 
 
 def _lowg(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "lowg", *args], capture_output=True,
                           text=True, cwd=cwd, check=False)
 
 

@@ -6,10 +6,10 @@ import sys
 import numpy as np
 import pytest
 
-from identify import identify
-from pipeline.config import load_config
-from rig.experiments import EPOCH_NS, simulate_experiment
-from rig.recording import read_recording
+from lowg.identify import identify
+from lowg.pipeline.config import load_config
+from lowg.rig.experiments import EPOCH_NS, simulate_experiment
+from lowg.rig.recording import read_recording
 
 DAY = {"friction_sweep": 60.0, "buffer_excitation": 30.0, "disturbance": 10.0}
 
@@ -129,7 +129,7 @@ def test_what_the_recordings_cannot_determine_is_reported_not_fitted(tmp_path):
 
 def test_a_recording_that_contradicts_its_experiment_is_an_error(tmp_path):
     # A friction sweep labelled buffer_excitation: one line naming the file, exit 2.
-    from rig.recording import read_topics, write_recording
+    from lowg.rig.recording import read_topics, write_recording
 
     cfg = load_config()
     src = simulate_experiment(cfg.experiments(), "friction_sweep", 30.0,
@@ -139,7 +139,7 @@ def test_a_recording_that_contradicts_its_experiment_is_an_error(tmp_path):
               for t, d in raw.topics.items()}
     wrong = write_recording(tmp_path / "wrong.mcap", topics,
                             {**raw.metadata["rig"], "experiment": "buffer_excitation"})
-    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "identify", str(wrong),
+    run = subprocess.run([sys.executable, "-m", "lowg", "identify", str(wrong),
                           "--out", str(tmp_path / "out")], capture_output=True, text=True,
                          check=False)
     assert run.returncode == 2
@@ -189,7 +189,7 @@ def test_the_loop_delay_is_identified_from_the_computed_voltage_and_the_current(
     assert est.ci95[1] - est.ci95[0] < 0.1
     assert abs(est.value - delay) < 0.05
     # ... and it is the delay the tables are then tuned and validated for.
-    from identify.result import rig_with
+    from lowg.identify.result import rig_with
 
     assert rig_with(cfg.rig, result.as_dict()).loop.delay_periods == est.value
 
@@ -233,7 +233,7 @@ def test_the_identified_model_predicts_recordings_the_configured_one_does_not(tm
         assert 0.0 <= e["whiteness_p"] <= 1.0
     assert set(fit_data["model_check"]["recording"]) == set(entries)
     # The gate: the configured (wrong) model as if identified fails the check, naming both.
-    from identify.model_check import check_model
+    from lowg.identify.model_check import check_model
 
     wrong, _ = check_model(recs, cfg.rig, cfg.rig, cfg.simulator, cfg.identify.check,
                            refit=lambda others: cfg.rig)

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 from test_identify import TOLERANCES
 
-from identify import identify, rig_with
-from identify.result import Estimate, check_identified, describe_plant, model_parameters
-from pipeline.config import load_config
-from reports.validate import _draws
-from rig import LowgError
-from rig.experiments import EPOCH_NS, simulate_experiment
-from rig.recording import read_recording
+from lowg.identify import identify, rig_with
+from lowg.identify.result import Estimate, check_identified, describe_plant, model_parameters
+from lowg.pipeline.config import load_config
+from lowg.reports.validate import _draws
+from lowg.rig import LowgError
+from lowg.rig.experiments import EPOCH_NS, simulate_experiment
+from lowg.rig.recording import read_recording
 
 DURATIONS = {"hold": 5.0, "friction_sweep": 60.0, "buffer_excitation": 30.0,
              "disturbance": 10.0}
@@ -144,7 +144,7 @@ def test_every_row_gets_the_plant_of_its_own_load(three_loads, cfg):
 def test_the_nightly_on_three_loads_is_judged_by_validation(three_loads, tmp_path, small):
     # Issue 16: the nightly on that day passes or fails on validation, never on an
     # identified value (it stopped with "[friction] stribeck_pos_nm = -2.396 ...").
-    from pipeline.nightly import run_nightly
+    from lowg.pipeline.nightly import run_nightly
 
     folder, *_ = three_loads
     code, run = run_nightly(tmp_path / "runs", logs=folder, overrides=small)
@@ -174,7 +174,7 @@ def test_another_rig_two_loads_asymmetric_friction_growing_with_the_load(tmp_pat
 def test_simulate_day_then_identify_finds_the_buffer(tmp_path):
     # Issue 16, must show 2: the project's own multi-load day, through the command line.
     day = tmp_path / "day"
-    lowg = [sys.executable, "-m", "pipeline.cli"]
+    lowg = [sys.executable, "-m", "lowg"]
     sim = subprocess.run([*lowg, "simulate", "--day", str(day), "--masses", "10,30,50",
                           "--duration", "8", "--set", "scenarios.sweep_ramp_m_s2=0.3"],
                          capture_output=True, text=True, check=False)
@@ -219,7 +219,7 @@ def test_a_recording_given_twice_is_used_once(tmp_path):
     excitation = simulate_experiment(cfg.experiments(), "buffer_excitation", 30.0,
                                      tmp_path / "c.mcap", duration_s=10.0, seed=3)
     assert identify_paths([a, excitation]).diagnostics["duplicates"] == []
-    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "identify", str(a),
+    run = subprocess.run([sys.executable, "-m", "lowg", "identify", str(a),
                           str(copy_of_a), "--out", str(tmp_path / "out")], capture_output=True,
                          text=True, check=False)
     assert run.returncode == 0, run.stderr
@@ -291,7 +291,7 @@ def test_an_older_file_with_an_interval_below_zero_is_never_handed_on(three_load
 ])
 def test_a_damaged_identified_file_is_named_with_its_key(three_loads, tmp_path, change,
                                                          message):
-    from identify import read_identified
+    from lowg.identify import read_identified
 
     doc = copy.deepcopy(three_loads[3])
     change(doc)

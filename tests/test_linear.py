@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from rig import (
+from lowg.rig import (
     discretise,
     drum_state_space,
     one_sample_slope_nm_per_v,

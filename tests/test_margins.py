@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from rig import FrictionParams, LoopParams, PIDGains, RippleParams, simulate
-from rig.linear import tf_torque_over_voltage_minimal
-from rig.margins import LoopModel
+from lowg.rig import FrictionParams, LoopParams, PIDGains, RippleParams, simulate
+from lowg.rig.linear import tf_torque_over_voltage_minimal
+from lowg.rig.margins import LoopModel
 
 LOOPS = {"ideal": LoopParams.ideal(),
          "delay 1, lag 1 ms": LoopParams(1.0, 0.001, 0.001, math.inf),

@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.config import load_config
-from pipeline.nightly import run_nightly
-from pipeline.runs import MARK, TABLE_FILES, open_runs, read_history
-from rig import LowgError
-from rig.recording import read_topics, write_recording
+from lowg.pipeline.config import load_config
+from lowg.pipeline.nightly import run_nightly
+from lowg.pipeline.runs import MARK, TABLE_FILES, open_runs, read_history
+from lowg.rig import LowgError
+from lowg.rig.recording import read_topics, write_recording
 
 
 def _tree_bytes(folder: Path) -> dict[str, bytes]:
@@ -207,7 +207,7 @@ def test_run_ids_are_unique_within_a_second(tmp_path):
 
 
 def _lowg(*args: str) -> list[str]:
-    return [sys.executable, "-m", "pipeline.cli", *args]
+    return [sys.executable, "-m", "lowg", *args]
 
 
 def test_a_night_without_a_buffer_excitation_does_not_break_the_next_night(first, small,

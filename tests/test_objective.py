@@ -5,10 +5,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rig import FeedForward, FrictionParams, RippleParams
-from rig.criteria import failures
-from rig.metrics import averaged_peaks
-from tune.objective import Objective
+from lowg.rig import FeedForward, FrictionParams, RippleParams
+from lowg.rig.criteria import failures
+from lowg.rig.metrics import averaged_peaks
+from lowg.tune.objective import Objective
 
 
 def test_objective_ranks_and_penalises(cfg):

@@ -19,37 +19,59 @@ SKIP = shutil.ignore_patterns(".venv", ".git", "__pycache__", "build", "dist", "
 
 
 def test_every_package_is_in_pyproject():
-    """pyproject.toml lists the packages by name (data/ is mapped as pipeline.data; the
-    folders of data files, data/day and tune/firmware/c, are packages too): a new one must
-    be added there, or a wheel would ship without it."""
+    """pyproject.toml lists the packages by name, each room under the one name lowg (the
+    top-level folders mapped by package-dir, data/ as lowg.pipeline.data; the folders of
+    data files, data/day and tune/firmware/c, are packages too): a new one must be added
+    there, or a wheel would ship without it."""
     listed = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
-    found = {".".join(p.parent.relative_to(REPO).parts)
-             for p in REPO.glob("*/**/__init__.py")
-             if ".venv" not in p.parts and p.parent.relative_to(REPO).parts[0] not in (
-                 "data", "tests", "bench")}
-    assert set(listed["packages"]) == found | {"pipeline.data", "pipeline.data.day",
-                                                "tune.firmware.c"}
-    assert listed["package-dir"] == {"pipeline.data": "data"}
+    folders = [p.parent.relative_to(REPO).parts for p in REPO.glob("*/**/__init__.py")
+               if ".venv" not in p.parts]
+    found = {".".join(parts if parts[0] == "lowg" else ("lowg", *parts)) for parts in folders
+             if parts[0] not in ("data", "tests", "bench")}
+    assert set(listed["packages"]) == found | {"lowg.pipeline.data", "lowg.pipeline.data.day",
+                                                "lowg.tune.firmware.c"}
+    rooms = ("pipeline", "rig", "identify", "tune", "reports")
+    assert listed["package-dir"] == {"lowg": "lowg", "lowg.pipeline.data": "data",
+                                     **{f"lowg.{r}": r for r in rooms}}
+    assert all(p.split(".")[0] == "lowg" for p in listed["packages"])
 
 
-def test_wheel_installs_and_runs_from_another_folder(tmp_path):
-    """Built in a copy of the tree (the build leaves nothing in the clone), installed without
-    its dependencies into a fresh venv that borrows this venv's installed ones through
-    PYTHONPATH (no .pth of this venv runs: the editable lowg is not seen), run elsewhere."""
-    src = tmp_path / "src"
-    shutil.copytree(REPO, src, ignore=SKIP)
+def _build(src: Path, out: Path) -> Path:
+    """The wheel of the project in ``src``, built by the PyPA's builder into ``out``."""
     built = subprocess.run([sys.executable, "-m", "build", "--wheel", "--outdir",
-                            str(tmp_path / "dist"), str(src)], capture_output=True, text=True,
-                           check=False)
+                            str(out), str(src)], capture_output=True, text=True, check=False)
     assert built.returncode == 0, built.stdout[-2000:] + built.stderr[-2000:]
-    wheel, = (tmp_path / "dist").glob("lowg-*.whl")
+    (wheel,) = out.glob("*.whl")
+    return wheel
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    """lowg's wheel, built in a copy of the tree (the build leaves nothing in the clone)."""
+    src = tmp_path_factory.mktemp("src") / "lowg"
+    shutil.copytree(REPO, src, ignore=SKIP)
+    return _build(src, tmp_path_factory.mktemp("dist"))
+
+
+def _fresh_venv(path: Path, *wheels: Path) -> Path:
+    """A new venv at ``path`` with ``wheels`` installed (no dependencies, no index); its
+    python."""
+    venv.create(path, with_pip=True)
+    py = path / "bin" / "python"
+    for w in wheels:
+        installed = subprocess.run([py, "-m", "pip", "install", "--quiet", "--no-deps",
+                                    "--no-index", str(w)], capture_output=True, text=True,
+                                   check=False)
+        assert installed.returncode == 0, installed.stderr
+    return py
+
+
+def test_wheel_installs_and_runs_from_another_folder(wheel, tmp_path):
+    """Installed without its dependencies into a fresh venv that borrows this venv's
+    installed ones through PYTHONPATH (no .pth of this venv runs: the editable lowg is not
+    seen), run elsewhere."""
     fresh = tmp_path / "fresh"
-    venv.create(fresh, with_pip=True)
-    py = fresh / "bin" / "python"
-    installed = subprocess.run([py, "-m", "pip", "install", "--quiet", "--no-deps",
-                                "--no-index", str(wheel)], capture_output=True, text=True,
-                               check=False)
-    assert installed.returncode == 0, installed.stderr
+    py = _fresh_venv(fresh, wheel)
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     env = {**os.environ, "PYTHONPATH": sysconfig.get_paths()["purelib"]}
@@ -68,8 +90,8 @@ def test_wheel_installs_and_runs_from_another_folder(tmp_path):
     doc = json.loads(model.stdout)
     assert doc["mass_kg"] == 30.0
     assert doc["weight_n"] == pytest.approx(294.0, rel=1e-12)  # 30 kg at 9.8 m/s^2
-    where = run(py, "-c", "from pipeline.config import DEFAULT_RIG_CONFIG as c, DEMO_DAY as d; "
-                "import pipeline; print(pipeline.__file__); print(c); "
+    where = run(py, "-c", "from lowg.pipeline.config import DEFAULT_RIG_CONFIG as c, DEMO_DAY "
+                "as d; import lowg.pipeline; print(lowg.pipeline.__file__); print(c); "
                 "print(len(list(d.glob('*.mcap'))))")
     module, config, day = where.stdout.split()
     site = fresh / "lib"
@@ -77,4 +99,4 @@ def test_wheel_installs_and_runs_from_another_folder(tmp_path):
     assert Path(config).is_relative_to(site)
     assert Path(config).read_bytes() == (REPO / "data" / "rig.toml").read_bytes()
     assert int(day) == len(list((REPO / "data" / "day").glob("*.mcap"))) == 4
-    assert run(py, "-m", "pipeline", "--version").stdout == version.stdout
+    assert run(py, "-m", "lowg", "--version").stdout == version.stdout

@@ -6,8 +6,8 @@ import os
 
 import pytest
 
-from pipeline.progress import Bar
-from tune.parallel import Task, TaskError, Workers
+from lowg.pipeline.progress import Bar
+from lowg.tune.parallel import Task, TaskError, Workers
 
 
 def _tasks(crash_at: int | None = None) -> list[Task]:

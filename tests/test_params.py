@@ -6,8 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from pipeline.config import DEFAULT_RIG_CONFIG, load_config
-from rig import BufferOverride, ConfigError
+from lowg.pipeline.config import DEFAULT_RIG_CONFIG, load_config
+from lowg.rig import BufferOverride, ConfigError
 
 
 def test_springs_section_3_1(cfg):
@@ -80,7 +80,7 @@ def test_bad_config_value_names_file_key_and_range(tmp_path, old, new, message):
 
 def test_bad_config_through_cli_is_one_line_exit_2(tmp_path):
     path = _write_config(tmp_path, "inductance_h = 3.8e-3", "inductance_h = -3.8e-3")
-    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "model", "--mass", "50",
+    run = subprocess.run([sys.executable, "-m", "lowg", "model", "--mass", "50",
                           "--config", str(path)], capture_output=True, text=True, check=False)
     assert run.returncode == 2
     assert run.stdout == ""

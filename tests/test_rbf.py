@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rig import RBFNet, paper, rbf_step, simulate
+from lowg.rig import RBFNet, paper, rbf_step, simulate
 
 
 def _net(rng):

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from rig import RBFNet, rbf_step
-from tune.rbf_init import excitation, rbf_bounds, rbf_fitness, search_rbf_start
+from lowg.rig import RBFNet, rbf_step
+from lowg.tune.rbf_init import excitation, rbf_bounds, rbf_fitness, search_rbf_start
 
 
 @pytest.fixture(scope="module")

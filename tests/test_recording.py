@@ -12,9 +12,9 @@ from mcap.records import Chunk, DataEnd, Footer, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from rig import simulate
-from rig.experiments import EPOCH_NS, simulate_experiment
-from rig.recording import (
+from lowg.rig import simulate
+from lowg.rig.experiments import EPOCH_NS, simulate_experiment
+from lowg.rig.recording import (
     FORMAT,
     SignalMap,
     find_recordings,
@@ -216,7 +216,7 @@ def test_jitter_drops_and_duplicates_are_repaired_within_sensor_noise(cfg, tmp_p
 
 def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
     # Atomic writes: an error while writing keeps the previous file byte for byte.
-    from rig.atomic import atomic_write
+    from lowg.rig.atomic import atomic_write
 
     target = tmp_path / "gains.json"
     target.write_bytes(b"good")
@@ -237,7 +237,7 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
 
 
 def _shipped_day():
-    from pipeline.config import DEFAULT_RIG_CONFIG
+    from lowg.pipeline.config import DEFAULT_RIG_CONFIG
 
     return sorted((DEFAULT_RIG_CONFIG.parent / "day").glob("*.mcap"))
 
@@ -284,7 +284,7 @@ def test_every_shipped_recording_has_the_current_layout_and_its_crcs():
 def test_a_duration_too_short_for_a_recording_is_refused(tmp_path):
     # lowg simulate --duration 0.001 (one sample): refused on one line, nothing written.
     out = tmp_path / "short.mcap"
-    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "simulate", "--experiment",
+    run = subprocess.run([sys.executable, "-m", "lowg", "simulate", "--experiment",
                           "hold", "--mass", "30", "--duration", "0.001", "--out", str(out)],
                          capture_output=True, text=True, check=False)
     assert run.returncode == 2, run.stderr

@@ -20,7 +20,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, IndexType, Writer
 
-from rig.recording import FORMAT, TOPICS, RecordingError, read_recording
+from lowg.rig.recording import FORMAT, TOPICS, RecordingError, read_recording
 
 REPO = Path(__file__).resolve().parents[1]
 T0_NS = 1_767_225_600 * 10**9  # log time of the first sample
@@ -123,7 +123,7 @@ def replace_payload(topic: str, t_ns: int, data: dict | bytes) -> Callable[[list
 
 
 def lowg(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "lowg", *args], capture_output=True,
                           text=True, check=False, cwd=REPO)
 
 

@@ -12,8 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rig.experiments import simulate_experiment
-from rig.recording import RecordingError, read_recording, read_topics, write_recording
+from lowg.rig.experiments import simulate_experiment
+from lowg.rig.recording import RecordingError, read_recording, read_topics, write_recording
 
 REPO = Path(__file__).resolve().parents[1]
 SEED = 20261215  # the positions of every damage below
@@ -119,14 +119,14 @@ def test_inspect_says_one_line_for_each_kind_of_damage(original, tmp_path):
                              ("zero", (len(data) // 4, 64))):
         bad = tmp_path / f"{kind}.mcap"
         bad.write_bytes(_damage(data, kind, pos, arg))
-        run = subprocess.run([sys.executable, "-m", "pipeline.cli", "inspect", str(bad)],
+        run = subprocess.run([sys.executable, "-m", "lowg", "inspect", str(bad)],
                              capture_output=True, text=True, check=False, cwd=REPO)
         assert run.returncode == 2, (kind, run.stdout, run.stderr)
         assert "Traceback" not in run.stderr
         assert run.stderr.count("\n") == 1, run.stderr
         assert run.stderr.startswith(f"lowg: error: {bad}: ")
     cut = tmp_path / "cut.mcap"
-    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "inspect", "--salvage",
+    run = subprocess.run([sys.executable, "-m", "lowg", "inspect", "--salvage",
                           str(cut)], capture_output=True, text=True, check=False, cwd=REPO)
     assert run.returncode == 0, run.stderr
     line = next(x for x in run.stdout.splitlines() if "salvaged:" in x)

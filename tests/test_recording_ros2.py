@@ -19,11 +19,11 @@ from mcap.records import Schema
 from mcap.writer import Writer as McapWriter
 from rosbags.typesys import Stores, get_typestore
 
-from identify import identify
-from pipeline.config import DEFAULT_RIG_CONFIG
-from rig._fields import build
-from rig.experiments import simulate_experiment
-from rig.recording import (
+from lowg.identify import identify
+from lowg.pipeline.config import DEFAULT_RIG_CONFIG
+from lowg.rig._fields import build
+from lowg.rig.experiments import simulate_experiment
+from lowg.rig.recording import (
     TOPICS,
     RecordingConfig,
     RecordingError,
@@ -32,8 +32,8 @@ from rig.recording import (
     read_topics,
     read_topics_generic,
 )
-from rig.recording.cdr import CdrDecoder
-from rig.recording.ros2bag import write_bag
+from lowg.rig.recording.cdr import CdrDecoder
+from lowg.rig.recording.ros2bag import write_bag
 
 REPO = Path(__file__).resolve().parents[1]
 STORE = get_typestore(Stores.ROS2_HUMBLE)
@@ -65,7 +65,7 @@ def ros2_config_file(tmp_path: Path) -> Path:
 
 
 def lowg(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *map(str, args)],
+    return subprocess.run([sys.executable, "-m", "lowg", *map(str, args)],
                           capture_output=True, text=True, check=False, cwd=REPO)
 
 

@@ -14,11 +14,11 @@ from selenium import webdriver
 from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.support.ui import WebDriverWait
 
-from pipeline.config import DEFAULT_RIG_CONFIG
-from pipeline.nightly import run_nightly
-from reports.html import render_report
-from rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
-from tune.export import content_sha256
+from lowg.pipeline.config import DEFAULT_RIG_CONFIG
+from lowg.pipeline.nightly import run_nightly
+from lowg.reports.html import render_report
+from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
+from lowg.tune.export import content_sha256
 
 CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

@@ -4,8 +4,8 @@ check. End to end (a drifted rig, --accept-drift): tests/test_rigs.py."""
 
 import pytest
 
-from pipeline.nightly import _verdict
-from pipeline.review import (
+from lowg.pipeline.nightly import _verdict
+from lowg.pipeline.review import (
     drift,
     drift_line,
     harmonic_amplitudes,

@@ -15,13 +15,13 @@ import pytest
 import tomli_w
 from test_identify import DAY, TOLERANCES
 
-from pipeline.config import DEFAULT_RIG_CONFIG, load_config
-from pipeline.nightly import run_nightly
-from pipeline.rigs import run_rigs
-from pipeline.runs import KILL_ENV, MARK, TABLE_FILES, history_row, open_runs, read_history
-from rig import LowgError
-from rig.experiments import EPOCH_NS, simulate_experiment
-from rig.recording import read_recording
+from lowg.pipeline.config import DEFAULT_RIG_CONFIG, load_config
+from lowg.pipeline.nightly import run_nightly
+from lowg.pipeline.rigs import run_rigs
+from lowg.pipeline.runs import KILL_ENV, MARK, TABLE_FILES, history_row, open_runs, read_history
+from lowg.rig import LowgError
+from lowg.rig.experiments import EPOCH_NS, simulate_experiment
+from lowg.rig.recording import read_recording
 
 # Two rigs unlike the configured one (Coulomb 2 N m, viscous 0.05 N m s/rad, rod damping
 # 0.5 N m s/rad, ripple power 3e-4 (N m)^2 s): their configs keep the configured values,
@@ -60,7 +60,7 @@ def _simulate(day: Path, rig_id: str, truth: list[str], seed: int,
 
 
 def _lowg(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "lowg", *args], capture_output=True,
                           text=True, env=env)
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from rig import (
+from lowg.rig import (
     BufferOverride,
     ConfigError,
     FeedForward,
@@ -21,7 +21,7 @@ from rig import (
     simulate,
     tf_torque_over_voltage_minimal,
 )
-from rig.scenarios import Scenario, ScenarioConfig
+from lowg.rig.scenarios import Scenario, ScenarioConfig
 
 
 def test_pid_reference_step_fig11(setup):
@@ -74,7 +74,7 @@ def test_a_fractional_delay_switches_the_held_voltage_inside_the_period(cfg, del
     # On a plant step (1.25) and inside one (0.37, 1.8125 periods: the step split in two):
     # the kernel's plant steps against the sampled loop of rig.margins (Phi, B1, B2 of the
     # delay's two parts in one period), closed by the same PI: equal to 1e-6 N.
-    from rig.margins import LoopModel
+    from lowg.rig.margins import LoopModel
 
     loop = LoopParams(delay, 0.0, 0.0, np.inf)
     p = cfg.rig.at_mass(30.0).replace(friction=FrictionParams.none(), ripple=RippleParams.none(),

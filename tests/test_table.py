@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from rig.errors import LowgError
-from tune.export import CONTENT_KEYS, content_sha256, write_gains
-from tune.table import COLUMNS, GainsError, read_gains
+from lowg.rig.errors import LowgError
+from lowg.tune.export import CONTENT_KEYS, content_sha256, write_gains
+from lowg.tune.table import COLUMNS, GainsError, read_gains
 
 LOADS = (10.0, 20.0, 30.0, 40.0, 50.0)
 TS = 0.001

@@ -7,10 +7,10 @@ import subprocess
 import numpy as np
 import pytest
 
-from rig import ConfigError
-from tune.export import write_gains
-from tune.run import tune_loads
-from tune.schedule import GainSchedule, smooth
+from lowg.rig import ConfigError
+from lowg.tune.export import write_gains
+from lowg.tune.run import tune_loads
+from lowg.tune.schedule import GainSchedule, smooth
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +54,8 @@ def test_gains_header_compiles_and_reads_back_the_50kg_row(exported, tmp_path):
     # Issue 5, item 4 (issue 12: one struct per row): gcc -Wall -Werror compiles gains.h,
     # and a C program built against it prints the 50 kg row, equal to gains.json to the
     # last bit.
-    from tune.export import ROW_UNITS
-    from tune.firmware.header import ROW_SCALARS
+    from lowg.tune.export import ROW_UNITS
+    from lowg.tune.firmware.header import ROW_SCALARS
 
     d, doc = exported[1]
     names = list(ROW_SCALARS)
@@ -121,7 +121,7 @@ def test_schedule_smoothing_and_interpolation():
 def test_a_task_past_its_time_limit_is_named_not_waited_for(cfg, small):
     # Issue 5, item 5 (time-limit case): a task running past task_timeout_s ends the run
     # with one line naming its load and part, instead of a hang.
-    from tune.run import TuneError
+    from lowg.tune.run import TuneError
 
     # Each grid task simulates a dozen points x 3000 s: tens of seconds, against 1 s.
     slow = dataclasses.replace(small, loads_kg=(10.0, 50.0), task_timeout_s=1.0,

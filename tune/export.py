@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig import (
+from lowg.rig import (
     ConfigError,
     Controller,
     ControllerConfig,
@@ -38,9 +38,9 @@ from rig import (
     RBFNet,
     RigConfig,
 )
-from rig.atomic import atomic_write
-from rig.controllers import HIDDEN, INPUTS
-from rig.jsonio import dumps
+from lowg.rig.atomic import atomic_write
+from lowg.rig.controllers import HIDDEN, INPUTS
+from lowg.rig.jsonio import dumps
 
 from .schedule import GainSchedule
 

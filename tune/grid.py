@@ -24,11 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig import Controller, ControllerConfig, FeedForward, LearningSettings, PIDGains, RBFNet
-from rig.errors import ConfigError
-from rig.margins import LoopModel, MarginLimits
-from rig.params import RigParams
-from rig.simulator import SimSettings
+from lowg.rig import Controller, ControllerConfig, FeedForward, LearningSettings, PIDGains, RBFNet
+from lowg.rig.errors import ConfigError
+from lowg.rig.margins import LoopModel, MarginLimits
+from lowg.rig.params import RigParams
+from lowg.rig.simulator import SimSettings
 
 from .objective import Objective
 

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig import Controller, RigParams, Scenario, simulate
-from rig.criteria import Criteria, case_metrics, failures
-from rig.metrics import moving_average
-from rig.simulator import SimSettings
+from lowg.rig import Controller, RigParams, Scenario, simulate
+from lowg.rig.criteria import Criteria, case_metrics, failures
+from lowg.rig.metrics import moving_average
+from lowg.rig.simulator import SimSettings
 
 __all__ = ["Objective"]
 

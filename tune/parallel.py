@@ -26,7 +26,7 @@ import joblib
 import numba
 from joblib.externals.loky.process_executor import TerminatedWorkerError
 
-from rig.errors import LowgError
+from lowg.rig.errors import LowgError
 
 __all__ = ["Progress", "Task", "TaskError", "Workers"]
 

@@ -10,10 +10,10 @@ with weights of +-2 N m cannot output 49 N m).
 
 import numpy as np
 
-from rig import FeedForward, LearningSettings, RBFNet, RigParams, Scenario, simulate
-from rig.controllers import HIDDEN, INPUTS, ControllerConfig
-from rig.kernel import rbf_identification_error
-from rig.simulator import SimSettings
+from lowg.rig import FeedForward, LearningSettings, RBFNet, RigParams, Scenario, simulate
+from lowg.rig.controllers import HIDDEN, INPUTS, ControllerConfig
+from lowg.rig.kernel import rbf_identification_error
+from lowg.rig.simulator import SimSettings
 
 from .aco import AcoResult, aco_minimize
 

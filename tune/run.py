@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig import (
+from lowg.rig import (
     ConfigError,
     Controller,
     ControllerConfig,
@@ -35,12 +35,12 @@ from rig import (
     RigParams,
     ScenarioConfig,
 )
-from rig._fields import param, validate
-from rig.controllers import HIDDEN, INPUTS
-from rig.criteria import SCENARIOS, Criteria
-from rig.margins import LoopModel, MarginLimits
-from rig.simulator import SimSettings
-from rig.stress import StressSettings, halfway_masses, stress_cases
+from lowg.rig._fields import param, validate
+from lowg.rig.controllers import HIDDEN, INPUTS
+from lowg.rig.criteria import SCENARIOS, Criteria
+from lowg.rig.margins import LoopModel, MarginLimits
+from lowg.rig.simulator import SimSettings
+from lowg.rig.stress import StressSettings, halfway_masses, stress_cases
 
 from .export import ROW_UNITS
 from .grid import GridPoint, finalists, grid_points, row_box, score_candidates

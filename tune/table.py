@@ -12,9 +12,9 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from rig.errors import LowgError, shown
-from rig.ids import RIG_ID_RULE, is_rig_id, is_run_id
-from rig.jsonio import is_number, read_json
+from lowg.rig.errors import LowgError, shown
+from lowg.rig.ids import RIG_ID_RULE, is_rig_id, is_run_id
+from lowg.rig.jsonio import is_number, read_json
 
 from .export import (
     CONTENT_KEYS,

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rig import LowgError, RigConfig, ScenarioConfig, SensorModel, SimSettings, simulate
-from rig.atomic import atomic_write
-from rig.simulator import start_current_a
+from lowg.rig import LowgError, RigConfig, ScenarioConfig, SensorModel, SimSettings, simulate
+from lowg.rig.atomic import atomic_write
+from lowg.rig.simulator import start_current_a
 
 from ..export import controller_of_row, loop_of, row_at
 

@@ -13,9 +13,9 @@ either way. The tuner's margins and scores stay in gains.json and gains.csv.
 import json
 from collections.abc import Mapping
 
-from rig.controllers import HIDDEN, INPUTS
-from rig.errors import shown
-from rig.ids import is_rig_id, is_run_id
+from lowg.rig.controllers import HIDDEN, INPUTS
+from lowg.rig.errors import shown
+from lowg.rig.ids import is_rig_id, is_run_id
 
 from ..export import CONTROLLER_COLUMNS, FORMAT_VERSION
 

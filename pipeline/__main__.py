@@ -1,7 +1,0 @@
-"""``python -m pipeline``: the lowg command line."""
-
-import sys
-
-from .cli import main
-
-sys.exit(main())
