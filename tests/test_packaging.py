@@ -1,6 +1,8 @@
 """The package as a user gets it: the wheel built by the PyPA's builder, installed into a
 fresh venv, run from another folder (issue 14, Must show 3)."""
 
+import base64
+import hashlib
 import json
 import os
 import shutil
@@ -9,6 +11,8 @@ import sys
 import sysconfig
 import tomllib
 import venv
+import zipfile
+from importlib.metadata import version
 from pathlib import Path
 
 import pytest
@@ -100,3 +104,60 @@ def test_wheel_installs_and_runs_from_another_folder(wheel, tmp_path):
     assert Path(config).read_bytes() == (REPO / "data" / "rig.toml").read_bytes()
     assert int(day) == len(list((REPO / "data" / "day").glob("*.mcap"))) == 4
     assert run(py, "-m", "lowg", "--version").stdout == version.stdout
+
+
+def _their_identify(tmp: Path) -> Path:
+    """A wheel of another project that installs the top-level package ``identify``: the
+    three files of the wheel format (PEP 427), so that no build backend is needed."""
+    path = tmp / "identify-2.6.0-py3-none-any.whl"
+    files = {"identify/__init__.py": 'OWNER = "another project"\n',
+             "identify-2.6.0.dist-info/METADATA": "Metadata-Version: 2.1\nName: identify\n"
+                                                 "Version: 2.6.0\n",
+             "identify-2.6.0.dist-info/WHEEL": "Wheel-Version: 1.0\nGenerator: lowg-tests\n"
+                                              "Root-Is-Purelib: true\nTag: py3-none-any\n"}
+    record = [f"{n},sha256={_urlsafe_sha256(t.encode())},{len(t.encode())}"
+              for n, t in files.items()]
+    files["identify-2.6.0.dist-info/RECORD"] = "\n".join(
+        [*record, "identify-2.6.0.dist-info/RECORD,,"]) + "\n"
+    with zipfile.ZipFile(path, "w") as z:
+        for name, text in files.items():
+            z.writestr(name, text)
+    return path
+
+
+def _urlsafe_sha256(data: bytes) -> str:
+    return base64.urlsafe_b64encode(hashlib.sha256(data).digest()).rstrip(b"=").decode()
+
+
+def test_lowg_owns_one_name_beside_another_projects_identify(wheel, tmp_path):
+    """Issue 24: another project's top-level ``identify`` (pre-commit's has that name;
+    here a stand-in, offline) installed first, then lowg: ``import identify`` is
+    theirs, lowg runs, and uninstalling lowg leaves theirs whole."""
+    py = _fresh_venv(tmp_path / "fresh", _their_identify(tmp_path), wheel)
+    env = {**os.environ, "PYTHONPATH": sysconfig.get_paths()["purelib"]}
+
+    def run(*args):
+        return subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True,
+                              check=False)
+
+    check = "import identify; print(identify.OWNER, identify.__file__)"
+    site = tmp_path / "fresh" / "lib"
+    owner, where = run(py, "-c", check).stdout.rsplit(" ", 1)
+    assert owner == "another project"
+    assert Path(where.strip()).is_relative_to(site)
+    assert run(tmp_path / "fresh" / "bin" / "lowg", "--version").returncode == 0
+
+    def pip(*args):  # without the borrowed PYTHONPATH: there pip would find this venv's lowg
+        return subprocess.run([py, "-m", "pip", *args], capture_output=True, text=True,
+                              check=False)
+
+    shown = pip("show", "-f", "lowg").stdout
+    installed = [f.strip() for f in shown.split("Files:")[1].splitlines() if f.strip()]
+    assert installed
+    tops = {f.split("/")[0] for f in installed}  # ".." the script in bin/
+    assert tops - {"..", "lowg"} == {f"lowg-{version('lowg')}.dist-info"}
+    removed = pip("uninstall", "-y", "lowg")
+    assert removed.returncode == 0, removed.stderr
+    assert "Successfully uninstalled lowg" in removed.stdout
+    assert run(py, "-c", check).stdout.split(" ", 2)[:2] == ["another", "project"]
+    assert run(py, "-c", "import lowg").returncode == 1
