@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lowg.rig import LowgError, RigConfig
+from lowg.rig.errors import shown
 from lowg.rig.jsonio import is_number, read_json, write_json
 from lowg.rig.params import LOAD_CURVE_PARAMETERS, LoadCurve
 
@@ -119,12 +120,12 @@ def _parameter_problem(entry) -> str | None:
         return "has no true/false 'identified'"
     value, ci = entry.get("value"), entry.get("ci95")
     if not (value is None or is_number(value)):
-        return f"value {value!r} is not a number or null"
+        return f"value {shown(value)} is not a number or null"
     if entry["identified"] and value is None:
         return "is identified but has no value"
     if ci is not None and not (isinstance(ci, list) and len(ci) == 2 and all(map(is_number, ci))
                                and ci[0] <= ci[1]):
-        return f"ci95 {ci!r} is not [low, high]"
+        return f"ci95 {shown(ci)} is not [low, high]"
     if not isinstance(entry.get("unit", ""), str):
         return "unit is not a string"
     return None
@@ -143,16 +144,16 @@ def _load_model_problem(name: str, m) -> str | None:
     knots, values, ci = m.get("knots_kg"), m.get("values"), m.get("ci95")
     if not (_numbers(knots) and knots and all(k > 0 for k in knots)
             and all(a < b for a, b in itertools.pairwise(knots))):
-        return f"knots_kg {knots!r} is not increasing loads, kg"
+        return f"knots_kg {shown(knots)} is not increasing loads, kg"
     if not (_numbers(values, len(knots)) and all(v > 0 for v in values)):
-        return f"values {values!r} are not one positive number per knot"
+        return f"values {shown(values)} are not one positive number per knot"
     if not (ci is None or (isinstance(ci, list) and len(ci) == len(knots)
             and all(_numbers(c, 2) and 0 < c[0] <= v <= c[1]
                     for c, v in zip(ci, values, strict=True)))):
-        return f"ci95 {ci!r} is not null or one positive [low, high] around each value"
+        return f"ci95 {shown(ci)} is not null or one positive [low, high] around each value"
     slope = m.get("outside_slope_per_kg", 0.0)
     if not (is_number(slope) and slope >= 0):
-        return f"outside_slope_per_kg {slope!r} is not a number >= 0"
+        return f"outside_slope_per_kg {shown(slope)} is not a number >= 0"
     return None
 
 
@@ -198,7 +199,7 @@ def check_identified(doc, path: Path) -> dict:
                         if isinstance(doc.get("buffer", {}), dict) else "?"),
                        ("reference_load_mass_kg", doc.get("reference_load_mass_kg"))):
         if not (value is None or (is_number(value) and value > 0)):
-            raise LowgError(f"{path}: {key} {value!r} is not a load in kg or null")
+            raise LowgError(f"{path}: {key} {shown(value)} is not a load in kg or null")
     return doc
 
 

@@ -30,6 +30,7 @@ import fcntl
 import itertools
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -61,6 +62,7 @@ MARK = "deployed.json"  # beside a deployed table: the run and verdict that let 
 # A run's verdict and its exit status (docs/nightly.md): passed (deployed), validation
 # failed, needs review (passed validation, stopped by a review gate).
 EXIT_STATUS = {"passed": 0, "validation failed": 1, "needs review": 4}
+_WORK = re.compile(r"\d{8}T\d{6}Z-\d+(-\d+)?\.partial")  # a nightly's work folder
 _SCHEMA_VERSION = 2  # PRAGMA user_version of history.sqlite; another is rebuilt from the runs
 _SCHEMA = ("CREATE TABLE IF NOT EXISTS runs (run_id TEXT PRIMARY KEY, created_at TEXT NOT "
            "NULL, passed INTEGER NOT NULL, deployed INTEGER NOT NULL, status TEXT NOT NULL, "
@@ -378,9 +380,16 @@ class Runs:
         kill_point("copied")
         before = self._swap_link(target)
         kill_point("linked")
-        for old in self.path.glob("deployed-*"):
-            if old.name not in (target.name, before):
+        keep = {target.resolve()} | ({(self.path / before).resolve()} if before else set())
+        for old in self._tables():
+            if old.resolve() not in keep:
                 shutil.rmtree(old)
+
+    def _tables(self) -> list[Path]:
+        """The deployed-<run id>/ folders lowg made: real folders named for a run id (a
+        user's ``deployed-backup/``, a file or a link of that name are not lowg's)."""
+        return sorted(p for p in self.path.glob("deployed-*") if p.is_dir()
+                      and not p.is_symlink() and is_run_id(p.name.removeprefix("deployed-")))
 
     def _mark_rolled_back(self, run_id: str, run: dict, to: str) -> None:
         run["verdict"]["rolled_back"] = {"at": self._now.isoformat(), "to": to}
@@ -425,7 +434,7 @@ class Runs:
         self._complete_rollback(deployed_run)
         self._check_deployed_table()
         never = {f"deployed-{h['run_id']}" for h in self.history() if not h["deployed"]}
-        for old in sorted(self.path.glob("deployed-*")):  # of a run recorded as not deployed
+        for old in self._tables():  # of a run recorded as not deployed
             if old.name in never and old.name != f"deployed-{deployed_run}":
                 shutil.rmtree(old)
                 self.recovered.append(f"{old}: a table copied by a killed deploy and never "
@@ -436,7 +445,12 @@ class Runs:
         return sorted(p for p in self.path.iterdir() if p.is_dir() and is_run_id(p.name))
 
     def _remove_deploy_leftovers(self) -> None:
+        """The temporary folder and link of a killed deploy (.deployed-<run id>.tmp,
+        .deployed-<run id>.link); nothing else of that prefix."""
         for p in sorted(self.path.glob(".deployed-*")):
+            stem, _, kind = p.name.removeprefix(".deployed-").rpartition(".")
+            if kind not in ("tmp", "link") or not is_run_id(stem):
+                continue
             if p.is_dir() and not p.is_symlink():
                 shutil.rmtree(p)
             else:
@@ -444,7 +458,10 @@ class Runs:
             self.recovered.append(f"{p}: left by a killed deploy, removed")
 
     def _close_killed_runs(self) -> None:
-        for work in sorted(self.path.glob("*.partial")):
+        """Every work folder a killed nightly left (``<stamp>-<pid>.partial``: lowg's own;
+        a user's ``notes.partial`` is not)."""
+        for work in sorted(p for p in self.path.glob("*.partial")
+                           if p.is_dir() and not p.is_symlink() and _WORK.fullmatch(p.name)):
             with (work / "log.txt").open("a") as fh:
                 fh.write(f"killed: found unfinished by the nightly of {self._stamp}\n")
             self.recovered.append(f"{work}: a nightly killed at work (log.txt says how far it "

@@ -8,6 +8,7 @@ naming the file.
 
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -18,8 +19,11 @@ __all__ = ["dumps", "is_number", "read_json", "write_json"]
 
 
 def is_number(x: Any) -> bool:
-    """Whether a value read from JSON is a finite number (true and false are not)."""
-    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+    """Whether a value read from JSON is a finite number a double holds (true and false are
+    not; nor is an integer beyond the doubles, which JSON's integers may be: 10**400)."""
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        return False
+    return math.isfinite(x) if isinstance(x, float) else abs(x) <= sys.float_info.max
 
 
 def dumps(doc: Any) -> str:

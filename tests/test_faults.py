@@ -516,3 +516,65 @@ def test_a_task_past_its_time_limit_is_an_internal_failure_exit_3(runs, base, ti
     assert "ran past task_timeout_s = 1 s" in done.stderr
     _night(runs, base[1], tiny, capsys)
     _consistent(runs)
+
+
+# -- hostile and unlucky input (issue 23; the rest in tests/test_hostile.py) ------------------
+
+def test_a_users_files_in_the_runs_folder_are_kept_and_block_no_night(runs, base, tiny,
+                                                                      capsys):
+    # Items 3 and 4: only lowg's own <stamp>-<pid>.partial folders, deployed-<run id>/
+    # folders and .deployed-<run id>.tmp leftovers are lowg's business.
+    mine = {"notes.partial": b"mine", "deployed-20261221.tar.gz": b"an archive",
+            ".deployed-notes": b"mine", "deployed-backup-before-upgrade/notes.txt": b"mine"}
+    for name, data in mine.items():
+        (runs / name).parent.mkdir(exist_ok=True)
+        (runs / name).write_bytes(data)
+    for _ in range(2):  # a passing night deploys (and removes old tables), then another
+        assert _night(runs, base[1], tiny, capsys)[1] == []
+    assert {name: (runs / name).read_bytes() for name in mine} == mine
+    for name in mine:
+        (runs / name).unlink()
+    (runs / "deployed-backup-before-upgrade").rmdir()
+    _consistent(runs)
+
+
+def test_a_deployed_link_pointed_by_hand_keeps_its_table(runs, base, tiny, capsys):
+    # Item 4: `deployed` re-pointed with an absolute path: the next passing night keeps
+    # that table beside its own (compared by resolved path), as it keeps the one before.
+    link = runs / "deployed"
+    target = (runs / os.readlink(link)).resolve()
+    link.unlink()
+    link.symlink_to(target)
+    night, _ = _night(runs, base[1], tiny, capsys)
+    assert target.is_dir()
+    assert os.readlink(link) == f"deployed-{night.name}"
+    _consistent(runs)
+
+
+def test_a_huge_integer_in_the_deployed_table_is_named_and_the_night_goes_on(runs, base, tiny,
+                                                                              capsys, tmp_path):
+    # Item 2: 10**400 is JSON, not a double: the deployed table named as damaged (kept as
+    # the controller has it until a passing night replaces it), the night deploys; lowg
+    # firmware on such a table, and lowg validate on such an identified value: one line.
+    gains = runs / "deployed" / "gains.json"
+    doc = json.loads(gains.read_text())
+    doc["rows"][0]["kp_v_per_nm"] = 10**400
+    gains.write_text(json.dumps(doc))
+    copy = tmp_path / "gains.json"
+    shutil.copy(gains, copy)
+    night, warnings = _night(runs, base[1], tiny, capsys)
+    assert any("rows[0].kp_v_per_nm 1000" in w and "the deployed table is damaged" in w
+               for w in warnings), warnings
+    assert all(len(w) < 400 for w in warnings)
+    _consistent(runs)
+    done = _lowg("firmware", "--gains", str(copy), "--out", str(tmp_path / "fw"))
+    _one_line(done, 2, f"lowg: error: {copy}: rows[0].kp_v_per_nm 1000")
+    ident = json.loads((night / "identify" / "identified.json").read_text())
+    name = next(iter(ident["parameters"]))
+    ident["parameters"][name]["value"] = 10**400
+    (tmp_path / "identified.json").write_text(json.dumps(ident))
+    done = _lowg("validate", "--gains", str(night / "tune" / "gains.json"), "--identified",
+                 str(tmp_path / "identified.json"), "--out", str(tmp_path / "validated"))
+    _one_line(done, 2, f"lowg: error: {tmp_path / 'identified.json'}: ")
+    assert not (tmp_path / "fw").exists()
+    assert not (tmp_path / "validated").exists()

@@ -63,7 +63,7 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
 
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise fail(f"not a {FORMAT} table (format "
-                   f"{doc.get('format') if isinstance(doc, dict) else None!r})")
+                   f"{shown(doc.get('format') if isinstance(doc, dict) else None)})")
     for key in (*CONTENT_KEYS, "content_sha256"):
         if key not in doc:
             raise fail(f"has no {key}")
@@ -79,27 +79,27 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
     for key in CONTROLLER_KEYS:
         v = ctrl.get(key)
         if not is_number(v) or (key == "dead_zone_samples" and not isinstance(v, int)):
-            raise fail(f"controller.{key} {v!r} is not a finite number"
+            raise fail(f"controller.{key} {shown(v)} is not a finite number"
                        + (" of samples" if key == "dead_zone_samples" else ""))
     if not ctrl["sample_time_s"] > 0:
-        raise fail(f"controller.sample_time_s {ctrl['sample_time_s']!r} is not positive")
+        raise fail(f"controller.sample_time_s {shown(ctrl['sample_time_s'])} is not positive")
     if sample_time_s is not None and not _same(ctrl["sample_time_s"], sample_time_s):
         raise fail(f"controller.sample_time_s {ctrl['sample_time_s']:g} s is not the "
                    f"controller's {sample_time_s:g} s ([controller] sample_time_s)")
     for key, legal in RULE_VALUES.items():
         if ctrl.get(key) not in legal:
-            raise fail(f"controller.{key} {ctrl.get(key)!r} is not one of {', '.join(legal)}")
+            raise fail(f"controller.{key} {shown(ctrl.get(key))} is not one of {', '.join(legal)}")
     for key in LOOP_KEYS:
         v = loop.get(key, "missing") if isinstance(loop, dict) else "missing"
         if not (is_number(v) or (v is None and key == "voltage_limit_v")):
-            raise fail(f"loop.{key} {v!r} is not a number")
+            raise fail(f"loop.{key} {shown(v)} is not a number")
     if not isinstance(units, dict):
         raise fail("units is not an object")
     for name, unit in COLUMNS.items():
         if name not in units:
             raise fail(f"units has no {name} (a column of every table)")
         if units[name] != unit:
-            raise fail(f"units.{name} is {units[name]!r}, lowg writes {unit!r}")
+            raise fail(f"units.{name} is {shown(units[name])}, lowg writes {shown(unit)}")
     if not isinstance(rows, list) or not rows:
         raise fail("rows is not a non-empty list (one row per load)")
     for k, row in enumerate(rows):
@@ -113,9 +113,9 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
             raise fail(f"rows[{k}].{extra[0]} is not a column of the table's units")
         bad = [c for c in units if not is_number(row[c])]
         if bad:
-            raise fail(f"rows[{k}].{bad[0]} {row[bad[0]]!r} is not a finite number")
+            raise fail(f"rows[{k}].{bad[0]} {shown(row[bad[0]])} is not a finite number")
         if row["learning"] not in LEARNING:
-            raise fail(f"rows[{k}].learning {row['learning']!r} is not one of "
+            raise fail(f"rows[{k}].learning {shown(row['learning'])} is not one of "
                        f"{', '.join(LEARNING)}")
     masses = [r["mass_kg"] for r in rows]
     for k, (a, b) in enumerate(itertools.pairwise(masses), start=1):
