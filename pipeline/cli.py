@@ -201,7 +201,7 @@ def _tune(args) -> int:
         inputs.append({"path": str(path), "sha256": file_sha256(path)})
     with Bar("tune", quiet=args.quiet or args.json) as bar:
         schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
-                              cfg.margins, cfg.stress, cfg.validate.criteria(),
+                              cfg.margins, cfg.stress, cfg.validate.judge(cfg.scenarios),
                               relative_ci=relative_half_widths(identified), n_jobs=args.jobs,
                               scheduler=args.scheduler, progress=bar)
     doc = write_gains(schedule, args.out, rig=rig, controller=cfg.controller, run_id=None,
@@ -265,6 +265,8 @@ def _rig_told(night) -> None:
     params = read_identified(night.run / "identify" / "identified.json")["parameters"]
     for failure in v["failures"]:
         print(f"  FAILED {failure}")
+    for line in v.get("reach", []):
+        print(f"  reach {line}")
     for name in v["unidentified"]:
         note = params[name].get("note") or "no reason given"
         print(f"  {name}: {note if 'not identified' in note else 'not identified: ' + note}")
@@ -326,7 +328,7 @@ def _rollback(args) -> int:
 
 def _validate(args) -> int:
     from lowg.identify.result import read_identified, rig_with
-    from lowg.reports.validate import validate_gains
+    from lowg.reports.validate import reach_lines, validate_gains
     from lowg.tune.table import read_gains
 
     from .nightly import write_validation
@@ -345,6 +347,8 @@ def _validate(args) -> int:
         return 0 if doc["passed"] else 1
     for failure in doc["failures"]:
         print(f"  FAILED {failure}")
+    for line in reach_lines(doc):
+        print(f"  reach {line}")
     print(args.out / "validation.json", "passed" if doc["passed"] else "failed")
     return 0 if doc["passed"] else 1
 

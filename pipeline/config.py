@@ -188,6 +188,7 @@ def _from_document(path: Path, doc: dict) -> LowgConfig:
     )
     _check_loads(cfg)
     _check_signals(cfg.recording)
+    _check_margins(cfg)
     return cfg
 
 
@@ -216,6 +217,16 @@ def _check_loads(cfg: LowgConfig) -> None:
                           "never be judged")
     if loads[-1] > rig.mass_max_kg:
         raise ConfigError(f"{name} goes above [rig] mass_max_kg = {rig.mass_max_kg:g} kg")
+
+
+def _check_margins(cfg: LowgConfig) -> None:
+    """The stress set's longer delay within the delay margin every table keeps: a limit at
+    or below it lets the tuner choose a table on the edge of its own validation."""
+    dm, extra = cfg.margins.min_delay_margin_periods, cfg.stress.extra_delay_periods
+    if not dm > extra:
+        raise ConfigError(f"[margins] min_delay_margin_periods = {dm:g} periods must exceed "
+                          f"[stress] extra_delay_periods = {extra:g}: a table tuned to that "
+                          "margin would be on the stability edge in the stress set's delay case")
 
 
 # A signal the recording layer can take from elsewhere: the load mass from the rig

@@ -32,7 +32,7 @@ import tomli_w
 
 from lowg.identify.result import describe_plant, read_identified, relative_half_widths, rig_with
 from lowg.identify.run import IdentifyError, identify, write_outputs
-from lowg.reports.validate import validate_gains
+from lowg.reports.validate import reach_lines, validate_gains
 from lowg.rig.atomic import atomic_write
 from lowg.rig.errors import LowgError
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
@@ -329,7 +329,7 @@ def _verdict(validation: dict, identified: dict, flags: list[dict], accept_drift
               "needs review" if review else "passed")
     return {"status": status, "passed": bool(validation["passed"]),
             "deployed": False,  # until it is (Runs.commit)
-            "failures": validation["failures"],
+            "failures": validation["failures"], "reach": reach_lines(validation),
             "unidentified": sorted(k for k, v in identified["parameters"].items()
                                    if not v.get("identified")),
             "drift": lines, "accepted_drift": accepted, "review": review}
@@ -356,7 +356,7 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
     rig = rig_with(cfg.rig, identified)
     with stages.stage("tune"), Bar("tune", quiet=req.quiet) as bar:
         schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
-                              cfg.margins, cfg.stress, cfg.validate.criteria(),
+                              cfg.margins, cfg.stress, cfg.validate.judge(cfg.scenarios),
                               relative_ci=relative_half_widths(identified), progress=bar)
         write_gains(schedule, work / "tune", rig=rig, controller=cfg.controller, run_id=run_id,
                     provenance={"inputs": [i for i in inputs if i["used"]],

@@ -47,15 +47,17 @@ class Limits:
     def criteria(self) -> dict:
         return self.validation.get("criteria") or {}
 
-    def peak_n(self, mass_kg: float) -> float | None:
-        """The largest peak error allowed at this load, N (rig.criteria's rule)."""
+    def peak_n(self, mass_kg: float, stress: str = "nominal") -> float | None:
+        """The largest peak error allowed at this load, N (rig.criteria's rule), in the
+        case ``stress`` (the stress set's wider by ``stress_band_factor``)."""
         c = self.criteria
         if "fluctuation_n" not in c:
             return None
+        wider = 1.0 if stress in ("nominal", "halfway") else c.get("stress_band_factor", 1.0)
         if mass_kg >= c.get("max_load_kg", math.inf) and self.gravity_m_s2:
-            return min(c["fluctuation_n"],
-                       c["fluctuation_fraction_at_max_load"] * mass_kg * self.gravity_m_s2)
-        return c["fluctuation_n"]
+            return wider * min(c["fluctuation_n"], c["fluctuation_fraction_at_max_load"]
+                               * mass_kg * self.gravity_m_s2)
+        return wider * c["fluctuation_n"]
 
     def max_load_band_n(self) -> float | None:
         c = self.criteria
@@ -94,7 +96,7 @@ class Limits:
     def tightness(self, case: dict) -> float:
         """How close a judged case is to its limits (1: at a limit; inf: diverged)."""
         m, c = case["metrics"], self.criteria
-        limit = self.peak_n(case["mass_kg"])
+        limit = self.peak_n(case["mass_kg"], case.get("stress", "nominal"))
         if m.get("rms_error_n") is None or limit is None:
             return math.inf if m.get("rms_error_n") is None else 0.0
         if case["scenario"] == "step":
@@ -158,7 +160,34 @@ def why(validation: dict, limits: Limits) -> str:
         return ("<h3>Passed, by these margins</h3><p class=\"muted\">The tightest case of "
                 "each criterion; loop margins: the worst the learned gains may reach.</p>") + \
             _headroom(validation, limits)
-    return "<h3>Failed: what broke, by load</h3>" + _failures(validation, limits)
+    return (_reach(validation) + "<h3>Failed: what broke, by load</h3>"
+            + _failures(validation, limits))
+
+
+def _reach(validation: dict) -> str:
+    """What the rig can reach with the table (a failed validation's ``reach``): per load
+    the band held nominal and in the worst stress case, and the nominal band with the
+    ripple, friction or one period of delay taken away; the effect that limits it."""
+    reach = validation.get("reach") or []
+    if not reach:
+        return ""
+    names = list(reach[0]["without"])
+    rows = [[f"{r['mass_kg']:g} kg", _peak(r["band_nominal_n"]), num(r["limit_n"]),
+             _peak(r["band_stress_n"]), e(r["worst_stress_case"]),
+             *(_peak(r["without"].get(k)) for k in names), e(r["limited_by"] or "-")]
+            for r in reach]
+    return ("<h3>What the rig can reach</h3><p class=\"muted\">The band this table holds "
+            "(the 95th-percentile 10 ms peak over the realisations, N), nominal and in the "
+            "worst stress case, and the nominal band with each effect taken away in turn "
+            "(same table, same realisations): the one that narrows it most limits it.</p>"
+            + table(["load", "nominal", "limit", "worst stress", "where",
+                     *(f"without {k}" for k in names), "limited by"], rows))
+
+
+def _settled(case: dict) -> float | None:
+    """The settling a case is judged on: into its band (validation /3), or into 1 N."""
+    m = case["metrics"]
+    return m.get("settle_band_s", m.get("settle_1n_s"))
 
 
 def _headroom(validation: dict, limits: Limits) -> str:
@@ -179,19 +208,18 @@ def _headroom(validation: dict, limits: Limits) -> str:
 
     peak = [x for x in judged if x["scenario"] in ("paper", "sweep")]
     add("peak error", peak, lambda x: x["metrics"].get("peak_error_n"),
-        lambda x: limits.peak_n(x["mass_kg"]), "N")
+        lambda x: limits.peak_n(x["mass_kg"], x.get("stress", "nominal")), "N")
     top = c.get("max_load_kg")
     if limits.max_load_band_n() is not None:
         add(f"peak error at {top:g} kg (0.2 % band)", [x for x in peak if x["mass_kg"] >= top],
-            lambda x: x["metrics"].get("peak_error_n"), lambda x: limits.peak_n(x["mass_kg"]),
-            "N")
-    add("disturbance back inside 1 N", [x for x in judged if x["scenario"] == "paper"],
-        lambda x: x["metrics"].get("settle_1n_s"), lambda x: c.get("decay_s"), "s")
+            lambda x: x["metrics"].get("peak_error_n"),
+            lambda x: limits.peak_n(x["mass_kg"], x.get("stress", "nominal")), "N")
+    add("disturbance back inside the band", [x for x in judged if x["scenario"] == "paper"],
+        lambda x: _settled(x), lambda x: c.get("decay_s"), "s")
     step = [x for x in judged if x["scenario"] == "step"]
-    add("step: inside 1 N", step, lambda x: x["metrics"].get("settle_1n_s"),
-        lambda x: c.get("step_settle_s"), "s")
+    add("step: inside the band", step, _settled, lambda x: c.get("step_settle_s"), "s")
     add("step: steady error", step, lambda x: abs(x["metrics"].get("steady_error_n") or 0.0),
-        lambda x: limits.peak_n(x["mass_kg"]), "N")
+        lambda x: limits.peak_n(x["mass_kg"], x.get("stress", "nominal")), "N")
     margins = [(m.get("worst") or m.get("start") or {}, m) for m in validation.get("margins", [])]
     for key, name, lim, below in (
             ("gain_margin", "gain margin", "min_gain_margin", False),

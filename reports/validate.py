@@ -5,10 +5,15 @@ set (``rig.stress``: delay + 1 period, sensor lags doubled, friction and damping
 of their spread, the ideal loop), and in each scenario (the paper's validation case, the
 0-3 Hz sweep, the step to m g), four controllers: the paper's PID, PID with feed-forward,
 the row's controller with its learning frozen (its starting PID with feed-forward), and the
-row's controller as tuned (the judged one). A row that diverges or breaks a criterion in
-any case fails the table; so does a row whose starting PID, or any gain its learning may
-reach, breaks the margin limits (``rig.margins``), and the interpolated controller halfway
-between two rows on the plant of that load.
+row's controller as tuned (the judged one), and, for a learning row, its starting PID with
+the learned gains pinned at each corner of their box. Each case runs ``realisations`` noise
+realisations and is judged on its figures over them (``rig.criteria.case_statistics``: the
+95th percentile of each metric), with the paper's criteria in the nominal case and the peak
+limit ``stress_band_factor`` times wider in the stress set's. A row that diverges or breaks
+a criterion in any case, at its tuned gains or at a corner of its box, fails the table; so
+does a row whose starting PID, or any gain its learning may reach, breaks the margin limits
+(``rig.margins``), and the interpolated controller halfway between two rows on the plant of
+that load (nominal criteria).
 
 Metrics are taken on the tension error averaged over ``average_s`` (10 ms, a force
 sensor's bandwidth, as the tuning objective), from the disturbance on (the step: peak from
@@ -28,26 +33,28 @@ from lowg.rig import (
     Controller,
     ControllerConfig,
     FeedForward,
+    FrictionParams,
     RigConfig,
     RigParams,
+    RippleParams,
     Scenario,
     ScenarioConfig,
 )
-from lowg.rig import simulate as simulate_batch
 from lowg.rig._fields import param, validate
 from lowg.rig.criteria import SCENARIOS, Criteria, case_metrics, failures
+from lowg.rig.judge import Judge, JudgeSettings, box_corners, frozen
 from lowg.rig.margins import LoopModel, MarginLimits
-from lowg.rig.metrics import moving_average
 from lowg.rig.simulator import SimSettings
 from lowg.rig.stress import StressSettings, stress_cases
 from lowg.tune.export import controller_of_row, row_at
-from lowg.tune.grid import worst_margins
+from lowg.tune.grid import box_of, worst_margins
 
 __all__ = ["FORMAT", "FORMATS_READ", "ValidateSettings", "adaptation", "case_metrics",
-           "judged_scenarios", "validate_gains"]
+           "judged_scenarios", "reach_lines", "validate_gains"]
 
-FORMAT = "lowg-validation/2"
-FORMATS_READ = ("lowg-validation/1", FORMAT)  # /1: runs before the loop model
+FORMAT = "lowg-validation/3"
+# /1: runs before the loop model; /2: one noise realisation per case
+FORMATS_READ = ("lowg-validation/1", "lowg-validation/2", FORMAT)
 CONTROLLERS = ("pid", "pid_ff", "frozen", "rbf_pid_ff")
 JUDGED = "rbf_pid_ff"
 GAIN_SIGNALS = ("kp_v_per_nm", "ki_v_per_nm_s", "kd_v_s_per_nm")
@@ -67,7 +74,10 @@ class ValidateSettings:
     paper_s: float = param(lo=3.5, hi=1e4, unit="s")
     step_s: float = param(lo=0.5, hi=1e4, unit="s")
     average_s: float = param(lo=0.0, hi=0.05, unit="s")  # a force sensor's bandwidth at most
-    monte_carlo_n: int = param(lo=16, hi=10**5)  # floors: docs/nightly.md, "Safety floors"
+    realisations: int = param(lo=8, hi=10**4)  # floors: docs/nightly.md, "Safety floors"
+    quantile: float = param(lo=0.9, hi=1.0)
+    stress_band_factor: float = param(lo=1.0, hi=3.0)
+    monte_carlo_n: int = param(lo=16, hi=10**5)
     min_pass_rate: float = param(lo=0.9, hi=1.0)
     seed: int = param(lo=0, hi=2**63)
 
@@ -78,6 +88,13 @@ class ValidateSettings:
         """The criteria a judged run must meet (rig.criteria)."""
         return Criteria(self.fluctuation_n, self.fluctuation_fraction_at_max_load,
                         self.max_load_kg, self.decay_s, self.step_settle_s)
+
+    def judge(self, scenarios: ScenarioConfig) -> JudgeSettings:
+        """How a case is judged (rig.judge): the scenarios, the criteria (the stress set's
+        with the peak limit widened), the realisations and their quantile."""
+        return JudgeSettings(judged_scenarios(scenarios, self), self.criteria(),
+                             self.criteria().widened(self.stress_band_factor), self.seed,
+                             self.realisations, self.quantile, self.average_s)
 
 
 def judged_scenarios(sc: ScenarioConfig, s: ValidateSettings) -> dict[str, tuple[Scenario, float]]:
@@ -97,45 +114,13 @@ def _draws(doc: dict, n: int, seed: int) -> list[dict[str, float]]:
     return [dict(zip(names, (lo + row * (hi - lo)).tolist(), strict=True)) for row in u]
 
 
-def _frozen(tuned: Controller) -> Controller:
-    """The tuned controller with its learning frozen: its starting PID with feed-forward."""
-    return dataclasses.replace(tuned, kind="pid", net=None, learning=None)
-
-
-class _Runner:
-    """Simulates one set of controllers on one plant in every scenario: the metrics of each
-    and, where asked, the traces."""
-
-    def __init__(self, scenarios: ScenarioConfig, simulator: SimSettings,
-                 s: ValidateSettings) -> None:
-        self.cases = judged_scenarios(scenarios, s)
-        self.simulator, self.s = simulator, s
-
-    def run(self, plants: RigParams | Sequence[RigParams], controllers: Sequence[Controller],
-            scenario: str, signals: Sequence[str] = ()) -> tuple[list[dict], object, np.ndarray]:
-        """Metrics of each (plant, controller) pair in one scenario, the raw result and the
-        averaged errors."""
-        sc, start = self.cases[scenario]
-        seed = self.s.seed + SCENARIOS.index(scenario)
-        r = simulate_batch(plants, list(controllers), sc, seed,
-                           signals=["tension_n", "reference_n", *signals],
-                           settings=self.simulator)
-        ts = controllers[0].sample_time_s
-        e = moving_average(r.tension_error_n, max(1, round(self.s.average_s / ts)))
-        ps = plants if isinstance(plants, Sequence) else [plants] * len(controllers)
-        metrics = [case_metrics(e[j], r.time_s, scenario, start, p.weight_n,
-                                self.s.fluctuation_fraction_at_max_load)
-                   for j, p in enumerate(ps)]
-        return metrics, r, e
-
-
 def validate_gains(gains: dict, rig: RigConfig, identified: dict | None,
                    controller: ControllerConfig, scenarios: ScenarioConfig,
                    simulator: SimSettings, s: ValidateSettings, limits: MarginLimits,
                    stress: StressSettings) -> tuple[dict, dict]:
-    """The lowg-validation/2 document and the traces (key -> array, docs/nightly.md)."""
-    runner = _Runner(scenarios, simulator, s)
-    cases, improvement, margins, traces = [], [], [], {}
+    """The lowg-validation/3 document and the traces (key -> array, docs/nightly.md)."""
+    runner = Judge(s.judge(scenarios), simulator)
+    cases, improvement, margins, corners, traces = [], [], [], [], {}
     relative_ci = relative_half_widths(identified)
     ts = controller.sample_time_s
     for row in gains["rows"]:
@@ -144,48 +129,124 @@ def validate_gains(gains: dict, rig: RigConfig, identified: dict | None,
         tuned = controller_of_row(gains, row)
         ctrls = {"pid": controller.pid_controller(),
                  "pid_ff": controller.pid_controller(FeedForward.from_motor(plant.motor)),
-                 "frozen": _frozen(tuned), JUDGED: tuned}
+                 "frozen": frozen(tuned), JUDGED: tuned}
         margins.append(_margins(plant, tuned, ts, limits, traces))
+        pinned = box_corners(tuned, box_of(tuned.learning, ts))
+        learns = bool(pinned)
         for case in stress_cases(plant, stress, relative_ci):
+            nominal = case.name == "nominal"
+            criteria = runner.s.criteria_of(stress=not nominal)
             for name in SCENARIOS:
-                nominal = case.name == "nominal"
-                ms, r, e = runner.run(case.plant, list(ctrls.values()), name,
-                                      GAIN_SIGNALS if nominal else ())
-                by = {}
-                for j, (cname, m) in enumerate(zip(ctrls, ms, strict=True)):
+                # Over the realisations: the judged controller, its frozen self (a fixed
+                # row is its frozen self), the corners of its box, and the paper's
+                # controllers in the nominal case; in a stress case those on one.
+                many = {k: c for k, c in ctrls.items() if k == JUDGED or (
+                    k == "frozen" and learns) or (nominal and k != "frozen")}
+                ms, r, e, first = runner.run(case.plant, [*many.values(), *pinned.values()],
+                                             name, GAIN_SIGNALS if nominal else (),
+                                             stress=not nominal)
+                got = dict(zip(many, ms, strict=False))
+                at = dict(zip(many, first, strict=False))
+                if not nominal:
+                    got |= dict(zip(("pid", "pid_ff"), runner.run(
+                        case.plant, [ctrls["pid"], ctrls["pid_ff"]], name, stress=True,
+                        realisations=False)[0], strict=True))
+                got.setdefault("frozen", got[JUDGED])
+                at.setdefault("frozen", at[JUDGED])
+                for cname in ctrls:
+                    m = got[cname]
                     judged = cname == JUDGED
-                    fails = failures(m, name, mass, plant.weight_n, s.criteria()) if judged else []
+                    fails = failures(m, name, mass, plant.weight_n, criteria) if judged else []
                     cases.append({"mass_kg": mass, "stress": case.name, "scenario": name,
                                   "controller": cname, "metrics": m, "judged": judged,
                                   "passed": not fails, "failures": fails})
-                    by[cname] = m
                     if nominal:
                         key = f"{mass:g}kg/{name}/{cname}"
                         traces[f"{key}/time_s"] = r.time_s
-                        traces[f"{key}/tension_error_n"] = e[j]
-                        if cname == JUDGED:
+                        traces[f"{key}/tension_error_n"] = e[at[cname]]
+                        if judged:
                             for sig in GAIN_SIGNALS:
-                                traces[f"{key}/{sig}"] = r[sig][j]
+                                traces[f"{key}/{sig}"] = r[sig][at[cname]]
+                for label, m in zip(pinned, ms[len(many):], strict=True):
+                    fails = failures(m, name, mass, plant.weight_n, criteria)
+                    corners.append({"mass_kg": mass, "stress": case.name, "scenario": name,
+                                    "corner": label, "metrics": m, "passed": not fails,
+                                    "failures": fails})
                 if nominal:
                     improvement.append({"mass_kg": mass, "scenario": name,
-                                        "deviation_pct": _gain(by["pid"]["peak_error_n"],
-                                                               by[JUDGED]["peak_error_n"]),
-                                        "settling_pct": _gain(by["pid"]["settle_1n_s"],
-                                                              by[JUDGED]["settle_1n_s"])})
+                                        "deviation_pct": _gain(got["pid"]["peak_error_n"],
+                                                               got[JUDGED]["peak_error_n"]),
+                                        "settling_pct": _gain(got["pid"]["settle_1n_s"],
+                                                              got[JUDGED]["settle_1n_s"])})
     cases += _halfway(gains, rig, runner, s)
     robustness = _robustness(gains, rig, identified, runner, s)
     failed = [f"{c['mass_kg']:g} kg, {c['stress']}, {c['scenario']}: {f}"
               for c in cases for f in c["failures"]]
+    failed += [f"{c['mass_kg']:g} kg, {c['stress']}, {c['scenario']}, learned gains pinned "
+               f"at {c['corner']}: {f}" for c in corners for f in c["failures"]]
     failed += [f"{m['mass_kg']:g} kg, margins: {f}" for m in margins for f in m["failures"]]
     failed += [f"{r['mass_kg']:g} kg, {r['scenario']}: robustness pass rate "
                f"{r['pass_rate']:.0%} below {s.min_pass_rate:.0%}"
                for r in robustness if not r["passed"]]
+    reach = _reach(gains, rig, cases, runner) if failed else []
     doc = {"format": FORMAT, "passed": not failed,
-           "criteria": {**dataclasses.asdict(s.criteria()), "min_pass_rate": s.min_pass_rate},
+           "criteria": {**dataclasses.asdict(s.criteria()), "min_pass_rate": s.min_pass_rate,
+                        "realisations": s.realisations, "quantile": s.quantile,
+                        "stress_band_factor": s.stress_band_factor},
            "margin_limits": dataclasses.asdict(limits), "stress": dataclasses.asdict(stress),
-           "cases": cases, "margins": margins, "improvement": improvement,
-           "adaptation": adaptation(cases), "robustness": robustness, "failures": failed}
+           "cases": cases, "corners": corners, "margins": margins,
+           "improvement": improvement, "adaptation": adaptation(cases),
+           "robustness": robustness, "reach": reach, "failures": failed}
     return doc, traces
+
+
+BANDED = ("paper", "sweep")  # the scenarios whose peak makes the band a table holds
+WITHOUT = ("ripple", "friction", "one period of delay")  # what _reach takes away
+
+
+def _band(cases: Sequence[dict], mass_kg: float, nominal: bool) -> tuple[float | None, str]:
+    """The band the judged row holds at one load, N (its largest peak figure over the
+    paper's case and the sweep; None: diverged), nominal or over the stress set, and the
+    case that sets it."""
+    worst, where = 0.0, ""
+    for c in cases:
+        if (c["mass_kg"] == mass_kg and c["judged"] and c["scenario"] in BANDED
+                and (c["stress"] == "nominal") == nominal and c["stress"] != "halfway"):
+            peak = c["metrics"]["peak_error_n"]
+            if peak is None:
+                return None, f"{c['stress']}, {c['scenario']}"
+            if peak >= worst:
+                worst, where = peak, f"{c['stress']}, {c['scenario']}"
+    return worst, where
+
+
+def _reach(gains: dict, rig: RigConfig, cases: Sequence[dict], runner: Judge) -> list[dict]:
+    """What the rig can reach with this table, per load, when it fails: the band it holds
+    (the peak figure, nominal and in the worst stress case) and the nominal band with each
+    effect taken away in turn (the ripple, friction, one period of the loop's delay; the
+    same table and realisations), the effect whose removal narrows it most named as the one
+    that limits it."""
+    out = []
+    for row in gains["rows"]:
+        mass = float(row["mass_kg"])
+        plant, tuned = rig.at_mass(mass), controller_of_row(gains, row)
+        nominal, _ = _band(cases, mass, nominal=True)
+        stress, where = _band(cases, mass, nominal=False)
+        plants = {"ripple": plant.replace(ripple=RippleParams.none()),
+                  "friction": plant.replace(friction=FrictionParams.none())}
+        if plant.loop.delay_periods >= 1.0:
+            plants[WITHOUT[2]] = plant.replace(loop=plant.loop.replace(
+                delay_periods=plant.loop.delay_periods - 1.0))
+        without = {}
+        for what, p in plants.items():
+            peaks = [runner.run(p, [tuned], name)[0][0]["peak_error_n"] for name in BANDED]
+            without[what] = None if None in peaks else max(peaks)
+        narrowed = {k: v for k, v in without.items() if v is not None}
+        out.append({"mass_kg": mass, "band_nominal_n": nominal, "band_stress_n": stress,
+                    "worst_stress_case": where, "without": without,
+                    "limited_by": min(narrowed, key=narrowed.get) if narrowed else None,
+                    "limit_n": runner.s.criteria.peak_limit_n(mass, plant.weight_n)})
+    return out
 
 
 def _margins(plant: RigParams, tuned: Controller, sample_time_s: float, limits: MarginLimits,
@@ -216,7 +277,7 @@ def _margins(plant: RigParams, tuned: Controller, sample_time_s: float, limits: 
             "passed": not fails, "failures": fails}
 
 
-def _halfway(gains: dict, rig: RigConfig, runner: _Runner, s: ValidateSettings) -> list[dict]:
+def _halfway(gains: dict, rig: RigConfig, runner: Judge, s: ValidateSettings) -> list[dict]:
     """The interpolated controller halfway between each pair of rows, on that load's nominal
     plant, in every scenario (judged)."""
     masses = np.array([r["mass_kg"] for r in gains["rows"]])
@@ -225,7 +286,7 @@ def _halfway(gains: dict, rig: RigConfig, runner: _Runner, s: ValidateSettings) 
         plant = rig.at_mass(float(m))
         tuned = controller_of_row(gains, row_at(gains, float(m)))
         for name in SCENARIOS:
-            (met,), _, _ = runner.run(plant, [tuned], name)
+            (met,), _, _, _ = runner.run(plant, [tuned], name)
             fails = failures(met, name, float(m), plant.weight_n, s.criteria())
             out.append({"mass_kg": float(m), "stress": "halfway", "scenario": name,
                         "controller": JUDGED, "metrics": met, "judged": True,
@@ -273,7 +334,7 @@ def _gain(pid: float | None, tuned: float | None) -> float | None:
     return 100.0 * (1.0 - tuned / pid)
 
 
-def _robustness(gains: dict, rig: RigConfig, identified: dict | None, runner: _Runner,
+def _robustness(gains: dict, rig: RigConfig, identified: dict | None, runner: Judge,
                 s: ValidateSettings) -> list:
     """The judged controller on plants drawn within the identified intervals, per row and
     scenario: pass rate and the worst case (the largest peak; a diverged draw is the
@@ -287,7 +348,8 @@ def _robustness(gains: dict, rig: RigConfig, identified: dict | None, runner: _R
         tuned = controller_of_row(gains, row)
         plants = [r.at_mass(mass) for r in rigs]
         for name in SCENARIOS:
-            metrics, _, _ = runner.run(plants, [tuned] * len(plants), name)
+            metrics, _, _, _ = runner.run(plants, [tuned] * len(plants), name,
+                                          realisations=False)
             passed = [not failures(m, name, mass, p.weight_n, s.criteria())
                       for m, p in zip(metrics, plants, strict=True)]
             worst = max(metrics, key=lambda m: np.inf if m["peak_error_n"] is None
@@ -297,3 +359,21 @@ def _robustness(gains: dict, rig: RigConfig, identified: dict | None, runner: _R
                         "worst": worst, "passed": rate >= s.min_pass_rate})
     return out
 
+
+
+def _n(value: float | None) -> str:
+    return "diverges" if value is None else f"{value:.3g} N"
+
+
+def reach_lines(validation: dict) -> list[str]:
+    """The validation's ``reach`` (a failed table: what the rig can reach, per load) as
+    lines for a terminal: the band held nominal and in the worst stress case beside the
+    limit, and what limits it."""
+    out = []
+    for r in validation.get("reach", []):
+        others = ", ".join(f"without {k} {_n(v)}" for k, v in r["without"].items())
+        out.append(f"{r['mass_kg']:g} kg: holds {_n(r['band_nominal_n'])} nominal against "
+                   f"{r['limit_n']:.3g} N, {_n(r['band_stress_n'])} in the worst stress case "
+                   f"({r['worst_stress_case']}); limited by "
+                   f"{r['limited_by'] or 'every effect alike'} ({others})")
+    return out

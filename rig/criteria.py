@@ -10,18 +10,31 @@ Criteria (defaults from the paper's indicators, data/rig.toml [validate]): the p
 ``max_load_kg`` and above, in the paper's case and the sweep; the paper's case back inside
 1 N within ``decay_s``; the step inside 1 N within ``step_settle_s`` with a steady error
 inside the same limit.
+
+A judged case is run over several noise realisations (the sensors' noise and the ripple's
+random part), and its figure for each metric is a quantile over them (the 95th percentile
+by default, ``[validate] quantile``): the order statistic, with a distribution-free 95 %
+interval from the binomial law (:func:`case_statistics`). A realisation that diverges fails
+the case whatever the others do. In the stress set's cases the peak limit is widened by
+``stress_band_factor`` (:meth:`Criteria.widened`).
 """
 
-from collections.abc import Mapping
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.stats
 
 from .metrics import settling_time_s, steady_error
 
-__all__ = ["SCENARIOS", "Criteria", "case_metrics", "failures"]
+__all__ = ["METRICS", "SCENARIOS", "Criteria", "case_metrics", "case_statistics", "failures",
+           "realisation_seeds"]
 
 SCENARIOS = ("paper", "sweep", "step")  # the judged scenarios, by the names reports use
+METRICS = ("peak_error_n", "rms_error_n", "settle_1n_s", "settle_band_s", "settle_fraction_s",
+           "steady_error_n")
 
 
 @dataclass(frozen=True)
@@ -40,18 +53,67 @@ class Criteria:
             return min(self.fluctuation_n, self.fluctuation_fraction_at_max_load * weight_n)
         return self.fluctuation_n
 
+    def widened(self, factor: float) -> "Criteria":
+        """These criteria with the peak limit ``factor`` times wider (the stress set's)."""
+        return dataclasses.replace(
+            self, fluctuation_n=factor * self.fluctuation_n,
+            fluctuation_fraction_at_max_load=factor * self.fluctuation_fraction_at_max_load)
+
+
+def realisation_seeds(seed: int, scenario: str, n: int) -> list[int]:
+    """The noise seeds of a judged case's ``n`` realisations, from the configured seed and
+    the scenario: the same for every row, stress case and controller (common random
+    numbers, so that controllers are compared on the same noise)."""
+    ss = np.random.SeedSequence([seed, SCENARIOS.index(scenario)])
+    return [int(v) for v in ss.generate_state(n, np.uint32)]
+
+
+def _order_statistic(values: np.ndarray, k: int) -> float | None:
+    """The k-th smallest of ``values`` (1-based), None outside 1..n or where infinite."""
+    if not 1 <= k <= len(values):
+        return None
+    return _finite(np.sort(values)[k - 1])
+
+
+def case_statistics(runs: Sequence[Mapping[str, float | None]], quantile: float
+                    ) -> dict:
+    """A judged case's figures over its realisations (each a :func:`case_metrics` dict):
+    per metric the ``quantile`` as an order statistic (the ceil(q n)-th smallest; a
+    settling that never happens counts as infinite, the steady error by its size) and,
+    under ``ci95``, the distribution-free 95 % interval of that quantile (order statistics
+    from the binomial law; None where the realisations cannot bound it: with 32 of them the
+    95th percentile has no upper bound below the largest); ``realisations`` and how many
+    ``diverged``. Any divergence: every figure None."""
+    n = len(runs)
+    diverged = sum(r["rms_error_n"] is None for r in runs)
+    out: dict = {"realisations": n, "diverged": diverged, "quantile": quantile}
+    if diverged:
+        return out | dict.fromkeys(METRICS) | {"ci95": {k: [None, None] for k in METRICS}}
+    k = max(1, math.ceil(quantile * n))
+    lo = int(scipy.stats.binom.ppf(0.025, n, quantile))  # P(B <= lo - 1) <= 2.5 %
+    hi = int(scipy.stats.binom.ppf(0.975, n, quantile)) + 1
+    out["ci95"] = {}
+    for name in METRICS:
+        v = np.array([np.inf if r[name] is None else abs(r[name]) if name == "steady_error_n"
+                      else r[name] for r in runs], float)
+        out[name] = _order_statistic(v, k)
+        out["ci95"][name] = [_order_statistic(v, lo), _order_statistic(v, hi)]
+    return out
+
 
 def _finite(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
 def case_metrics(error_n: np.ndarray, time_s: np.ndarray, scenario: str, start_s: float,
-                 weight_n: float, fraction: float) -> dict[str, float | None]:
-    """Peak, RMS, settling into +-1 N and +-fraction m g, steady error of one averaged
-    error trace, N and s (a settling that never happens, or a diverged run: None)."""
+                 weight_n: float, fraction: float, band_n: float = 1.0
+                 ) -> dict[str, float | None]:
+    """Peak, RMS, settling into +-1 N, into the case's band +-``band_n`` (the criteria's
+    ``fluctuation_n``: 1 N, or the stress set's wider band) and into +-fraction m g, steady
+    error of one averaged error trace, N and s (a settling that never happens, or a diverged
+    run: None)."""
     if not np.all(np.isfinite(error_n)):
-        return {"peak_error_n": None, "rms_error_n": None, "settle_1n_s": None,
-                "settle_fraction_s": None, "steady_error_n": None}
+        return dict.fromkeys(METRICS)
     after = time_s >= start_s
     peak_from = after
     if scenario == "step":  # the rise is not an error to judge: from the first arrival on
@@ -62,6 +124,7 @@ def case_metrics(error_n: np.ndarray, time_s: np.ndarray, scenario: str, start_s
             else None,
             "rms_error_n": float(np.sqrt(np.mean(e**2))),
             "settle_1n_s": _finite(settling_time_s(error_n, time_s, 1.0, after_s=start_s)),
+            "settle_band_s": _finite(settling_time_s(error_n, time_s, band_n, after_s=start_s)),
             "settle_fraction_s": _finite(settling_time_s(error_n, time_s, fraction * weight_n,
                                                          after_s=start_s)),
             "steady_error_n": steady_error(error_n, time_s)}
@@ -69,22 +132,27 @@ def case_metrics(error_n: np.ndarray, time_s: np.ndarray, scenario: str, start_s
 
 def failures(m: Mapping[str, float | None], scenario: str, mass_kg: float, weight_n: float,
              c: Criteria) -> list[str]:
-    """What a judged run breaks, each as a phrase naming the metric and the limit."""
+    """What a judged run, or a case's figures over its realisations
+    (:func:`case_statistics`), breaks: each as a phrase naming the metric and the limit."""
+    if m.get("diverged"):
+        return [f"diverged in {m['diverged']} of {m['realisations']} realisations"]
     if m["rms_error_n"] is None:
         return ["diverged"]
     limit = c.peak_limit_n(mass_kg, weight_n)
+    settle = m.get("settle_band_s", m["settle_1n_s"])  # into the case's band (/2: into 1 N)
+    band = f"{c.fluctuation_n:.3g} N"
     out = []
     if scenario == "step":
         if abs(m["steady_error_n"]) > limit:
             out.append(f"steady error {_beyond(m['steady_error_n'], limit)}")
-        if m["settle_1n_s"] is None or m["settle_1n_s"] > c.step_settle_s:
-            out.append(f"settling into 1 N {_s(m['settle_1n_s'])} beyond {c.step_settle_s:g} s")
+        if settle is None or settle > c.step_settle_s:
+            out.append(f"settling into {band} {_s(settle)} beyond {c.step_settle_s:g} s")
         return out
     if m["peak_error_n"] is None or m["peak_error_n"] > limit:
         out.append("peak error none" if m["peak_error_n"] is None
                    else f"peak error {_beyond(m['peak_error_n'], limit)}")
-    if scenario == "paper" and (m["settle_1n_s"] is None or m["settle_1n_s"] > c.decay_s):
-        out.append(f"disturbance decayed into 1 N {_s(m['settle_1n_s'])} beyond {c.decay_s:g} s")
+    if scenario == "paper" and (settle is None or settle > c.decay_s):
+        out.append(f"disturbance decayed into {band} {_s(settle)} beyond {c.decay_s:g} s")
     return out
 
 

@@ -45,7 +45,7 @@ class MarginLimits:
     # Floors (lo, hi): below them a "margin" no longer guards anything (docs/nightly.md).
     min_gain_margin: float = param(2.0, lo=1.5, hi=100.0)
     min_phase_margin_deg: float = param(35.0, lo=20.0, hi=90.0, unit="deg")
-    min_delay_margin_periods: float = param(1.0, lo=0.5, hi=100.0, unit="control periods")
+    min_delay_margin_periods: float = param(2.0, lo=0.5, hi=100.0, unit="control periods")
     max_sensitivity_peak: float = param(2.0, lo=1.0, hi=4.0)
 
     def __post_init__(self) -> None:

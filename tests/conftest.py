@@ -83,13 +83,26 @@ def hand_schedule(cfg):
 
 
 @pytest.fixture(scope="session")
-def small():
+def lab_criteria():
+    """--set overrides of a lab whose requirement is looser than the paper's: the tests of
+    the store, the command line and the report need a night that passes on a small tuning
+    budget (the 95th percentile over realisations of the paper's 1 N sits at the limit
+    there); what the paper's criteria reach is measured by bench/unseen_rigs.py and the
+    figures of docs/."""
+    return ["validate.fluctuation_n=3.0", "validate.fluctuation_fraction_at_max_load=0.01",
+            "validate.decay_s=2.5", "validate.step_settle_s=3.0"]
+
+
+@pytest.fixture(scope="session")
+def small(lab_criteria):
     """--set overrides of a small nightly that still runs every stage (seconds)."""
     return ["tune.loads_kg=[10.0, 50.0]", "tune.aco_ants=6", "tune.aco_iterations=2",
             "tune.excitation_s=2.0", "tune.objective_seeds=1", "tune.screen_keep=2",
             "tune.grid_kp_fraction=[0.75, 1.0]", "tune.grid_integral_corner_rad_s=[50.0, 100.0]",
             "tune.grid_derivative_time_s=[0.00015]", "tune.grid_eta_p=[0.0, 30.0]",
-            "tune.grid_eta_i=[0.0]", "tune.grid_eta_d=[0.0]", "tune.grid_dead_zone_n=[0.3]"]
+            "tune.grid_eta_i=[0.0]", "tune.grid_eta_d=[0.0]", "tune.grid_dead_zone_n=[0.3]",
+            "tune.check_realisations=4", "tune.final_checks=2", "validate.realisations=8",
+            *lab_criteria]
 
 
 @pytest.fixture(scope="session")

@@ -34,7 +34,8 @@ SMALL = ["tune.loads_kg=[10.0, 50.0]", "tune.aco_ants=6", "tune.aco_iterations=2
          "tune.excitation_s=2.0", "tune.validation_s=4.0", "tune.objective_seeds=1",
          "tune.n_jobs=1", "tune.grid_integral_corner_rad_s=[50.0, 100.0]",
          "tune.grid_derivative_time_s=[0.0]", "tune.grid_eta_p=[0.0, 30.0]",
-         "tune.grid_eta_i=[5.0]", "tune.grid_eta_d=[100.0]", "tune.grid_dead_zone_n=[0.3]"]
+         "tune.grid_eta_i=[5.0]", "tune.grid_eta_d=[100.0]", "tune.grid_dead_zone_n=[0.3]",
+         "tune.check_realisations=4", "tune.final_checks=2", "validate.realisations=8"]
 
 
 def _write_json(path: Path, doc) -> None:
@@ -42,7 +43,7 @@ def _write_json(path: Path, doc) -> None:
 
 
 @pytest.fixture(scope="module")
-def report_run(cfg, tmp_path_factory) -> Path:
+def report_run(cfg, lab_criteria, tmp_path_factory) -> Path:
     """The second nightly run on a short simulated day with one unreadable recording: the
     first (passed, deployed) gives it a history, previous values and a deployed table."""
     day, runs = tmp_path_factory.mktemp("day"), tmp_path_factory.mktemp("runs")
@@ -50,9 +51,10 @@ def report_run(cfg, tmp_path_factory) -> Path:
         simulate_experiment(cfg.experiments(), experiment, 30.0, day / f"{experiment}.mcap",
                             duration_s=14.0, seed=k, start_ns=EPOCH_NS + k * 3600 * 10**9)
     (day / "broken.mcap").write_bytes(b"not a recording")
-    code, first = run_nightly(runs, logs=day, overrides=[*SMALL, "tune.grid_kp_fraction=[1.0]"])
+    small = [*SMALL, *lab_criteria]
+    code, first = run_nightly(runs, logs=day, overrides=[*small, "tune.grid_kp_fraction=[1.0]"])
     assert code == 0, (first / "log.txt").read_text()
-    code, run = run_nightly(runs, logs=day, overrides=[*SMALL, "tune.grid_kp_fraction=[0.75]"])
+    code, run = run_nightly(runs, logs=day, overrides=[*small, "tune.grid_kp_fraction=[0.75]"])
     assert code == 0, (run / "log.txt").read_text()
     (run / "config.toml").write_text(DEFAULT_RIG_CONFIG.read_text())  # as the runs store will
     render_report(run)
@@ -60,11 +62,11 @@ def report_run(cfg, tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def failed_run(report_run) -> Path:
+def failed_run(report_run, lab_criteria) -> Path:
     """A third night on the same day whose stricter criterion (a 0.25 N band) fails."""
     code, run = run_nightly(report_run.parent, logs=Path(json.loads(
         (report_run / "run.json").read_text())["logs"]), overrides=[
-        *SMALL, "tune.grid_kp_fraction=[0.75]", "validate.fluctuation_n=0.25"])
+        *SMALL, *lab_criteria, "tune.grid_kp_fraction=[0.75]", "validate.fluctuation_n=0.25"])
     assert code == 1
     return run
 

@@ -5,6 +5,7 @@ at once and kill -9 (Must show 5): tests/test_faults.py."""
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -37,7 +38,7 @@ RIGS = {"B-7": ["friction.coulomb_pos_nm=2.6", "friction.coulomb_neg_nm=2.3",
 # which rig's table goes where. How far the tuning reaches on unseen rigs with the paper's
 # criteria: bench/unseen_rigs.py.
 CRITERIA = {"fluctuation_n": 3.0, "fluctuation_fraction_at_max_load": 0.01, "decay_s": 2.5,
-            "step_settle_s": 3.0}
+            "step_settle_s": 3.0, "realisations": 8}
 MASS_KG = 50.0
 
 
@@ -350,7 +351,8 @@ def test_history_lists_every_rig_and_rollback_needs_a_rig_among_several(lab):
     row = done.stdout.splitlines()[1]
     assert row.endswith("passed; deployed, deployed now")
     assert "friction.coulomb_pos_nm 2.59" in done.stdout.splitlines()[2]
-    assert done.stdout.splitlines()[3].startswith("    judged peaks (N): 10kg/paper 0.")
+    assert re.match(r"    judged peaks \(N\): 10kg/paper \d+\.\d+, 10kg/sweep \d+\.\d+",
+                    done.stdout.splitlines()[3])
     _one_line(_lowg("rollback", "--runs", str(runs)), 2,
               f"lowg: error: {runs}: holds the runs of rigs B-7, C-2: name one with --rig")
     _one_line(_lowg("history", "--runs", str(runs), "--rig", "X-1"), 2,

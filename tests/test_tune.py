@@ -21,12 +21,12 @@ def small(cfg):
         validation_s=4.0, objective_seeds=1, grid_kp_fraction=(0.5, 1.0),
         grid_integral_corner_rad_s=(50.0, 200.0), grid_derivative_time_s=(0.0,),
         grid_eta_p=(0.0, 10.0), grid_eta_i=(0.0,), grid_eta_d=(0.0,), grid_dead_zone_n=(0.3,),
-        screen_keep=4)
+        screen_keep=4, final_checks=2, check_realisations=4)
 
 
 def _tune(cfg, s, **kwargs):
     return tune_loads(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, s, cfg.margins,
-                      cfg.stress, cfg.validate.criteria(), **kwargs)
+                      cfg.stress, cfg.validate.judge(cfg.scenarios), **kwargs)
 
 
 @pytest.fixture(scope="module")

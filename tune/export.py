@@ -61,6 +61,7 @@ __all__ = [
     "file_sha256",
     "gain_table",
     "loop_of",
+    "net_of_row",
     "row_at",
     "write_gains",
 ]
@@ -227,6 +228,14 @@ def row_at(doc: Mapping, mass_kg: float) -> dict[str, float]:
     return {"mass_kg": float(mass_kg), **GainSchedule(masses, cols, {}).at(float(mass_kg))}
 
 
+def net_of_row(row: Mapping[str, float]) -> RBFNet:
+    """The start net of one row: centres, widths and weights."""
+    return RBFNet(np.array([[row[f"rbf_centre_{j}_{i}"] for i in range(INPUTS)]
+                            for j in range(HIDDEN)]),
+                  np.array([row[f"rbf_width_{j}"] for j in range(HIDDEN)]),
+                  np.array([row[f"rbf_weight_{j}"] for j in range(HIDDEN)]))
+
+
 def controller_of_row(doc: Mapping, row: Mapping[str, float]) -> Controller:
     """The RBF-PID with feed-forward that one row of the table ``doc`` describes (a row of
     ``doc["rows"]`` or :func:`row_at`): the controller at that load, from the table alone."""
@@ -242,11 +251,7 @@ def controller_of_row(doc: Mapping, row: Mapping[str, float]) -> Controller:
         kd_max=row["kd_max_v_s_per_nm"] / ts, min_width=c["rbf_min_width"],
         dead_zone_rule=c["dead_zone_rule"], kp_min=row["kp_min_v_per_nm"],
         ki_min=row["ki_min_v_per_nm_s"] * ts, kd_min=row["kd_min_v_s_per_nm"] / ts)
-    net = RBFNet(np.array([[row[f"rbf_centre_{j}_{i}"] for i in range(INPUTS)]
-                           for j in range(HIDDEN)]),
-                 np.array([row[f"rbf_width_{j}"] for j in range(HIDDEN)]),
-                 np.array([row[f"rbf_weight_{j}"] for j in range(HIDDEN)]))
     ff = FeedForward(row["ff_accel_v_s2_per_m"], row["ff_velocity_v_s_per_m"])
-    return Controller("rbf_pid", gains, ts, ff, net, learning,
+    return Controller("rbf_pid", gains, ts, ff, net_of_row(row), learning,
                       drum_radius_m=c["drum_radius_m"],
                       voltage_limit_v=loop_of(doc).voltage_limit_v)

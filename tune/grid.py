@@ -32,9 +32,9 @@ from lowg.rig.simulator import SimSettings
 
 from .objective import Objective
 
-__all__ = ["GridPoint", "box_of", "finalists", "grid_points", "learned_bounds",
-           "learned_ranges", "margin_limited_kp", "row_box", "score_candidates",
-           "worst_margins"]
+__all__ = ["GridPoint", "box_columns", "box_of", "finalists", "fixed", "grid_points",
+           "learned_bounds", "learned_ranges", "margin_limited_kp", "row_box",
+           "score_candidates", "shrunk", "with_box", "worst_margins"]
 
 LEARNED = ("kp", "ki", "kd")  # the gains, in the order of the rates eta_p, eta_i, eta_d
 _SEARCH_STEPS = 14  # bisection steps: 1/16000 of the searched range
@@ -174,14 +174,39 @@ def row_box(model: LoopModel, gains: PIDGains, learning: LearningSettings,
     learned = [rate > 0 for rate in (learning.eta_p, learning.eta_i, learning.eta_d)]
     ranges = learned_ranges(model, [gains], limits, cap=4.0)[0]
     box = learned_bounds(model, gains, learned, ranges, limits)
-    boxed = _learning_with_box(learning, {}, box, model.sample_time_s)
+    return box_columns(model, gains, _learning_with_box(learning, {}, box, model.sample_time_s))
+
+
+def box_columns(model: LoopModel, gains: PIDGains, learning: LearningSettings
+                ) -> dict[str, float]:
+    """The columns of a table row for the box ``learning`` holds (continuous units), the
+    start's margins and the worst over the box."""
+    box = box_of(learning, model.sample_time_s)
     start = model.margins(gains)
-    worst = worst_margins(model, gains, boxed, model.sample_time_s)
+    worst = worst_margins(model, gains, learning, model.sample_time_s)
     return {"kp_min_v_per_nm": box["kp"][0], "kp_max_v_per_nm": box["kp"][1],
             "ki_min_v_per_nm_s": box["ki"][0], "ki_max_v_per_nm_s": box["ki"][1],
             "kd_min_v_s_per_nm": box["kd"][0], "kd_max_v_s_per_nm": box["kd"][1],
             **{k: float(getattr(start, k)) for k in MARGIN_KEYS},
             **{f"worst_{k}": float(worst[k]) for k in MARGIN_KEYS}}
+
+
+def shrunk(point: GridPoint, fraction: float, sample_time_s: float) -> GridPoint:
+    """``point`` with its learned gains' box shrunk toward the start: each end at
+    ``fraction`` of its distance from the start."""
+    start = _start(point.gains)
+    box = {n: tuple(start[n] + fraction * (end - start[n]) for end in ends)
+           for n, ends in box_of(point.learning, sample_time_s).items()}
+    return dataclasses.replace(point, learning=_learning_with_box(point.learning, {}, box,
+                                                                  sample_time_s))
+
+
+def fixed(point: GridPoint, sample_time_s: float) -> GridPoint:
+    """``point`` learning nothing: its starting PID (with feed-forward), its box the start
+    itself; a fixed row."""
+    point = shrunk(point, 0.0, sample_time_s)
+    return dataclasses.replace(point, learning=dataclasses.replace(
+        point.learning, eta_p=0.0, eta_i=0.0, eta_d=0.0))
 
 
 def box_of(learning: LearningSettings, sample_time_s: float) -> dict[str, tuple[float, float]]:
@@ -190,6 +215,13 @@ def box_of(learning: LearningSettings, sample_time_s: float) -> dict[str, tuple[
     return {"kp": (learning.kp_min, learning.kp_max),
             "ki": (learning.ki_min / ts, learning.ki_max / ts),
             "kd": (learning.kd_min * ts, learning.kd_max * ts)}
+
+
+def with_box(learning: LearningSettings, box: Mapping[str, tuple[float, float]],
+             sample_time_s: float) -> LearningSettings:
+    """``learning`` with the learned gains' ``box`` (continuous units, by "kp", "ki", "kd")
+    in the kernel's incremental units."""
+    return _learning_with_box(learning, {}, box, sample_time_s)
 
 
 def _learning_with_box(base: LearningSettings, rates: Mapping[str, float],

@@ -52,10 +52,11 @@ class Objective:
         broken = np.zeros(len(e))
         if self.criteria is not None:
             start = 0.0 if self.from_arrival else self.scenario.static_until_s
+            c = self.criteria
             broken = np.array([len(failures(case_metrics(
                 row, r.time_s, self.judged_as, start, plant.weight_n,
-                self.criteria.fluctuation_fraction_at_max_load), self.judged_as, plant.mass_kg,
-                plant.weight_n, self.criteria)) for row in e])
+                c.fluctuation_fraction_at_max_load, c.fluctuation_n), self.judged_as,
+                plant.mass_kg, plant.weight_n, c)) for row in e])
         diverged = np.isfinite(r.diverged_at_s) | ~np.all(np.isfinite(e), axis=1)
         if self.from_arrival:
             arrived = np.nan_to_num(e, nan=-np.inf) >= 0.0

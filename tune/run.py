@@ -37,13 +37,25 @@ from lowg.rig import (
 )
 from lowg.rig._fields import param, validate
 from lowg.rig.controllers import HIDDEN, INPUTS
-from lowg.rig.criteria import SCENARIOS, Criteria
+from lowg.rig.criteria import SCENARIOS, failures
+from lowg.rig.judge import Judge, JudgeSettings, box_corners, frozen
 from lowg.rig.margins import LoopModel, MarginLimits
 from lowg.rig.simulator import SimSettings
 from lowg.rig.stress import StressSettings, halfway_masses, stress_cases
 
-from .export import ROW_UNITS
-from .grid import GridPoint, finalists, grid_points, row_box, score_candidates
+from .export import ROW_UNITS, net_of_row
+from .grid import (
+    GridPoint,
+    box_columns,
+    box_of,
+    finalists,
+    fixed,
+    grid_points,
+    row_box,
+    score_candidates,
+    shrunk,
+    with_box,
+)
 from .objective import Objective
 from .parallel import Progress, Task, TaskError, Workers
 from .rbf_init import excitation, search_rbf_start
@@ -78,6 +90,8 @@ class TuneSettings:
     grid_eta_d: tuple[float, ...] = param(lo=0.0, hi=1e6)
     grid_dead_zone_n: tuple[float, ...] = param(lo=0.0, hi=100.0, unit="N")
     screen_keep: int = param(lo=1, hi=10**6)
+    final_checks: int = param(lo=1, hi=10**4)
+    check_realisations: int = param(lo=1, hi=10**4)
     task_candidates: int = param(lo=1, hi=10**6)
 
     def __post_init__(self) -> None:
@@ -112,7 +126,7 @@ class _Load:
     simulator: SimSettings
     s: TuneSettings
     limits: MarginLimits
-    criteria: Criteria
+    judge: JudgeSettings
     seq: np.random.SeedSequence
     stress: tuple  # (name, plant) of each case the finalists are scored on
     points: tuple[GridPoint, ...] = ()  # the grid (after the first round)
@@ -139,11 +153,13 @@ class _Load:
     def candidates(self, nets: Sequence[RBFNet], which: Sequence[tuple[int, int]]) -> list:
         return [self.points[i].controller(self.controller, nets[k], self.ff) for i, k in which]
 
-    def objectives(self, seeds: Sequence[int], judged: bool) -> dict[str, Objective]:
+    def objectives(self, seeds: Sequence[int], judged: bool, stress: bool = False
+                   ) -> dict[str, Objective]:
         """The paper's validation case, the 0-3 Hz sweep and the step to m g by their
-        validation names; ``judged``: with the criteria, counting what each run breaks."""
+        validation names; ``judged``: with the criteria (the nominal ones, or the
+        ``stress`` set's), counting what each run breaks."""
         sc, seeds = self.scenarios, tuple(seeds)
-        c = self.criteria if judged else None
+        c = self.judge.criteria_of(stress) if judged else None
         return {"paper": Objective(sc.paper_validation(self.s.validation_s), seeds,
                                    judged_as="paper", criteria=c),
                 "sweep": Objective(sc.sweep(), seeds, judged_as="sweep", criteria=c),
@@ -152,12 +168,12 @@ class _Load:
 
     def case_score(self, plant: RigParams, controllers: Sequence[Controller],
                    seeds: Sequence[int], scenarios: Sequence[str] = SCENARIOS, *,
-                   judged: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                   judged: bool = True, stress: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Per controller on one plant: J of the paper's case and the sweep (N s) among
         ``scenarios``, and, ``judged``, how many criteria its runs break in them (the step
         to m g counts only so)."""
         j, broken = np.zeros(len(controllers)), np.zeros(len(controllers))
-        objectives = self.objectives(seeds, judged)
+        objectives = self.objectives(seeds, judged, stress)
         for name in scenarios:
             r = score_candidates(plant, controllers, objectives[name], self.simulator)
             j += r["score"] if name != "step" else 0.0
@@ -172,11 +188,18 @@ class _Load:
         one each, in turn (the ripple's extremes, which set the peaks, differ by seed)."""
         j, broken = (np.array(x) for x in zip(*(
             self.case_score(plant, controllers,
-                            seeds if name == "nominal" else seeds[k % len(seeds):][:1])
+                            seeds if name == "nominal" else seeds[k % len(seeds):][:1],
+                            stress=_is_stress(name))
             for k, (name, plant) in enumerate(self.stress)), strict=True))
         penalised = j + FAILURE_PENALTY_N_S * broken
         return {"score": penalised.mean(axis=0) + penalised.max(axis=0), "nominal": j[0],
                 "worst": j.max(axis=0), "broken": broken.sum(axis=0)}
+
+
+def _is_stress(case: str) -> bool:
+    """Whether a case of the load's set is the stress set's (judged with its wider band):
+    not the nominal plant, nor a halfway load (the interpolated controller, nominal)."""
+    return case != "nominal" and not case.startswith("load ")
 
 
 def _prepare(load: _Load) -> tuple[GridPoint, ...]:
@@ -206,26 +229,164 @@ def _screen(load: _Load, nets: Sequence[RBFNet], which: Sequence[tuple[int, int]
                            judged=False)[0]
 
 
-def _finish(load: _Load, nets: Sequence[RBFNet], screened: np.ndarray) -> dict:
-    """The finalists of the screen rescored over the stress set, the best one as the load's
-    row, with its margins and the baselines' nominal scores beside it."""
+@dataclass(frozen=True)
+class _Verdict:
+    """A candidate row as the validation's judge finds it (rig.judge): what its own
+    controller breaks over the load's cases (nominal, stress, halfway loads), what it breaks
+    with its learned gains pinned at a corner of its box, the judged cases where learning
+    makes it worse than its frozen self (the frozen figure below the learning one's
+    interval)."""
+
+    failures: tuple[str, ...]
+    corner_failures: tuple[str, ...]
+    worse_than_frozen: tuple[str, ...]
+
+    @property
+    def passed(self) -> bool:
+        return not (self.failures or self.corner_failures or self.worse_than_frozen)
+
+
+def _ratio(m: Mapping, limit_n: float) -> float:
+    return np.inf if m["peak_error_n"] is None else m["peak_error_n"] / limit_n
+
+
+def _verdict(load: _Load, point: GridPoint, net: RBFNet, *, stop: bool = True) -> _Verdict:
+    """How the validation will judge ``point`` with ``net`` as this load's row (its own
+    controller standing for the interpolated one at the halfway loads); ``stop``: at the
+    first case that fails."""
+    judge = Judge(load.judge, load.simulator)
+    tuned = point.controller(load.controller, net, load.ff)
+    corners = (box_corners(tuned, box_of(point.learning, load.controller.sample_time_s))
+               if point.adaptive else {})
+    ctrls = [tuned, frozen(tuned), *corners.values()] if point.adaptive else [tuned]
+    fails, at_corners, worse = [], [], []
+    for case, plant in load.stress:
+        stress, own = _is_stress(case), not case.startswith("load ")
+        crit = load.judge.criteria_of(stress)
+        for name in SCENARIOS:
+            ms = judge.run(plant, ctrls if own else [tuned], name, stress=stress)[0]
+            where = f"{case}, {name}"
+
+            def broken(m, name=name, plant=plant, crit=crit):
+                return failures(m, name, plant.mass_kg, plant.weight_n, crit)
+
+            fails += [f"{where}: {f}" for f in broken(ms[0])]
+            if len(ms) > 1:
+                lo = ms[0]["ci95"]["peak_error_n"][0] if ms[0].get("ci95") else None
+                if name != "step" and ms[1]["peak_error_n"] is not None and (
+                        ms[0]["peak_error_n"] is None
+                        or (lo is not None and lo > ms[1]["peak_error_n"])):
+                    worse.append(where)
+                at_corners += [f"{where}, {label}: {f}" for label, m in zip(
+                    corners, ms[2:], strict=True) for f in broken(m)]
+            if stop and (fails or at_corners or worse):
+                return _Verdict(tuple(fails), tuple(at_corners), tuple(worse))
+    return _Verdict(tuple(fails), tuple(at_corners), tuple(worse))
+
+
+SHRINK = (0.5, 0.25)  # the box's fractions tried when a corner of it breaks a criterion
+
+
+def _checked(load: _Load, point: GridPoint, net: RBFNet) -> tuple[GridPoint, _Verdict]:
+    """``point`` as the validation judges it, made to pass where its learning is what
+    fails: a box whose corner breaks a criterion shrunk toward the start, then the fixed
+    PID it starts from. The first variant that passes and its verdict, or the point and
+    its (first failing) verdict."""
+    ts = load.controller.sample_time_s
+    v = _verdict(load, point, net)
+    if v.passed or not point.adaptive:
+        return point, v
+    variants = [shrunk(point, f, ts) for f in SHRINK] if not (
+        v.failures or v.worse_than_frozen) else []
+    for variant in [*variants, fixed(point, ts)]:
+        w = _verdict(load, variant, net)
+        if w.passed:
+            return variant, w
+    return point, v
+
+
+@dataclass(frozen=True)
+class _Finalists:
+    """A load's finalists after the stress set: the candidates (point, net) by robust
+    score, best first, up to ``final_checks``, and their robust scores."""
+
+    which: tuple[tuple[int, int], ...]
+    robust: dict
+
+    def row(self, load: _Load, nets: Sequence[RBFNet], k: int,
+            point: GridPoint | None = None) -> dict:
+        """The table row of finalist ``k`` (its grid point, or ``point`` made of it)."""
+        i, n = self.which[k]
+        _, seeds = load.draws()
+        return _row(load, point or load.points[i], nets[n], nets[0], self.robust, k, seeds)
+
+
+def _finish(load: _Load, nets: Sequence[RBFNet], screened: np.ndarray
+            ) -> tuple[dict, _Finalists]:
+    """The finalists of the screen rescored over the stress set; the best one as the
+    load's row (judged after the schedule's smoothing, :func:`_judged`), with its margins
+    and the baselines' nominal scores beside it."""
     _, seeds = load.draws()
     which = load.screened(nets)
     chosen = [which[k] for k in finalists(screened, load.s.screen_keep)]
-    final = load.candidates(nets, chosen)
-    robust = load.robust_score(final, seeds[1:])
-    best = int(np.argmin(robust["score"]))
-    point, net = load.points[chosen[best][0]], nets[chosen[best][1]]
+    robust = load.robust_score(load.candidates(nets, chosen), seeds[1:])
+    order = np.argsort(robust["score"], kind="stable")[:load.s.final_checks]
+    kept = _Finalists(tuple(chosen[k] for k in order),
+                      {key: v[order] for key, v in robust.items()})
+    return kept.row(load, nets, 0), kept
+
+
+def _judged(load: _Load, nets: Sequence[RBFNet], row: Mapping[str, float],
+            kept: _Finalists) -> dict:
+    """The load's row as the validation will judge it: ``row`` (the best finalist, as the
+    schedule smoothed it) if the judge passes it; else the finalists, best score first,
+    each as it is, with its box shrunk or fixed (:func:`_checked`), the first that passes;
+    else the one whose nominal band comes nearest to the limit (what the validation's
+    "what the rig can reach" then reports)."""
+    if _verdict(load, _point_of(load, row), net_of_row(row)).passed:
+        return dict(row)
+    for k, (i, n) in enumerate(kept.which):
+        point, v = _checked(load, load.points[i], nets[n])
+        if v.passed:
+            return kept.row(load, nets, k, point)
+    return kept.row(load, nets, int(np.argmin([_nominal_band(load, load.points[i], nets[n])
+                                                for i, n in kept.which])))
+
+
+def _nominal_band(load: _Load, point: GridPoint, net: RBFNet) -> float:
+    """The largest peak figure of ``point`` over the judge's realisations in the nominal
+    paper's case and sweep, over its limit (inf: diverged): how near the band it comes."""
+    judge, crit, plant = Judge(load.judge, load.simulator), load.judge.criteria, load.plant
+    tuned = point.controller(load.controller, net, load.ff)
+    return max(_ratio(judge.run(plant, [tuned], name)[0][0],
+                      crit.peak_limit_n(plant.mass_kg, plant.weight_n))
+               for name in ("paper", "sweep"))
+
+
+def _point_of(load: _Load, row: Mapping[str, float]) -> GridPoint:
+    """The grid point a table row describes: its starting PID, rates, dead zone and box."""
+    learning = dataclasses.replace(load.controller.rbf_pid, **{
+        k: row[k] for k in ("eta_p", "eta_i", "eta_d", "dead_zone_n")})
+    box = {"kp": (row["kp_min_v_per_nm"], row["kp_max_v_per_nm"]),
+           "ki": (row["ki_min_v_per_nm_s"], row["ki_max_v_per_nm_s"]),
+           "kd": (row["kd_min_v_s_per_nm"], row["kd_max_v_s_per_nm"])}
+    return GridPoint(_start_gains(row), with_box(learning, box, load.controller.sample_time_s))
+
+
+def _row(load: _Load, point: GridPoint, net: RBFNet, model_net: RBFNet, robust: dict,
+         best: int, seeds: Sequence[int]) -> dict:
+    """The table row of ``point`` with ``net``: its gains, box and margins, scores and the
+    baselines' nominal scores."""
     ff, cfg = load.ff, load.controller
     base, _ = load.case_score(load.plant, [cfg.pid_controller(), cfg.pid_controller(ff),
-                                           cfg.rbf_pid_controller(nets[0], ff)], seeds[1:],
+                                           cfg.rbf_pid_controller(model_net, ff)], seeds[1:],
                               ("paper", "sweep"), judged=False)
     gains, learning = point.gains, point.learning
     row = {"mass_kg": load.plant.mass_kg, "kp_v_per_nm": gains.kp_v_per_nm,
            "ki_v_per_nm_s": gains.ki_v_per_nm_s, "kd_v_s_per_nm": gains.kd_v_s_per_nm,
            "derivative_filter_s": gains.derivative_filter_s, "eta_p": learning.eta_p,
            "eta_i": learning.eta_i, "eta_d": learning.eta_d, "dead_zone_n": learning.dead_zone_n,
-           **row_box(LoopModel(load.plant, cfg.sample_time_s), gains, learning, load.limits),
+           **box_columns(LoopModel(load.plant, cfg.sample_time_s), gains, learning),
            "ff_accel_v_s2_per_m": ff.accel_gain_v_s2_per_m,
            "ff_velocity_v_s_per_m": ff.velocity_gain_v_s_per_m,
            "score_n_s": float(robust["score"][best]),
@@ -250,7 +411,7 @@ def _screen_tasks(load: _Load, nets: Sequence[RBFNet]) -> list[Task]:
 
 def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: ScenarioConfig,
                simulator: SimSettings, s: TuneSettings, limits: MarginLimits,
-               stress: StressSettings, criteria: Criteria, *,
+               stress: StressSettings, judge: JudgeSettings, *,
                relative_ci: Mapping[str, float] | None = None, n_jobs: int | None = None,
                scheduler: str | None = None, progress: Progress | None = None,
                loads_kg: Sequence[float] | None = None) -> GainSchedule:
@@ -263,13 +424,14 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
     :class:`TaskError` naming it (load and part).
     """
     masses = sorted(loads_kg if loads_kg is not None else s.loads_kg)
+    judge = dataclasses.replace(judge, realisations=s.check_realisations)
     loads = []
     for i, (m, seq) in enumerate(zip(masses, np.random.SeedSequence(s.seed).spawn(len(masses)),
                                      strict=True)):
         plant = rig.at_mass(m)
         cases = [(c.name, c.plant) for c in stress_cases(plant, stress, relative_ci)]
         cases += [(f"load {h:g} kg", rig.at_mass(h)) for h in halfway_masses(masses, i)]
-        loads.append(_Load(plant, controller, scenarios, simulator, s, limits, criteria, seq,
+        loads.append(_Load(plant, controller, scenarios, simulator, s, limits, judge, seq,
                            tuple(cases)))
     model_nets = [RBFNet.for_plant(d.plant, controller.sample_time_s) for d in loads]
     if progress is not None:
@@ -287,14 +449,20 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
             progress.add(sum(map(len, screens)))
         scores = workers.run([t for ts in screens for t in ts])
         cuts = np.cumsum([0] + [len(ts) for ts in screens])
-        rows = workers.run([
+        rows, kept = zip(*workers.run([
             Task(f"{d.name}: finalists over the stress set", _finish,
                  (d, nets[i], np.concatenate(scores[cuts[i]:cuts[i + 1]])))
-            for i, d in enumerate(loads)])
-    smoothed = GainSchedule.from_rows(rows, UNITS, SMOOTHED, s.smoothness)
-    if _schedule_keeps_margins(rig, controller, limits, smoothed):
-        rows = [_reboxed(rig, controller, limits, smoothed, m) for m in smoothed.masses_kg]
-    return GainSchedule.from_rows(rows, UNITS, {}, 0.0)
+            for i, d in enumerate(loads)]), strict=True)
+        smoothed = GainSchedule.from_rows(rows, UNITS, SMOOTHED, s.smoothness)
+        if _schedule_keeps_margins(rig, controller, limits, smoothed):
+            rows = [_reboxed(rig, controller, limits, smoothed, d.plant.mass_kg) for d in loads]
+        if progress is not None:
+            progress.add(len(loads))
+        # Each row as the validation will judge it (the smoothing moved them).
+        rows = workers.run([Task(f"{d.name}: the row judged as the validation judges",
+                                 _judged, (d, nets[i], rows[i], kept[i]))
+                            for i, d in enumerate(loads)])
+    return GainSchedule.from_rows(list(rows), UNITS, {}, 0.0)
 
 
 def _start_gains(row: Mapping[str, float]) -> PIDGains:
