@@ -3,13 +3,17 @@ line naming the file and key, its documented exit status and no traceback, and w
 nothing it should not. Cases of the runs store are in tests/test_faults.py beside it."""
 
 import json
+import resource
+import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
-from lowg.pipeline.config import DEFAULT_RIG_CONFIG
+from lowg.pipeline.config import DEFAULT_RIG_CONFIG, DEMO_DAY
+from lowg.pipeline.nightly import run_nightly
 from lowg.tune.export import content_sha256, gain_table
 from lowg.tune.firmware.header import gains_header
 
@@ -79,3 +83,53 @@ def test_a_config_whose_rig_id_is_not_an_id_is_refused_by_every_command(tmp_path
     _one_line(done, 2, f"lowg: error: {config}: [rig] rig_id = ")
     assert "cannot name a rig" in done.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rig.toml"]
+
+
+# Items 5 and 6: a rosbag2 folder whose metadata.yaml is hostile.
+_META = ("rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: mcap\n"
+         "  relative_file_paths: [{parts}]\n  duration: {{nanoseconds: 1}}\n")
+_BOMB = "".join(f"l{k}: &l{k} [{', '.join([f'*l{k - 1}' if k else 'x'] * 9)}]\n"
+                for k in range(9))
+HOSTILE_BAGS = {
+    "a part outside the bag": (_META.format(parts='"../../outside/bag_0.mcap"'),
+                               "relative_file_paths entry '../../outside/bag_0.mcap' is not"),
+    "a part by absolute path": (_META.format(parts='"/etc/passwd"'),
+                                "relative_file_paths entry '/etc/passwd' is not"),
+    "a part name of 300 characters": (_META.format(parts='"' + "p" * 300 + '.mcap"'),
+                                      "relative_file_paths entry 'ppppp"),
+    "an alias bomb of 9 levels": (_BOMB + _META.format(parts='"bag_0.mcap"'),
+                                  "cannot be read as YAML (an alias (*name)"),
+    "nesting 20 000 deep": ("x: " + "[" * 20000 + "]" * 20000 + "\n",
+                            "cannot be read as YAML (nested deeper than 32 levels"),
+    "2 MB of metadata": (_META.format(parts='"bag_0.mcap"') + "# " + "x" * 2_000_000 + "\n",
+                         "is 2000"),
+}
+
+
+@pytest.mark.parametrize("case", list(HOSTILE_BAGS))
+def test_a_hostile_metadata_yaml_is_one_line_quickly(tmp_path, case):
+    text, said = HOSTILE_BAGS[case]
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text(text)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    t0 = time.perf_counter()
+    done = _lowg("inspect", str(bag), cwd=tmp_path)
+    seconds = time.perf_counter() - t0
+    _one_line(done, 2, f"lowg: error: {bag / 'metadata.yaml'}: ")
+    assert said in done.stderr
+    assert seconds < 5.0
+    assert max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) < 500 * 1024
+
+
+def test_a_night_leaves_a_hostile_bag_out_and_runs(tmp_path, tiny, capsys):
+    logs = tmp_path / "logs"
+    shutil.copytree(DEMO_DAY, logs, ignore=shutil.ignore_patterns("__init__.py", "__pycache__"))
+    (logs / "bomb").mkdir()
+    (logs / "bomb" / "metadata.yaml").write_text(HOSTILE_BAGS["an alias bomb of 9 levels"][0])
+    code, _ = run_nightly(tmp_path / "runs" / "cao2023-sim", logs=logs, overrides=tiny)
+    assert code == 0
+    warnings = capsys.readouterr().err.splitlines()
+    assert warnings == [f"lowg: warning: {logs / 'bomb'}: left out: {logs / 'bomb'}"
+                        f"/metadata.yaml: cannot be read as YAML (an alias (*name): rosbag2 "
+                        "writes none, and aliases may expand without bound)"]

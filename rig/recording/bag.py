@@ -8,15 +8,39 @@ errors naming the bag and the part.
 """
 
 import hashlib
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import yaml
 
+from ..errors import shown
 from .result import fail
 
 __all__ = ["content_sha256", "find_recordings", "is_bag", "parts_of"]
 
 _INFO = "rosbag2_bagfile_information"
+# metadata.yaml's limits: a bag of thousands of parts writes tens of kB, nested a few levels.
+MAX_METADATA_BYTES = 1 << 20
+MAX_METADATA_DEPTH = 32
+
+
+class _MetadataLoader(yaml.SafeLoader):
+    """PyYAML's safe loader within limits: no aliases (rosbag2 writes none, and nine levels
+    of them expand to gigabytes) and nesting at most :data:`MAX_METADATA_DEPTH` deep (20 000
+    levels was a RecursionError)."""
+
+    depth = 0
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            raise yaml.YAMLError("an alias (*name): rosbag2 writes none, and aliases may "
+                                 "expand without bound")
+        self.depth += 1
+        try:
+            if self.depth > MAX_METADATA_DEPTH:
+                raise yaml.YAMLError(f"nested deeper than {MAX_METADATA_DEPTH} levels")
+            return super().compose_node(parent, index)
+        finally:
+            self.depth -= 1
 
 
 def is_bag(path: Path) -> bool:
@@ -37,7 +61,11 @@ def bag_info(folder: Path) -> dict:
                    "files in it; a recording that stopped before closing leaves none: "
                    "'ros2 bag reindex' writes it, or read a part as a file)")
     try:
-        doc = yaml.safe_load(meta.read_text())
+        size = meta.stat().st_size
+        if size > MAX_METADATA_BYTES:
+            raise fail(meta, f"is {size} bytes, more than a rosbag2 metadata.yaml holds (at "
+                       f"most {MAX_METADATA_BYTES} read)")
+        doc = yaml.load(meta.read_text(), Loader=_MetadataLoader)  # safe, within limits
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise fail(meta, f"cannot be read as YAML ({str(exc).splitlines()[0]})") from None
     info = doc.get(_INFO) if isinstance(doc, dict) else None
@@ -53,6 +81,12 @@ def bag_info(folder: Path) -> dict:
     files = info.get("relative_file_paths")
     if not isinstance(files, list) or not files or not all(isinstance(f, str) for f in files):
         raise fail(meta, "relative_file_paths is not a list of file names")
+    for name in files:  # a part lies inside its bag: no absolute path, no way up
+        parts = PurePosixPath(name).parts
+        if (not parts or PurePosixPath(name).is_absolute() or ".." in parts or "\\" in name
+                or "\0" in name or any(len(p.encode()) > 255 for p in parts)):
+            raise fail(meta, f"relative_file_paths entry {shown(name)} is not the name of a "
+                       "file inside the bag")
     return info
 
 
