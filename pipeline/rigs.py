@@ -78,7 +78,8 @@ def rig_configs(config: str | Path | None, overrides: Sequence[str] = ()
 def rig_of(recording: Path, cfg: LowgConfig) -> str:
     """The rig id a recording names, as ``cfg``'s mapping reads its facts (no signal is
     decoded); a LowgError naming the file when it names none or cannot be read."""
-    raw = read_topics(recording, {}, rig_info=cfg.recording.rig_info)
+    raw = read_topics(recording, {}, rig_info=cfg.recording.rig_info,
+                      max_chunk_bytes=cfg.recording.max_chunk_bytes)
     return rig_facts(raw, cfg.recording)[0]["rig_id"]
 
 

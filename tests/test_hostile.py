@@ -133,3 +133,30 @@ def test_a_night_leaves_a_hostile_bag_out_and_runs(tmp_path, tiny, capsys):
     assert warnings == [f"lowg: warning: {logs / 'bomb'}: left out: {logs / 'bomb'}"
                         f"/metadata.yaml: cannot be read as YAML (an alias (*name): rosbag2 "
                         "writes none, and aliases may expand without bound)"]
+
+
+def _claiming(src: Path, dst: Path, claim: int) -> None:
+    """``src`` with its first chunk claiming ``claim`` bytes uncompressed (MCAP: a record is
+    opcode, u64 length, body; a chunk's body starts with its start and end times and then
+    the uncompressed size, u64 each)."""
+    data = bytearray(src.read_bytes())
+    pos = 8  # after the magic
+    while data[pos] != 0x06:
+        pos += 9 + int.from_bytes(data[pos + 1:pos + 9], "little")
+    data[pos + 9 + 16:pos + 9 + 24] = claim.to_bytes(8, "little")
+    dst.write_bytes(data)
+
+
+def test_a_chunk_claiming_gigabytes_is_refused_before_it_is_decompressed(tmp_path):
+    # Item 7: the 131 kB file claiming 4 GiB took 17 s and 4.4 GB; [recording]
+    # max_chunk_bytes (64 MiB) refuses the claim at once.
+    bomb = tmp_path / "bomb.mcap"
+    _claiming(DEMO_DAY / "hold_30kg.mcap", bomb, 4 << 30)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    t0 = time.perf_counter()
+    done = _lowg("inspect", str(bomb), cwd=tmp_path)
+    assert time.perf_counter() - t0 < 5.0
+    _one_line(done, 2, f"lowg: error: {bomb}: truncated or corrupt: chunk 1 claims "
+                       "4294967296 bytes uncompressed, more than [recording] max_chunk_bytes "
+                       "= 67108864")
+    assert max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) < 500 * 1024

@@ -112,12 +112,24 @@ def _message_heads(buf, starts):
     return chan, times
 
 
+# The most a chunk may claim to hold uncompressed, bytes ([recording] max_chunk_bytes):
+# writers chunk at about 1 MiB (the mcap library's default and ours; rosbag2's is smaller),
+# so 64 times that; a chunk claiming more is refused before it is decompressed (a 131 kB
+# file claiming 4 GiB took 4.4 GB of memory).
+MAX_CHUNK_BYTES = 64 << 20
+
+
 def _decompress(chunk: Chunk) -> bytes:
+    """The chunk's records, at most its claimed size (already within the cap)."""
     if chunk.compression == "zstd":
         return zstandard.ZstdDecompressor().decompress(
             chunk.data, max_output_size=chunk.uncompressed_size)
-    if chunk.compression == "lz4":
-        return lz4.frame.decompress(chunk.data)
+    if chunk.compression == "lz4":  # bounded too: lz4's own frame size may lie as well
+        out = lz4.frame.LZ4FrameDecompressor()
+        data = out.decompress(chunk.data, max_length=chunk.uncompressed_size)
+        if not out.eof:
+            raise ValueError(f"more than the {chunk.uncompressed_size} bytes its header says")
+        return data
     if chunk.compression == "":
         return chunk.data
     raise ValueError(f"unknown compression {chunk.compression!r}")
@@ -128,9 +140,10 @@ def _parse(cls, body: bytes):
 
 
 class _Walk:
-    def __init__(self, path: Path, fh, size: int, handler, want_chunk):
+    def __init__(self, path: Path, fh, size: int, handler, want_chunk, max_chunk_bytes: int):
         self.path, self.fh, self.size = path, fh, size
         self.handler, self.want_chunk = handler, want_chunk
+        self.max_chunk_bytes = max_chunk_bytes
         self.info = WalkInfo()
         self.loose: list[tuple[int, int, bytes]] = []
         self.skipped = False
@@ -202,6 +215,10 @@ class _Walk:
         if not self.want_chunk(chunk):
             self.skipped = True
             return
+        if chunk.uncompressed_size > self.max_chunk_bytes:
+            raise _Damage(f"chunk {number} claims {chunk.uncompressed_size} bytes uncompressed, "
+                          f"more than [recording] max_chunk_bytes = {self.max_chunk_bytes}",
+                          pos)
         try:
             data = _decompress(chunk)
         except (zstandard.ZstdError, RuntimeError, ValueError) as exc:
@@ -306,7 +323,8 @@ class _Extra(Exception):
 
 
 def walk_mcap(path: Path, handler, *, salvage: bool = False,
-              want_chunk: Callable[[Chunk], bool] = lambda chunk: True) -> WalkInfo:
+              want_chunk: Callable[[Chunk], bool] = lambda chunk: True,
+              max_chunk_bytes: int = MAX_CHUNK_BYTES) -> WalkInfo:
     """Walk the MCAP file ``path``, handing schemas, channels, metadata and message batches
     to ``handler`` (methods schema, channel, metadata, messages) in file order.
 
@@ -314,7 +332,7 @@ def walk_mcap(path: Path, handler, *, salvage: bool = False,
     every intact record before the damage (a chunk that fails its CRC is damage) and
     ``WalkInfo.lost`` says what was lost; a data-section CRC that fails stays an error (which
     bytes are wrong is not known). ``want_chunk`` may skip chunks undecompressed (a time
-    window).
+    window); a chunk that claims more than ``max_chunk_bytes`` uncompressed is damage.
     """
     try:
         size = path.stat().st_size
@@ -328,7 +346,7 @@ def walk_mcap(path: Path, handler, *, salvage: bool = False,
         if not (size >= 16 and fh.read(8) == MAGIC) and not salvage:
             raise fail(path, "truncated or never finished (no MCAP footer); --salvage reads "
                        "the intact part")
-        walk = _Walk(path, fh, size, handler, want_chunk)
+        walk = _Walk(path, fh, size, handler, want_chunk, max_chunk_bytes)
         try:
             end = walk.data_section()
         except _Damage as exc:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 
 from .._fields import param, validate
 from ..errors import ConfigError
+from .container import MAX_CHUNK_BYTES
 
 __all__ = ["EXPERIMENTS", "FieldPath", "InferSettings", "RecordingConfig", "RecordingDefaults",
            "RigInfoMap", "RigLimits", "SignalMap", "TopicWant", "parse_path"]
@@ -147,6 +148,7 @@ class RecordingConfig:
     jitter_tolerance_s: float = param(lo=0.0, hi=1.0, unit="s")
     setpoint_tolerance_fraction: float = param(lo=0.0, lo_open=True, hi=1.0)
     signals: tuple[SignalMap, ...] = ()
+    max_chunk_bytes: int = param(MAX_CHUNK_BYTES, lo=1 << 16, hi=1 << 34, unit="bytes")
     infer: InferSettings = None  # type: ignore[assignment]
     rig_info: RigInfoMap | None = None
     defaults: RecordingDefaults = field(default_factory=RecordingDefaults)

@@ -20,7 +20,7 @@ from mcap.records import Channel, Metadata, Schema
 from .align import align
 from .bag import is_bag, part_message_counts, parts_of
 from .cdr import CdrDecoder, normalise_type
-from .container import MessageBatch, walk_mcap
+from .container import MAX_CHUNK_BYTES, MessageBatch, walk_mcap
 from .generic import decode_messages, factories, get_path
 from .identity import check_mass, infer_experiment, rig_facts
 from .json_codec import JsonDecoder, check_json_schema
@@ -188,7 +188,8 @@ def _as_want(spec) -> TopicWant:
 
 def read_topics(source: str | Path, fields: Mapping[str, TopicWant | tuple], *,
                 salvage: bool = False, start_ns: int | None = None, end_ns: int | None = None,
-                unwindowed: Sequence[str] = (), rig_info: RigInfoMap | None = None) -> RawRead:
+                unwindowed: Sequence[str] = (), rig_info: RigInfoMap | None = None,
+                max_chunk_bytes: int = MAX_CHUNK_BYTES) -> RawRead:
     """Each wanted topic's samples, in time order, from an MCAP file or a rosbag2 folder.
 
     ``fields`` maps topic -> TopicWant (or (required, optional) field paths); other
@@ -204,7 +205,8 @@ def read_topics(source: str | Path, fields: Mapping[str, TopicWant | tuple], *,
     chunks, lost, checks = 0, None, {}
     for part in parts:
         sc.part(part)
-        info = walk_mcap(part, sc, salvage=salvage, want_chunk=sc.want_chunk)
+        info = walk_mcap(part, sc, salvage=salvage, want_chunk=sc.want_chunk,
+                         max_chunk_bytes=max_chunk_bytes)
         chunks += info.chunks
         for key, state in info.checks.items():
             checks[key] = state if checks.get(key, state) == state else "partly " + state
@@ -267,7 +269,8 @@ def read_recording(path: str | Path, config: RecordingConfig, *, salvage: bool =
                   None if end_s is None else first + round(end_s * 1e9))
     held = {s.topic for s in config.signals if s.hold}
     raw = read_topics(path, wanted, salvage=salvage, start_ns=window[0], end_ns=window[1],
-                      unwindowed=sorted(held), rig_info=config.rig_info)
+                      unwindowed=sorted(held), rig_info=config.rig_info,
+                      max_chunk_bytes=config.max_chunk_bytes)
     facts, sources = rig_facts(raw, config)
     data, repairs, start_ns, info = align(raw, config,
                                           [s for s in config.signals if s.topic in wanted])
