@@ -11,6 +11,8 @@ import time
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
 
 from lowg.pipeline.config import DEFAULT_RIG_CONFIG, DEMO_DAY
 from lowg.pipeline.nightly import run_nightly
@@ -160,3 +162,37 @@ def test_a_chunk_claiming_gigabytes_is_refused_before_it_is_decompressed(tmp_pat
                        "4294967296 bytes uncompressed, more than [recording] max_chunk_bytes "
                        "= 67108864")
     assert max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) < 500 * 1024
+
+
+def _with_rig_id(src: Path, dst: Path, rig_id: str) -> None:
+    """``src`` copied record by record by the mcap library, its 'rig' metadata naming
+    ``rig_id``."""
+    with src.open("rb") as fh, dst.open("wb") as out:
+        reader = make_reader(fh)
+        writer = Writer(out)
+        writer.start()
+        summary = reader.get_summary()
+        schemas = {k: writer.register_schema(s.name, s.encoding, s.data)
+                   for k, s in summary.schemas.items()}
+        channels = {k: writer.register_channel(c.topic, c.message_encoding,
+                                               schemas.get(c.schema_id, 0), c.metadata)
+                    for k, c in summary.channels.items()}
+        for m in reader.iter_metadata():
+            writer.add_metadata(m.name, {**m.metadata, "rig_id": rig_id} if m.name == "rig"
+                                else m.metadata)
+        for _, channel, message in reader.iter_messages():
+            writer.add_message(channels[channel.id], message.log_time, message.data,
+                               message.publish_time)
+        writer.finish()
+
+
+@pytest.mark.parametrize("rig_id", ["B-7\n\x1b[31mlowg: error: forged\x1b[0m", ""])
+def test_a_recording_whose_rig_id_is_not_an_id_is_one_escaped_line(tmp_path, rig_id):
+    # Item 10: a newline and ANSI codes forged a coloured error line; an empty id printed
+    # "rig : skipped".
+    bad = tmp_path / "bad.mcap"
+    _with_rig_id(DEMO_DAY / "hold_30kg.mcap", bad, rig_id)
+    done = _lowg("inspect", str(bad), cwd=tmp_path)
+    _one_line(done, 2, f"lowg: error: {bad}: rig_id {rig_id!r} (")
+    assert "\x1b" not in done.stderr
+    assert "is not a rig id (letters, digits and . _ -" in done.stderr

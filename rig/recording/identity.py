@@ -14,6 +14,8 @@ import math
 import numpy as np
 import pandas as pd
 
+from ..errors import shown
+from ..ids import RIG_ID_RULE, is_rig_id
 from .mapping import EXPERIMENTS, InferSettings, RecordingConfig
 from .result import RawRead, fail
 
@@ -60,7 +62,16 @@ def _rig_info(raw: RawRead, config: RecordingConfig) -> dict[str, str]:
 
 def rig_facts(raw: RawRead, config: RecordingConfig) -> tuple[dict[str, str], dict[str, str]]:
     """(facts, sources): rig_id, load_mass_kg, experiment (absent: to be inferred),
-    controller, each with where it came from."""
+    controller, each with where it came from. The rig id must be one (:mod:`rig.ids`): it
+    names folders and reaches terminals and reports."""
+    facts, sources = _facts(raw, config)
+    if not is_rig_id(facts["rig_id"]):
+        raise fail(raw.path, f"rig_id {shown(facts['rig_id'])} ({sources.get('rig_id')}) is "
+                   f"not a rig id ({RIG_ID_RULE})")
+    return facts, sources
+
+
+def _facts(raw: RawRead, config: RecordingConfig) -> tuple[dict[str, str], dict[str, str]]:
     rig = raw.metadata.get("rig")
     if rig is not None:
         return _rig_record(raw, rig)
