@@ -21,6 +21,8 @@ __all__ = ["FORMAT", "FORMATS_READ", "KINDS", "Estimate", "IdentifiedRig", "chec
            "describe_plant", "model_parameters", "read_identified", "relative_half_widths",
            "rig_with"]
 
+MAX_ORDER = 1000  # the highest harmonic order of the drum angle identified or read
+
 FORMAT = "lowg-identified/2"
 ZERO_ALLOWED = ("loop.delay_periods",)  # parameters a rig may have at zero
 FORMATS_READ = ("lowg-identified/1", FORMAT)
@@ -190,8 +192,12 @@ def check_identified(doc, path: Path) -> dict:
     harmonics = doc.get("ripple_harmonics", [])
     if not isinstance(harmonics, list):
         raise LowgError(f"{path}: ripple_harmonics is not a list")
+    if len(harmonics) > MAX_ORDER:
+        raise LowgError(f"{path}: ripple_harmonics holds {len(harmonics)} harmonics, more "
+                        f"than orders 1..{MAX_ORDER} give")
     for k, h in enumerate(harmonics):
-        if not (isinstance(h, dict) and isinstance(h.get("order"), int) and h["order"] >= 1
+        if not (isinstance(h, dict) and isinstance(h.get("order"), int)
+                and 1 <= h["order"] <= MAX_ORDER
                 and is_number(h.get("amplitude_nm")) and is_number(h.get("phase_rad"))):
             raise LowgError(f"{path}: ripple_harmonics[{k}] is not {{order, amplitude_nm, "
                             "phase_rad}")

@@ -29,7 +29,7 @@ from lowg.rig.errors import ConfigError
 
 from .friction import FrictionData, HarmonicFit
 from .loads import LoadModel, choose_kind
-from .result import Estimate
+from .result import MAX_ORDER, Estimate
 
 __all__ = ["RippleFit", "RippleSettings", "fit_ripple", "welch_relative_variance"]
 
@@ -39,7 +39,7 @@ class RippleSettings:
     """Harmonic search and the spectrum band the noise power is read from
     (the [identify.ripple] table)."""
 
-    max_order: int = param(lo=0, hi=1000)
+    max_order: int = param(lo=0, hi=MAX_ORDER)
     min_amplitude_nm: float = param(lo=0.0, hi=100.0, unit="N m")
     band_hz: tuple[float, ...] = param(lo=0.0, hi=1e4, unit="Hz")
     welch_segment_s: float = param(lo=0.0, lo_open=True, hi=1e3, unit="s")

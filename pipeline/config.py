@@ -31,6 +31,7 @@ from lowg.rig.margins import MarginLimits
 from lowg.rig.recording import RecordingConfig
 from lowg.rig.stress import StressSettings
 from lowg.tune.run import TuneSettings
+from lowg.tune.table import MAX_ROWS
 
 __all__ = ["DEFAULT_RIG_CONFIG", "DEMO_DAY", "LowgConfig", "load_config"]
 
@@ -205,6 +206,9 @@ def _check_loads(cfg: LowgConfig) -> None:
     if len(loads) < 2:
         raise ConfigError(f"{name} needs at least two loads (the table is a schedule over "
                           f"load from {rig.mass_min_kg:g} kg to {cfg.validate.max_load_kg:g} kg)")
+    if len(loads) > MAX_ROWS:
+        raise ConfigError(f"{name} has {len(loads)} loads, more than a table holds (at most "
+                          f"{MAX_ROWS})")
     twice = sorted({a for a, b in itertools.pairwise(loads) if a == b})
     if twice:
         raise ConfigError(f"{name} has {twice[0]:g} kg twice (one row per load)")

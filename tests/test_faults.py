@@ -578,3 +578,20 @@ def test_a_huge_integer_in_the_deployed_table_is_named_and_the_night_goes_on(run
     _one_line(done, 2, f"lowg: error: {tmp_path / 'identified.json'}: ")
     assert not (tmp_path / "fw").exists()
     assert not (tmp_path / "validated").exists()
+
+
+def test_an_identified_model_of_200000_harmonics_is_refused_at_once(runs, tmp_path):
+    # Item 11: 200 000 ripple harmonics kept lowg validate busy past 300 s; orders 1..1000.
+    (run,) = _finished(runs)
+    doc = json.loads((run / "identify" / "identified.json").read_text())
+    doc["ripple_harmonics"] = [{"order": 1 + k % 24, "amplitude_nm": 0.01, "phase_rad": 0.0}
+                               for k in range(200_000)]
+    identified = tmp_path / "identified.json"
+    identified.write_text(json.dumps(doc))
+    t0 = time.perf_counter()
+    done = _lowg("validate", "--gains", str(run / "tune" / "gains.json"), "--identified",
+                 str(identified), "--out", str(tmp_path / "validated"))
+    assert time.perf_counter() - t0 < 10.0
+    _one_line(done, 2, f"lowg: error: {identified}: ripple_harmonics holds 200000 harmonics, "
+                       "more than orders 1..1000 give")
+    assert not (tmp_path / "validated").exists()

@@ -196,3 +196,18 @@ def test_a_recording_whose_rig_id_is_not_an_id_is_one_escaped_line(tmp_path, rig
     _one_line(done, 2, f"lowg: error: {bad}: rig_id {rig_id!r} (")
     assert "\x1b" not in done.stderr
     assert "is not a rig id (letters, digits and . _ -" in done.stderr
+
+
+def test_a_table_of_thousands_of_rows_is_refused_at_once(table, tmp_path):
+    # Item 11: 2 000 rows kept lowg firmware busy past 60 s (8 000 golden vectors); a
+    # table holds at most 100 loads.
+    many = {**table, "rows": [dict(table["rows"][0], mass_kg=10.0 + 0.01 * k)
+                              for k in range(2000)]}
+    many["content_sha256"] = content_sha256(many)
+    gains = tmp_path / "gains.json"
+    gains.write_text(json.dumps(many))
+    t0 = time.perf_counter()
+    done = _lowg("firmware", "--gains", str(gains), "--out", str(tmp_path / "fw"), cwd=tmp_path)
+    assert time.perf_counter() - t0 < 5.0
+    _one_line(done, 2, f"lowg: error: {gains}: rows holds 2000 rows, more than a table of at "
+                       "most 100 loads")

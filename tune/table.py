@@ -31,6 +31,7 @@ from .export import (
 __all__ = ["COLUMNS", "GainsError", "check_gains", "read_gains"]
 
 COLUMNS = ROW_UNITS  # every row's numeric fields and their units
+MAX_ROWS = 100  # loads in one table ([tune] loads_kg): the firmware's golden vectors grow with it
 
 
 class GainsError(LowgError, ValueError):
@@ -102,6 +103,8 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
             raise fail(f"units.{name} is {shown(units[name])}, lowg writes {shown(unit)}")
     if not isinstance(rows, list) or not rows:
         raise fail("rows is not a non-empty list (one row per load)")
+    if len(rows) > MAX_ROWS:
+        raise fail(f"rows holds {len(rows)} rows, more than a table of at most {MAX_ROWS} loads")
     for k, row in enumerate(rows):
         if not isinstance(row, dict):
             raise fail(f"rows[{k}] is not an object")
