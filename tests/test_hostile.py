@@ -3,7 +3,6 @@ line naming the file and key, its documented exit status and no traceback, and w
 nothing it should not. Cases of the runs store are in tests/test_faults.py beside it."""
 
 import json
-import resource
 import shutil
 import subprocess
 import sys
@@ -27,6 +26,25 @@ INJECTION = ('B-7 */ __attribute__((constructor)) static void f(void){extern int
 def _lowg(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "lowg", *args], capture_output=True,
                           text=True, cwd=cwd, check=False)
+
+
+# Runs lowg as its child and writes that child's peak memory (kB) to a file: the peak of
+# this lowg alone (this process's own children's peak would count every earlier test's).
+_MEASURED = ("import resource, subprocess, sys; done = subprocess.run(sys.argv[2:]); "
+             "open(sys.argv[1], 'w').write(str(resource.getrusage("
+             "resource.RUSAGE_CHILDREN).ru_maxrss)); sys.exit(done.returncode)")
+
+
+def _measured(*args: str, cwd: Path) -> tuple[subprocess.CompletedProcess, float, float]:
+    """``lowg ARGS``: its result, wall time (s) and peak resident memory (MB)."""
+    peak = cwd / "peak_kb.txt"
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-c", _MEASURED, str(peak), sys.executable, "-m",
+                           "lowg", *args], capture_output=True, text=True, cwd=cwd, check=False)
+    seconds = time.perf_counter() - t0
+    kb = float(peak.read_text())
+    peak.unlink()
+    return done, seconds, kb / 1024
 
 
 def _one_line(done: subprocess.CompletedProcess, code: int, start: str) -> None:
@@ -114,14 +132,11 @@ def test_a_hostile_metadata_yaml_is_one_line_quickly(tmp_path, case):
     bag = tmp_path / "bag"
     bag.mkdir()
     (bag / "metadata.yaml").write_text(text)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    t0 = time.perf_counter()
-    done = _lowg("inspect", str(bag), cwd=tmp_path)
-    seconds = time.perf_counter() - t0
+    done, seconds, peak_mb = _measured("inspect", str(bag), cwd=tmp_path)
     _one_line(done, 2, f"lowg: error: {bag / 'metadata.yaml'}: ")
     assert said in done.stderr
     assert seconds < 5.0
-    assert max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) < 500 * 1024
+    assert peak_mb < 500.0
 
 
 def test_a_night_leaves_a_hostile_bag_out_and_runs(tmp_path, tiny, capsys):
@@ -154,14 +169,12 @@ def test_a_chunk_claiming_gigabytes_is_refused_before_it_is_decompressed(tmp_pat
     # max_chunk_bytes (64 MiB) refuses the claim at once.
     bomb = tmp_path / "bomb.mcap"
     _claiming(DEMO_DAY / "hold_30kg.mcap", bomb, 4 << 30)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    t0 = time.perf_counter()
-    done = _lowg("inspect", str(bomb), cwd=tmp_path)
-    assert time.perf_counter() - t0 < 5.0
+    done, seconds, peak_mb = _measured("inspect", str(bomb), cwd=tmp_path)
     _one_line(done, 2, f"lowg: error: {bomb}: truncated or corrupt: chunk 1 claims "
                        "4294967296 bytes uncompressed, more than [recording] max_chunk_bytes "
                        "= 67108864")
-    assert max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) < 500 * 1024
+    assert seconds < 5.0
+    assert peak_mb < 500.0
 
 
 def _with_rig_id(src: Path, dst: Path, rig_id: str) -> None:
