@@ -2,6 +2,7 @@
 
 import _thread
 import argparse
+import contextlib
 import logging
 import os
 import signal
@@ -12,6 +13,8 @@ import traceback
 from importlib.metadata import version
 from multiprocessing import resource_tracker
 from pathlib import Path
+
+import psutil
 
 from lowg.rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
 from lowg.rig.errors import LowgError
@@ -643,12 +646,27 @@ def _sigint_to_main_thread() -> None:
     threading.Thread(target=watch, name="lowg-sigint", daemon=True).start()
 
 
+def _sigterm_ends_the_workers() -> None:
+    """SIGTERM ends lowg as the signal does (exit 143, its run left for the next night's
+    recovery, as kill -9 leaves it) and, first, every process lowg started: the tuning's
+    workers would otherwise sit idle until loky's timeout (over 70 s)."""
+    def end(signum, frame) -> None:
+        for child in psutil.Process().children(recursive=True):
+            with contextlib.suppress(psutil.Error):
+                child.kill()
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    signal.signal(signal.SIGTERM, end)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand. A LowgError becomes one line on stderr and its exit code (2 bad
     input, 3 internal failure, 75 runs folder busy); SIGINT one line and 130; a closed
     stdout 141, silently; anything else is a bug: its traceback, then one line, and 3."""
     args = _parser().parse_args(argv)
     _sigint_to_main_thread()
+    _sigterm_ends_the_workers()
     if args.verbose:
         logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                             format="lowg: %(levelname)s %(name)s: %(message)s")

@@ -24,6 +24,7 @@ from contextlib import closing
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 
 from lowg.pipeline.nightly import run_nightly
@@ -595,3 +596,28 @@ def test_an_identified_model_of_200000_harmonics_is_refused_at_once(runs, tmp_pa
     _one_line(done, 2, f"lowg: error: {identified}: ripple_harmonics holds 200000 harmonics, "
                        "more than orders 1..1000 give")
     assert not (tmp_path / "validated").exists()
+
+
+def test_sigterm_during_the_tuning_ends_the_workers_and_the_next_night_recovers(runs, base,
+                                                                                tiny, capsys):
+    # Issue 23 item 12: SIGTERM to lowg alone (a service manager's stop) left the loky
+    # workers idle for over 70 s; they end with it, the status is 143 (128 + 15), and the
+    # next night closes the run as a killed one and passes.
+    slow = [*tiny, "tune.n_jobs=2", "tune.aco_ants=20", "tune.aco_iterations=4"]
+    started = _start(*_nightly(runs, base[1], slow))
+    deadline = time.monotonic() + 300
+    while not any("tune: started" in p.read_text() for p in runs.glob("*.partial/log.txt")):
+        assert started[0].poll() is None
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    time.sleep(0.5)
+    workers = psutil.Process(started[0].pid).children(recursive=True)
+    assert workers  # the tuning's worker processes are running
+    os.kill(started[0].pid, signal.SIGTERM)
+    assert started[0].wait(timeout=60) == -signal.SIGTERM
+    _, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive
+    _wait(started)
+    _, warnings = _night(runs, base[1], tiny, capsys)
+    assert any("a nightly killed at work" in w for w in warnings)
+    _consistent(runs)
