@@ -42,7 +42,7 @@ from pathlib import Path
 
 from lowg.identify.result import read_identified
 from lowg.reports.validate import FORMATS_READ as VALIDATION_FORMATS
-from lowg.rig.errors import LowgError
+from lowg.rig.errors import LowgError, shown
 from lowg.rig.ids import is_run_id
 from lowg.rig.jsonio import read_json, write_json
 from lowg.tune.table import read_gains
@@ -469,8 +469,15 @@ class Runs:
 
     def _checked_history(self) -> tuple[dict[str, dict], str | None]:
         """The recorded runs by id, and why the history must be rebuilt (None: it need not):
-        damaged (then moved aside), or missing beside finished run folders."""
+        damaged (then moved aside), a link (the link moved aside), or missing beside
+        finished run folders."""
         db = self.path / "history.sqlite"
+        if db.is_symlink():  # not lowg's file: writing through it would write elsewhere
+            aside = self._free(f"history.sqlite.link-{self._stamp}", ("",))
+            target = os.readlink(db)
+            os.replace(db, self.path / aside)
+            return {}, (f"{db}: a link (to {shown(target)}), not the file lowg keeps: the link "
+                        f"moved to {aside}, what it points to left as it is")
         try:
             if not db.exists() and self._finished():
                 return {}, f"{db}: missing"

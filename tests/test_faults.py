@@ -621,3 +621,22 @@ def test_sigterm_during_the_tuning_ends_the_workers_and_the_next_night_recovers(
     _, warnings = _night(runs, base[1], tiny, capsys)
     assert any("a nightly killed at work" in w for w in warnings)
     _consistent(runs)
+
+
+def test_a_linked_history_is_not_written_through(runs, base, tiny, capsys, tmp_path):
+    # Issue 23 item 9 (in part): history.sqlite a link to a file elsewhere was followed and
+    # written; the link is moved aside, what it points to is left byte for byte, the
+    # history rebuilt from the run folders.
+    elsewhere = tmp_path / "elsewhere.sqlite"
+    shutil.copy(runs / "history.sqlite", elsewhere)
+    before = elsewhere.read_bytes()
+    (runs / "history.sqlite").unlink()
+    (runs / "history.sqlite").symlink_to(elsewhere)
+    _, warnings = _night(runs, base[1], tiny, capsys)
+    assert any(w.startswith(f"lowg: warning: {runs / 'history.sqlite'}: a link (to ") and
+               "the history rebuilt from the run folders (1 recorded)" in w for w in warnings)
+    assert elsewhere.read_bytes() == before
+    assert not (runs / "history.sqlite").is_symlink()
+    (link,) = runs.glob("history.sqlite.link-*")
+    link.unlink()
+    _consistent(runs)
