@@ -17,7 +17,7 @@ from pathlib import Path
 import psutil
 
 from lowg.rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
-from lowg.rig.errors import LowgError
+from lowg.rig.errors import ConfigError, LowgError
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS
 from lowg.rig.jsonio import dumps
 
@@ -190,7 +190,7 @@ def _identify(args) -> int:
 
 
 def _tune(args) -> int:
-    from lowg.identify.result import read_identified, relative_half_widths, rig_with
+    from lowg.identify.result import relative_half_widths
     from lowg.tune.export import file_sha256, write_gains
     from lowg.tune.run import tune_loads
 
@@ -199,8 +199,7 @@ def _tune(args) -> int:
     inputs = []
     if args.identified:
         path = Path(args.identified)
-        identified = read_identified(path)
-        rig = rig_with(rig, identified)
+        identified, rig = _identified_rig(rig, path)
         inputs.append({"path": str(path), "sha256": file_sha256(path)})
     with Bar("tune", quiet=args.quiet or args.json) as bar:
         schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
@@ -329,18 +328,29 @@ def _rollback(args) -> int:
     return 0
 
 
-def _validate(args) -> int:
+def _identified_rig(rig, path: Path):
+    """The identified document in ``path`` and the rig with its values put in; a value the
+    rig cannot have is one line naming the file (the config's range beside it)."""
     from lowg.identify.result import read_identified, rig_with
+
+    identified = read_identified(path)
+    try:
+        return identified, rig_with(rig, identified)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: a value the rig cannot have: {exc}") from None
+
+
+def _validate(args) -> int:
     from lowg.reports.validate import reach_lines, validate_gains
     from lowg.tune.table import read_gains
 
     from .nightly import write_validation
 
     cfg = _config(args)
-    identified = read_identified(Path(args.identified))
+    identified, rig = _identified_rig(cfg.rig, Path(args.identified))
     gains = read_gains(args.gains, loads_kg=cfg.tune.loads_kg,
                        sample_time_s=cfg.controller.sample_time_s)
-    doc, traces = validate_gains(gains, rig_with(cfg.rig, identified), identified,
+    doc, traces = validate_gains(gains, rig, identified,
                                  cfg.controller, cfg.scenarios, cfg.simulator, cfg.validate,
                                  cfg.margins, cfg.stress)
     write_validation(args.out, doc, traces)

@@ -640,3 +640,19 @@ def test_a_linked_history_is_not_written_through(runs, base, tiny, capsys, tmp_p
     (link,) = runs.glob("history.sqlite.link-*")
     link.unlink()
     _consistent(runs)
+
+
+def test_an_identified_value_the_rig_cannot_have_names_its_file(runs, tmp_path):
+    # Issue 23 item 10 (in part): "[loop] delay_periods = 1e+308 is outside 0..10" did not
+    # say that identified.json held it.
+    (run,) = _finished(runs)
+    doc = json.loads((run / "identify" / "identified.json").read_text())
+    doc["parameters"]["loop.delay_periods"]["value"] = 1e308
+    doc["parameters"]["loop.delay_periods"]["ci95"] = None
+    identified = tmp_path / "identified.json"
+    identified.write_text(json.dumps(doc))
+    done = _lowg("validate", "--gains", str(run / "tune" / "gains.json"), "--identified",
+                 str(identified), "--out", str(tmp_path / "validated"))
+    _one_line(done, 2, f"lowg: error: {identified}: a value the rig cannot have: [loop] "
+                       "delay_periods = 1e+308 is outside 0..10")
+    assert not (tmp_path / "validated").exists()
