@@ -42,7 +42,7 @@ from lowg.rig import (
 )
 from lowg.rig._fields import param, validate
 from lowg.rig.criteria import SCENARIOS, Criteria, case_metrics, failures
-from lowg.rig.judge import Judge, JudgeSettings, box_corners, frozen
+from lowg.rig.judge import BANDED, Judge, JudgeSettings, box_corners, frozen
 from lowg.rig.margins import LoopModel, MarginLimits
 from lowg.rig.simulator import SimSettings
 from lowg.rig.stress import StressSettings, stress_cases
@@ -200,10 +200,6 @@ def validate_gains(gains: dict, rig: RigConfig, identified: dict | None,
     return doc, traces
 
 
-BANDED = ("paper", "sweep")  # the scenarios whose peak makes the band a table holds
-WITHOUT = ("ripple", "friction", "one period of delay")  # what _reach takes away
-
-
 def _band(cases: Sequence[dict], mass_kg: float, nominal: bool) -> tuple[float | None, str]:
     """The band the judged row holds at one load, N (its largest peak figure over the
     paper's case and the sweep; None: diverged), nominal or over the stress set, and the
@@ -235,12 +231,9 @@ def _reach(gains: dict, rig: RigConfig, cases: Sequence[dict], runner: Judge) ->
         plants = {"ripple": plant.replace(ripple=RippleParams.none()),
                   "friction": plant.replace(friction=FrictionParams.none())}
         if plant.loop.delay_periods >= 1.0:
-            plants[WITHOUT[2]] = plant.replace(loop=plant.loop.replace(
+            plants["one period of delay"] = plant.replace(loop=plant.loop.replace(
                 delay_periods=plant.loop.delay_periods - 1.0))
-        without = {}
-        for what, p in plants.items():
-            peaks = [runner.run(p, [tuned], name)[0][0]["peak_error_n"] for name in BANDED]
-            without[what] = None if None in peaks else max(peaks)
+        without = {what: runner.band_n(p, tuned) for what, p in plants.items()}
         narrowed = {k: v for k, v in without.items() if v is not None}
         out.append({"mass_kg": mass, "band_nominal_n": nominal, "band_stress_n": stress,
                     "worst_stress_case": where, "without": without,

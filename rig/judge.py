@@ -23,7 +23,9 @@ from .params import RigParams
 from .scenarios import Scenario
 from .simulator import SimResult, SimSettings, simulate
 
-__all__ = ["Judge", "JudgeSettings", "box_corners", "frozen"]
+__all__ = ["BANDED", "Judge", "JudgeSettings", "box_corners", "frozen"]
+
+BANDED = ("paper", "sweep")  # the scenarios whose peak makes the band a controller holds
 
 _GAINS = {"kp": "kp_v_per_nm", "ki": "ki_v_per_nm_s", "kd": "kd_v_s_per_nm"}
 
@@ -79,6 +81,13 @@ class Judge:
         metrics = [case_statistics(runs[j * k:(j + 1) * k], self.s.quantile) if realisations
                    else runs[j * k] for j in range(n)]
         return metrics, r, e, [j * k for j in range(n)]
+
+    def band_n(self, plant: RigParams, controller: Controller) -> float | None:
+        """The band ``controller`` holds on ``plant``, nominal criteria: its largest peak
+        figure over the realisations of the paper's case and the sweep, N (None: it
+        diverges in one)."""
+        peaks = [self.run(plant, [controller], name)[0][0]["peak_error_n"] for name in BANDED]
+        return None if None in peaks else max(peaks)
 
 
 def frozen(tuned: Controller) -> Controller:

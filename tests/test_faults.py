@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
+from checks import one_line
 
 from lowg.pipeline.nightly import run_nightly
 from lowg.pipeline.runs import (
@@ -94,13 +95,6 @@ def _nightly(runs: Path, logs: Path | None, tiny: list[str]) -> list[str]:
     return ["nightly", "--runs", str(runs.parent), "--quiet", *sets,
             *(("--logs", str(logs)) if logs else ())]
 
-
-def _one_line(done: subprocess.CompletedProcess, code: int, line: str) -> None:
-    """Exit ``code``, no traceback, stderr one line starting with ``line``."""
-    assert done.returncode == code, done.stderr
-    assert "Traceback" not in done.stderr
-    assert len(done.stderr.splitlines()) == 1, done.stderr
-    assert done.stderr.startswith(line), done.stderr
 
 
 def _tree_bytes(folder: Path) -> dict[str, bytes]:
@@ -205,7 +199,7 @@ def test_sigint_is_one_line_exit_130_and_leaves_nothing_half_done(runs, base, ti
     before = _tree_bytes(runs / "deployed")
     n_runs = len(read_history(runs))
     done = _lowg(*_nightly(runs, base[1], tiny), kill_at=f"{step}:INT")
-    _one_line(done, 130, "lowg: interrupted")
+    one_line(done, 130, "lowg: interrupted")
     assert not list(runs.glob("*.partial"))
     if step == "tune":
         assert _tree_bytes(runs / "deployed") == before
@@ -225,9 +219,9 @@ def test_sigint_is_one_line_exit_130_and_leaves_nothing_half_done(runs, base, ti
     _consistent(runs)
 
 
-def test_ctrl_c_during_the_tuning_ends_the_workers_too(runs, base, tiny, capsys):
-    # Ctrl-C as a terminal sends it: SIGINT to the whole process group, while the tuning's
-    # two worker processes run; one line, 130, no process left, the next night succeeds.
+def _tuning_on_two_workers(runs: Path, base, tiny: list[str]) -> tuple[subprocess.Popen, list]:
+    """A nightly (:func:`_start`) whose tuning runs on two worker processes, once its log
+    says the tuning has started (and half a second more, for the workers to be at work)."""
     slow = [*tiny, "tune.n_jobs=2", "tune.aco_ants=20", "tune.aco_iterations=4"]
     started = _start(*_nightly(runs, base[1], slow))
     deadline = time.monotonic() + 300
@@ -236,13 +230,20 @@ def test_ctrl_c_during_the_tuning_ends_the_workers_too(runs, base, tiny, capsys)
         assert time.monotonic() < deadline
         time.sleep(0.05)
     time.sleep(0.5)
+    return started
+
+
+def test_ctrl_c_during_the_tuning_ends_the_workers_too(runs, base, tiny, capsys):
+    # Ctrl-C as a terminal sends it: SIGINT to the whole process group, while the tuning's
+    # two worker processes run; one line, 130, no process left, the next night succeeds.
+    started = _tuning_on_two_workers(runs, base, tiny)
     os.killpg(started[0].pid, signal.SIGINT)
     started[0].wait(timeout=120)
     deadline = time.monotonic() + 60
     while _group(started[0].pid) and time.monotonic() < deadline:
         time.sleep(0.2)
     left = _group(started[0].pid)  # the workers end with it, not loky's idle timeout later
-    _one_line(_wait(started), 130, "lowg: interrupted")
+    one_line(_wait(started), 130, "lowg: interrupted")
     assert not left
     (failed,) = runs.glob("*.failed")
     assert (failed / "log.txt").read_text().rstrip().endswith("ERROR interrupted (SIGINT)")
@@ -281,7 +282,7 @@ def test_two_nightlies_at_once_one_runs_the_other_is_refused(runs, base, tiny):
             time.sleep(0.1)
         names = sorted(p.name for p in runs.iterdir())
         second = _lowg(*_nightly(runs, base[1], tiny))
-        _one_line(second, 75, f"lowg: error: {runs}: another nightly is running on this runs "
+        one_line(second, 75, f"lowg: error: {runs}: another nightly is running on this runs "
                               f"folder (pid {pid} on ")
         assert second.stderr.rstrip().endswith("try again when it has ended")
         assert sorted(p.name for p in runs.iterdir()) == names
@@ -481,7 +482,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(base, tmp_path, case):
     args, message = _bad_input(tmp_path, base[0], case)
     before = sorted(tmp_path.rglob("*"))
     done = _lowg(*args)
-    _one_line(done, 2, f"lowg: error: {message}")
+    one_line(done, 2, f"lowg: error: {message}")
     assert sorted(tmp_path.rglob("*")) == before  # nothing written, not even a runs folder
 
 
@@ -512,7 +513,7 @@ def test_a_task_past_its_time_limit_is_an_internal_failure_exit_3(runs, base, ti
     slow = [*tiny, "tune.n_jobs=2", "tune.task_timeout_s=1", "tune.aco_ants=400",
             "tune.aco_iterations=100", "tune.excitation_s=60"]
     done = _lowg(*_nightly(runs, base[1], slow))
-    _one_line(done, 3, "lowg: error: the task ")
+    one_line(done, 3, "lowg: error: the task ")
     assert "load 10 kg: RBF start by the ant colony" in done.stderr
     assert "ran past task_timeout_s = 1 s" in done.stderr
     _night(runs, base[1], tiny, capsys)
@@ -569,14 +570,14 @@ def test_a_huge_integer_in_the_deployed_table_is_named_and_the_night_goes_on(run
     assert all(len(w) < 400 for w in warnings)
     _consistent(runs)
     done = _lowg("firmware", "--gains", str(copy), "--out", str(tmp_path / "fw"))
-    _one_line(done, 2, f"lowg: error: {copy}: rows[0].kp_v_per_nm 1000")
+    one_line(done, 2, f"lowg: error: {copy}: rows[0].kp_v_per_nm 1000")
     ident = json.loads((night / "identify" / "identified.json").read_text())
     name = next(iter(ident["parameters"]))
     ident["parameters"][name]["value"] = 10**400
     (tmp_path / "identified.json").write_text(json.dumps(ident))
     done = _lowg("validate", "--gains", str(night / "tune" / "gains.json"), "--identified",
                  str(tmp_path / "identified.json"), "--out", str(tmp_path / "validated"))
-    _one_line(done, 2, f"lowg: error: {tmp_path / 'identified.json'}: ")
+    one_line(done, 2, f"lowg: error: {tmp_path / 'identified.json'}: ")
     assert not (tmp_path / "fw").exists()
     assert not (tmp_path / "validated").exists()
 
@@ -593,7 +594,7 @@ def test_an_identified_model_of_200000_harmonics_is_refused_at_once(runs, tmp_pa
     done = _lowg("validate", "--gains", str(run / "tune" / "gains.json"), "--identified",
                  str(identified), "--out", str(tmp_path / "validated"))
     assert time.perf_counter() - t0 < 10.0
-    _one_line(done, 2, f"lowg: error: {identified}: ripple_harmonics holds 200000 harmonics, "
+    one_line(done, 2, f"lowg: error: {identified}: ripple_harmonics holds 200000 harmonics, "
                        "more than orders 1..1000 give")
     assert not (tmp_path / "validated").exists()
 
@@ -603,14 +604,7 @@ def test_sigterm_during_the_tuning_ends_the_workers_and_the_next_night_recovers(
     # Issue 23 item 12: SIGTERM to lowg alone (a service manager's stop) left the loky
     # workers idle for over 70 s; they end with it, the status is 143 (128 + 15), and the
     # next night closes the run as a killed one and passes.
-    slow = [*tiny, "tune.n_jobs=2", "tune.aco_ants=20", "tune.aco_iterations=4"]
-    started = _start(*_nightly(runs, base[1], slow))
-    deadline = time.monotonic() + 300
-    while not any("tune: started" in p.read_text() for p in runs.glob("*.partial/log.txt")):
-        assert started[0].poll() is None
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
-    time.sleep(0.5)
+    started = _tuning_on_two_workers(runs, base, tiny)
     workers = psutil.Process(started[0].pid).children(recursive=True)
     assert workers  # the tuning's worker processes are running
     os.kill(started[0].pid, signal.SIGTERM)
@@ -653,6 +647,6 @@ def test_an_identified_value_the_rig_cannot_have_names_its_file(runs, tmp_path):
     identified.write_text(json.dumps(doc))
     done = _lowg("validate", "--gains", str(run / "tune" / "gains.json"), "--identified",
                  str(identified), "--out", str(tmp_path / "validated"))
-    _one_line(done, 2, f"lowg: error: {identified}: a value the rig cannot have: [loop] "
+    one_line(done, 2, f"lowg: error: {identified}: a value the rig cannot have: [loop] "
                        "delay_periods = 1e+308 is outside 0..10")
     assert not (tmp_path / "validated").exists()

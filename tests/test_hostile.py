@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from checks import one_line
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
@@ -47,12 +48,6 @@ def _measured(*args: str, cwd: Path) -> tuple[subprocess.CompletedProcess, float
     return done, seconds, kb / 1024
 
 
-def _one_line(done: subprocess.CompletedProcess, code: int, start: str) -> None:
-    assert done.returncode == code, done.stderr
-    assert "Traceback" not in done.stderr
-    assert len(done.stderr.splitlines()) == 1, done.stderr
-    assert done.stderr.startswith(start), done.stderr
-
 
 @pytest.fixture(scope="module")
 def table(cfg, hand_schedule):
@@ -82,7 +77,7 @@ def test_a_table_whose_ids_are_not_ids_is_refused_before_any_file(table, tmp_pat
     gains = tmp_path / "gains.json"
     gains.write_text(json.dumps(_forged(table, key, value)))
     done = _lowg("firmware", "--gains", str(gains), "--out", str(tmp_path / "fw"), cwd=tmp_path)
-    _one_line(done, 2, f"lowg: error: {gains}: {key} ")
+    one_line(done, 2, f"lowg: error: {gains}: {key} ")
     assert said in done.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gains.json"]  # no fw, no pwned
 
@@ -100,7 +95,7 @@ def test_a_config_whose_rig_id_is_not_an_id_is_refused_by_every_command(tmp_path
     config = tmp_path / "rig.toml"
     config.write_text(text.replace('rig_id = "cao2023-sim"', f"rig_id = {json.dumps(rig_id)}"))
     done = _lowg("tune", "--config", str(config), "--out", str(tmp_path / "tuned"), cwd=tmp_path)
-    _one_line(done, 2, f"lowg: error: {config}: [rig] rig_id = ")
+    one_line(done, 2, f"lowg: error: {config}: [rig] rig_id = ")
     assert "cannot name a rig" in done.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rig.toml"]
 
@@ -133,7 +128,7 @@ def test_a_hostile_metadata_yaml_is_one_line_quickly(tmp_path, case):
     bag.mkdir()
     (bag / "metadata.yaml").write_text(text)
     done, seconds, peak_mb = _measured("inspect", str(bag), cwd=tmp_path)
-    _one_line(done, 2, f"lowg: error: {bag / 'metadata.yaml'}: ")
+    one_line(done, 2, f"lowg: error: {bag / 'metadata.yaml'}: ")
     assert said in done.stderr
     assert seconds < 5.0
     assert peak_mb < 500.0
@@ -170,7 +165,7 @@ def test_a_chunk_claiming_gigabytes_is_refused_before_it_is_decompressed(tmp_pat
     bomb = tmp_path / "bomb.mcap"
     _claiming(DEMO_DAY / "hold_30kg.mcap", bomb, 4 << 30)
     done, seconds, peak_mb = _measured("inspect", str(bomb), cwd=tmp_path)
-    _one_line(done, 2, f"lowg: error: {bomb}: truncated or corrupt: chunk 1 claims "
+    one_line(done, 2, f"lowg: error: {bomb}: truncated or corrupt: chunk 1 claims "
                        "4294967296 bytes uncompressed, more than [recording] max_chunk_bytes "
                        "= 67108864")
     assert seconds < 5.0
@@ -206,7 +201,7 @@ def test_a_recording_whose_rig_id_is_not_an_id_is_one_escaped_line(tmp_path, rig
     bad = tmp_path / "bad.mcap"
     _with_rig_id(DEMO_DAY / "hold_30kg.mcap", bad, rig_id)
     done = _lowg("inspect", str(bad), cwd=tmp_path)
-    _one_line(done, 2, f"lowg: error: {bad}: rig_id {rig_id!r} (")
+    one_line(done, 2, f"lowg: error: {bad}: rig_id {rig_id!r} (")
     assert "\x1b" not in done.stderr
     assert "is not a rig id (letters, digits and . _ -" in done.stderr
 
@@ -222,5 +217,5 @@ def test_a_table_of_thousands_of_rows_is_refused_at_once(table, tmp_path):
     t0 = time.perf_counter()
     done = _lowg("firmware", "--gains", str(gains), "--out", str(tmp_path / "fw"), cwd=tmp_path)
     assert time.perf_counter() - t0 < 5.0
-    _one_line(done, 2, f"lowg: error: {gains}: rows holds 2000 rows, more than a table of at "
+    one_line(done, 2, f"lowg: error: {gains}: rows holds 2000 rows, more than a table of at "
                        "most 100 loads")

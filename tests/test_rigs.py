@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 import tomli_w
+from checks import one_line
 from test_identify import DAY, TOLERANCES
 
 from lowg.pipeline.config import DEFAULT_RIG_CONFIG, load_config
@@ -74,12 +75,6 @@ def _tree(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
             if p.is_file()}
 
-
-def _one_line(done: subprocess.CompletedProcess, code: int, start: str) -> None:
-    assert done.returncode == code, done.stderr
-    assert "Traceback" not in done.stderr
-    assert len(done.stderr.splitlines()) == 1, done.stderr
-    assert done.stderr.startswith(start), done.stderr
 
 
 @pytest.fixture(scope="module")
@@ -143,7 +138,7 @@ def test_one_config_refuses_a_folder_of_several_rigs(lab):
     config = tmp / "configs" / "B-7.toml"
     done = _lowg("nightly", "--logs", str(tmp / "day"), "--config", str(config), "--runs",
                  str(tmp / "runs-one"), "--quiet")
-    _one_line(done, 2, f"lowg: error: {tmp / 'day' / 'C-2_buffer_excitation.mcap'}: a recording "
+    one_line(done, 2, f"lowg: error: {tmp / 'day' / 'C-2_buffer_excitation.mcap'}: a recording "
                        f"of rig C-2, not of rig B-7 ({config} [rig] rig_id)")
     assert not (tmp / "runs-one").exists()
 
@@ -153,7 +148,7 @@ def test_identify_never_mixes_rigs(lab, tmp_path):
     other = tmp / "day" / "C-2_disturbance.mcap"
     done = _lowg("identify", str(other), str(tmp / "day" / "B-7_disturbance.mcap"),
                  "--config", str(tmp / "configs" / "B-7.toml"), "--out", str(tmp_path / "out"))
-    _one_line(done, 2, f"lowg: error: {other}: a recording of rig C-2, not of rig B-7 (the "
+    one_line(done, 2, f"lowg: error: {other}: a recording of rig C-2, not of rig B-7 (the "
                        "config's [rig] rig_id)")
     assert not (tmp_path / "out" / "identified.json").exists()
 
@@ -197,7 +192,7 @@ def test_a_runs_folder_of_the_layout_before_rig_ids_is_refused(lab, tmp_path):
     shutil.copytree(tmp / "runs" / "B-7", tmp_path / "old", symlinks=True)
     before = _tree(tmp_path / "old")
     done = _lowg("nightly", "--runs", str(tmp_path / "old"), "--quiet")
-    _one_line(done, 2, f"lowg: error: {tmp_path / 'old'}: a runs folder of one rig as lowg "
+    one_line(done, 2, f"lowg: error: {tmp_path / 'old'}: a runs folder of one rig as lowg "
                        "wrote it before rig ids")
     assert _tree(tmp_path / "old") == before
 
@@ -304,9 +299,9 @@ def test_a_tampered_table_is_refused_by_validate_and_report(lab, tmp_path):
     done = _lowg("validate", "--gains", str(gains), "--identified",
                  str(run / "identify" / "identified.json"), "--config",
                  str(run / "config.toml"), "--out", str(tmp_path / "out"))
-    _one_line(done, 2, f"lowg: error: {stale}")
+    one_line(done, 2, f"lowg: error: {stale}")
     assert not (tmp_path / "out").exists()
-    _one_line(_lowg("report", str(run)), 2, f"lowg: error: {stale}")
+    one_line(_lowg("report", str(run)), 2, f"lowg: error: {stale}")
 
 
 def test_rollback_steps_back_through_the_deployed_tables(drifted, tmp_path):
@@ -325,13 +320,13 @@ def test_rollback_steps_back_through_the_deployed_tables(drifted, tmp_path):
     assert _tree(runs / "B-7" / "deployed") == tables[2]
     gains = runs / "B-7" / ids[0] / "tune" / "gains.json"
     before = _tamper(gains)
-    _one_line(_lowg("rollback", "--runs", str(runs), "--rig", "B-7"), 2,
+    one_line(_lowg("rollback", "--runs", str(runs), "--rig", "B-7"), 2,
               f"lowg: error: {gains}: content_sha256 does not match the table's content")
     assert _tree(runs / "B-7" / "deployed") == tables[2]
     gains.write_bytes(before)
     assert _lowg("rollback", "--runs", str(runs)).returncode == 0
     assert _tree(runs / "B-7" / "deployed") == tables[0]
-    _one_line(_lowg("rollback", "--runs", str(runs)), 2,
+    one_line(_lowg("rollback", "--runs", str(runs)), 2,
               f"lowg: error: {runs / 'B-7'}: no table was deployed before that of {ids[0]}")
     listed = json.loads(_lowg("history", "--runs", str(runs), "--json").stdout)["B-7"]
     assert [h["deployed_now"] for h in listed] == [True, False, False, False]
@@ -353,9 +348,9 @@ def test_history_lists_every_rig_and_rollback_needs_a_rig_among_several(lab):
     assert "friction.coulomb_pos_nm 2.59" in done.stdout.splitlines()[2]
     assert re.match(r"    judged peaks \(N\): 10kg/paper \d+\.\d+, 10kg/sweep \d+\.\d+",
                     done.stdout.splitlines()[3])
-    _one_line(_lowg("rollback", "--runs", str(runs)), 2,
+    one_line(_lowg("rollback", "--runs", str(runs)), 2,
               f"lowg: error: {runs}: holds the runs of rigs B-7, C-2: name one with --rig")
-    _one_line(_lowg("history", "--runs", str(runs), "--rig", "X-1"), 2,
+    one_line(_lowg("history", "--runs", str(runs), "--rig", "X-1"), 2,
               f"lowg: error: {runs / 'X-1'}: no runs of rig X-1")
 
 

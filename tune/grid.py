@@ -174,7 +174,7 @@ def row_box(model: LoopModel, gains: PIDGains, learning: LearningSettings,
     learned = [rate > 0 for rate in (learning.eta_p, learning.eta_i, learning.eta_d)]
     ranges = learned_ranges(model, [gains], limits, cap=4.0)[0]
     box = learned_bounds(model, gains, learned, ranges, limits)
-    return box_columns(model, gains, _learning_with_box(learning, {}, box, model.sample_time_s))
+    return box_columns(model, gains, with_box(learning, box, model.sample_time_s))
 
 
 def box_columns(model: LoopModel, gains: PIDGains, learning: LearningSettings
@@ -197,8 +197,7 @@ def shrunk(point: GridPoint, fraction: float, sample_time_s: float) -> GridPoint
     start = _start(point.gains)
     box = {n: tuple(start[n] + fraction * (end - start[n]) for end in ends)
            for n, ends in box_of(point.learning, sample_time_s).items()}
-    return dataclasses.replace(point, learning=_learning_with_box(point.learning, {}, box,
-                                                                  sample_time_s))
+    return dataclasses.replace(point, learning=with_box(point.learning, box, sample_time_s))
 
 
 def fixed(point: GridPoint, sample_time_s: float) -> GridPoint:

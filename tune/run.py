@@ -196,10 +196,16 @@ class _Load:
                 "worst": j.max(axis=0), "broken": broken.sum(axis=0)}
 
 
+def _is_halfway(case: str) -> bool:
+    """Whether a case of the load's set is a load halfway to a neighbouring row (named
+    "load <kg> kg"), where the candidate stands for the interpolated controller."""
+    return case.startswith("load ")
+
+
 def _is_stress(case: str) -> bool:
     """Whether a case of the load's set is the stress set's (judged with its wider band):
-    not the nominal plant, nor a halfway load (the interpolated controller, nominal)."""
-    return case != "nominal" and not case.startswith("load ")
+    not the nominal plant, nor a halfway load (nominal criteria)."""
+    return case != "nominal" and not _is_halfway(case)
 
 
 def _prepare(load: _Load) -> tuple[GridPoint, ...]:
@@ -246,10 +252,6 @@ class _Verdict:
         return not (self.failures or self.corner_failures or self.worse_than_frozen)
 
 
-def _ratio(m: Mapping, limit_n: float) -> float:
-    return np.inf if m["peak_error_n"] is None else m["peak_error_n"] / limit_n
-
-
 def _verdict(load: _Load, point: GridPoint, net: RBFNet, *, stop: bool = True) -> _Verdict:
     """How the validation will judge ``point`` with ``net`` as this load's row (its own
     controller standing for the interpolated one at the halfway loads); ``stop``: at the
@@ -261,7 +263,7 @@ def _verdict(load: _Load, point: GridPoint, net: RBFNet, *, stop: bool = True) -
     ctrls = [tuned, frozen(tuned), *corners.values()] if point.adaptive else [tuned]
     fails, at_corners, worse = [], [], []
     for case, plant in load.stress:
-        stress, own = _is_stress(case), not case.startswith("load ")
+        stress, own = _is_stress(case), not _is_halfway(case)
         crit = load.judge.criteria_of(stress)
         for name in SCENARIOS:
             ms = judge.run(plant, ctrls if own else [tuned], name, stress=stress)[0]
@@ -354,13 +356,13 @@ def _judged(load: _Load, nets: Sequence[RBFNet], row: Mapping[str, float],
 
 
 def _nominal_band(load: _Load, point: GridPoint, net: RBFNet) -> float:
-    """The largest peak figure of ``point`` over the judge's realisations in the nominal
-    paper's case and sweep, over its limit (inf: diverged): how near the band it comes."""
-    judge, crit, plant = Judge(load.judge, load.simulator), load.judge.criteria, load.plant
-    tuned = point.controller(load.controller, net, load.ff)
-    return max(_ratio(judge.run(plant, [tuned], name)[0][0],
-                      crit.peak_limit_n(plant.mass_kg, plant.weight_n))
-               for name in ("paper", "sweep"))
+    """The band ``point`` holds on the nominal plant (:meth:`Judge.band_n`) over its
+    limit (inf: diverged): how near the limit it comes."""
+    plant = load.plant
+    band = Judge(load.judge, load.simulator).band_n(
+        plant, point.controller(load.controller, net, load.ff))
+    limit = load.judge.criteria.peak_limit_n(plant.mass_kg, plant.weight_n)
+    return np.inf if band is None else band / limit
 
 
 def _point_of(load: _Load, row: Mapping[str, float]) -> GridPoint:
