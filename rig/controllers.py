@@ -21,6 +21,7 @@ import numpy as np
 from ._fields import param, validate
 from .errors import ConfigError
 from .linear import one_sample_slope_nm_per_v
+from .observer import ObserverMatrices
 from .params import MotorParams, RigParams
 
 __all__ = [
@@ -173,6 +174,7 @@ class Controller:
     drum_radius_m: float | None = None  # m
     voltage_limit_v: float | None = None  # V
     replay_v: np.ndarray | None = None  # V, one per sample
+    observer: ObserverMatrices | None = None  # a disturbance observer's compensation added
 
     def __post_init__(self) -> None:
         if self.kind not in ("open_loop", "pid", "rbf_pid", "replay"):
@@ -182,6 +184,8 @@ class Controller:
             raise ConfigError("an rbf_pid controller needs a net and learning settings")
         if (self.kind == "replay") != (self.replay_v is not None):
             raise ConfigError("a replay controller, and it alone, has voltages to replay")
+        if self.observer is not None and self.kind not in ("pid", "rbf_pid"):
+            raise ConfigError(f"a {self.kind} controller has no disturbance observer")
 
     def with_feedforward(self, ff: FeedForward | None) -> "Controller":
         """The same controller with feed-forward ``ff`` (None: none)."""

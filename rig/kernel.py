@@ -28,15 +28,18 @@ import numpy as np
 # Plant scalars, pp[j, :]: the drum and its friction, then the loop (delay in whole periods
 # and the plant step it ends on, sensor lags on or off, the drive's voltage limit).
 (P_R, P_LA, P_TP, P_KT, P_B, P_FCP, P_FCN, P_SP, P_SN, P_WS, P_RIPTS, P_DELAY_N, P_DELAY_S,
- P_DELAY_SPLIT, P_FLAG, P_ALAG, P_UMAX) = range(17)
-N_PLANT = 17
+ P_DELAY_SPLIT, P_FLAG, P_ALAG, P_UMAX, P_ENC) = range(18)
+N_PLANT = 18  # P_ENC: the drum encoder's step the controller reads, rad (0: exact)
 NX = 7  # plant states: rig.linear.STATE, then the force sensor and the accelerometer
 NU_HIST = 12  # computed voltages kept for the delay (up to 10 periods, see rig.loop)
 # Controller scalars, cp[j, :]
 (C_KIND, C_KP, C_KI, C_KD, C_BETA, C_FFA, C_FFV, C_LR, C_MOM, C_ETAP, C_ETAI,
  C_ETAD, C_DZ, C_DZRULE, C_DZN, C_KPMIN, C_KPMAX, C_KIMIN, C_KIMAX, C_KDMIN, C_KDMAX,
- C_BMIN, C_R, C_UMAX) = range(24)
-N_CTRL = 24  # C_R, C_UMAX: the controller's drum radius and voltage limit (its own, or the plant's)
+ C_BMIN, C_R, C_UMAX, C_OBS, C_ODN, C_KDOB, C_CLEAD, C_VPT) = range(29)
+N_CTRL = 29  # C_R, C_UMAX: the controller's drum radius and voltage limit (its own, or the plant's)
+# C_OBS..C_VPT: a disturbance observer (rig.observer) on (1) or off, the whole periods of
+# delay its model has, the compensation's gain, current lead and R/K_T.
+NO, NM = 7, 3  # the observer's states and measurements (rig.observer)
 KIND_OPEN, KIND_PID, KIND_RBF, KIND_REPLAY = 0, 1, 2, 3
 
 SIGNALS = (
@@ -45,10 +48,10 @@ SIGNALS = (
     "kp_v_per_nm",
     "ki_v_per_nm_s", "kd_v_s_per_nm", "load_position_m", "load_velocity_m_s",
     "load_accel_m_s2", "load_accel_measured_m_s2", "rbf_output_nm", "jacobian_nm_per_v",
-    "drum_stuck", "ripple_nm", "friction_nm",
+    "drum_stuck", "ripple_nm", "friction_nm", "disturbance_estimate_nm",
 )
 (S_F, S_FM, S_REF, S_ROD, S_DRUM, S_W, S_I, S_U, S_UC, S_UFF, S_KP, S_KI, S_KD, S_Y, S_V,
- S_A, S_AM, S_YM, S_JAC, S_STUCK, S_RIP, S_FRIC) = range(len(SIGNALS))
+ S_A, S_AM, S_YM, S_JAC, S_STUCK, S_RIP, S_FRIC, S_DHAT) = range(len(SIGNALS))
 
 
 @numba.njit(cache=True)
@@ -103,6 +106,14 @@ def _dot7(row, x):
 
 
 @numba.njit(cache=True, inline="always")
+def _dotn(row, x, start, n):
+    acc = 0.0
+    for i in range(n):
+        acc += row[start + i] * x[i]
+    return acc
+
+
+@numba.njit(cache=True, inline="always")
 def _advance(ad, bd, src, dst, volt, a, tau):
     """One exact step: dst <- Ad src + Bd [U, a, tau]."""
     for q in range(NX):
@@ -121,9 +132,9 @@ def _clamp(v, lo, hi):
 
 
 @numba.njit(cache=True)
-def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0,
-             accel, jerk, fref, uplay, ripple, fnoise, anoise, ts, n_sub, k_static, braked,
-             div_n, slot, out, diverged):
+def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs, x0, stuck0,
+             u0, accel, jerk, fref, uplay, ripple, fnoise, anoise, inoise, ts, n_sub, k_static,
+             braked, div_n, slot, out, diverged):
     n = fref.shape[1]
     h = ts / n_sub
     r, la, tp, kt, visc = pp[j, P_R], pp[j, P_LA], pp[j, P_TP], pp[j, P_KT], pp[j, P_B]
@@ -134,7 +145,8 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0,
     force_lag, accel_lag, umax = pp[j, P_FLAG] > 0.0, pp[j, P_ALAG] > 0.0, pp[j, P_UMAX]
     n_rip = ripple.shape[1]
     has_friction = fcp > 0.0 or fcn > 0.0 or sp > 0.0 or sn > 0.0
-    has_fn, has_an = fnoise.shape[1] > 0, anoise.shape[1] > 0
+    has_fn, has_an, has_in = fnoise.shape[1] > 0, anoise.shape[1] > 0, inoise.shape[1] > 0
+    enc = pp[j, P_ENC]
 
     x = x0[j].copy()
     xn = np.empty(NX)
@@ -164,6 +176,16 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0,
     force_left = 0.0
     quiet = 0
     ym = jac = 0.0
+    # The observer: obs[j] packs A | b_voltage | b_known | K (rows 0..NO-1) and C | D (rows
+    # NO..NO+NM-1), see _observer_rows; z its prior estimate, uc_hist the voltages it was fed.
+    has_obs = cp[j, C_OBS] > 0.0
+    obs_n = int(cp[j, C_ODN])
+    kdob, clead, vpt = cp[j, C_KDOB], cp[j, C_CLEAD], cp[j, C_VPT]
+    z = np.zeros(NO)
+    zc = np.zeros(NO)
+    innov = np.zeros(NM)
+    uc_hist = np.full(NU_HIST, u_fb)
+    tau_c_prev = tau_known = du_obs = 0.0
 
     for k in range(n):
         a_start = accel[j, k] - 0.5 * ts * jerk[j, k]  # at t_k (the sample), m/s^2
@@ -231,13 +253,37 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0,
                     u_fb += kp * xc1 + ki * xc2 + kd * xc3
                     a_int += accel_m * ts
                     uff = ffa * accel_m + ffv * a_int
-                    u_new = _clamp(u_fb + uff, -uc_max, uc_max)
-                    u_fb = u_new - uff  # anti-windup: the integrator holds what is applied
+                    if has_obs:
+                        tau_known = -rc * f_ref
+                        th_m = x[2] if enc == 0.0 else enc * math.floor(x[2] / enc + 0.5)
+                        i_m = x[0] + (inoise[j, k] if has_in else 0.0)
+                        meas = (force_m - f_ref, i_m, th_m)
+                        for q in range(NM):
+                            row = obs[j, NO + q]
+                            innov[q] = (meas[q] - _dotn(row, z, 0, NO) - row[NO] * accel_m
+                                        - row[NO + 1] * tau_known)
+                        for q in range(NO):
+                            row = obs[j, q]
+                            zc[q] = z[q] + (row[NO + 4] * innov[0] + row[NO + 5] * innov[1]
+                                            + row[NO + 6] * innov[2])
+                        tau_c = -kdob * zc[NO - 1]
+                        du_obs = vpt * (tau_c + clead * (tau_c - tau_c_prev))
+                        tau_c_prev = tau_c
+                    u_new = _clamp(u_fb + uff + du_obs, -uc_max, uc_max)
+                    u_fb = u_new - uff - du_obs  # anti-windup: the integrator holds the applied
                     if kind == KIND_RBF:
                         xin[0], xin[1], xin[2] = u_new - u_prev, y, y if k == 0 else y_prev
                     u_prev = u_new
                     y_prev = y
                     e1, ef2, ef1 = e, ef1, ef
+                    if has_obs:  # the prior of the next sample, with this period's voltages
+                        uc_hist[k % NU_HIST] = u_new
+                        u_old = uc_hist[(k - obs_n - 1) % NU_HIST] if k > obs_n else u0[j]
+                        u_now = uc_hist[(k - obs_n) % NU_HIST] if k >= obs_n else u0[j]
+                        for q in range(NO):
+                            row = obs[j, q]
+                            z[q] = (_dotn(row, zc, 0, NO) + row[NO] * u_old + row[NO + 1] * u_now
+                                    + row[NO + 2] * accel_m + row[NO + 3] * tau_known)
                 # The drive clips at its own limit what the controller computed (clipped at
                 # the controller's limit; a held open-loop voltage is applied as it is).
                 u_hist[k % NU_HIST] = u_prev if kind == KIND_OPEN else _clamp(u_prev, -umax,
@@ -270,6 +316,7 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0,
                 _put(out, slot, j, S_STUCK, k, 1.0 if stuck else 0.0)
                 _put(out, slot, j, S_RIP, k, tau_r)
                 _put(out, slot, j, S_FRIC, k, friction)
+                _put(out, slot, j, S_DHAT, k, zc[NO - 1])
 
             if s == delay_s and split > 0.0:
                 # The delayed voltage arrives inside this step: two exact steps, the first
@@ -294,16 +341,17 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0,
 
 
 @numba.njit(cache=True, parallel=True)
-def run_batch(ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0, u0,
-              accel, jerk, fref, uplay, ripple, fnoise, anoise, ts, n_sub, k_static, braked,
-              div_n, slot, out, diverged):
+def run_batch(ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs, x0, stuck0,
+              u0, accel, jerk, fref, uplay, ripple, fnoise, anoise, inoise, ts, n_sub,
+              k_static, braked, div_n, slot, out, diverged):
     """Simulate every candidate j; traces into out[j, slot[s], k], divergence step into diverged.
     adf, bdf: the two parts of the plant step a delay ends in (where it does not end on a
-    plant step)."""
+    plant step). obs: each candidate's observer, (N, NO + NM, NO + 7) (zeros where it has
+    none); inoise: the current sensor's noise (N, 0) without sensors."""
     for j in numba.prange(pp.shape[0]):
-        _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0, stuck0,
-                 u0, accel, jerk, fref, uplay, ripple, fnoise, anoise, ts, n_sub, k_static,
-                 braked, div_n, slot, out, diverged)
+        _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs, x0,
+                 stuck0, u0, accel, jerk, fref, uplay, ripple, fnoise, anoise, inoise, ts,
+                 n_sub, k_static, braked, div_n, slot, out, diverged)
 
 
 @numba.njit(cache=True, parallel=True)

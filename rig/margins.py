@@ -30,6 +30,7 @@ import numpy as np
 from ._fields import param, validate
 from .controllers import PIDGains
 from .linear import FORCE_SENSOR, discretise, loop_state_space
+from .observer import ObserverMatrices
 from .params import RigParams
 
 __all__ = ["STABLE_RADIUS", "LoopModel", "MarginLimits", "Margins", "loop_margins"]
@@ -167,9 +168,50 @@ class LoopModel:
         """Whether the closed loop's eigenvalues lie within STABLE_RADIUS."""
         return bool(np.max(np.abs(np.linalg.eigvals(self.closed_loop(gains)))) < STABLE_RADIUS)
 
-    def margins(self, gains: PIDGains) -> Margins:
-        """Gain, phase and delay margins and M_s of the loop closed by ``gains``."""
+    def margins(self, gains: PIDGains, observer: ObserverMatrices | None = None) -> Margins:
+        """Gain, phase and delay margins and M_s of the loop closed by ``gains`` (and the
+        compensation of ``observer``: :meth:`observer_loop`)."""
+        if observer is not None:
+            m, loop = self.observer_loop(gains, observer)
+            rho = np.max(np.abs(np.linalg.eigvals(m)))
+            return self._margins_of_loop(loop) if rho < STABLE_RADIUS else UNSTABLE
         return self.margins_of([gains])[0]
+
+    def observer_loop(self, gains: PIDGains, observer: ObserverMatrices
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """The loop of the PID with a disturbance observer's compensation (rig.observer):
+        its closed-loop step matrix (the plant, its delay, the controller's states) and
+        L(e^{j w T}) broken at the voltage, L = -K(z) G(z) with K the controller from the
+        three measurements (tension, current, drum angle) to the voltage and G the plant
+        from the voltage to them. The controller reads its own voltages (the observer's
+        input): K is what it is with that inner loop closed."""
+        ac, bc, cc, dc = _controller_lti(gains, observer, self.sample_time_s, self.radius_m)
+        nx, n = len(self.c), self.n_delay
+        c3 = np.zeros((3, nx))
+        c3[0], c3[1, 0], c3[2, 2] = self.c, 1.0, 1.0  # tension, current, drum angle
+        # Closed loop, state [x, u(k-1) .. u(k-n-1), controller]: y = C3 x, u = Cc s + Dc y.
+        nc = len(ac)
+        size = nx + n + 1 + nc
+        iu, ic = nx, nx + n + 1
+        u_row = np.zeros(size)
+        u_row[:nx], u_row[ic:] = dc @ c3, cc
+        unit = np.eye(size)
+        past = [u_row] + [unit[iu + i] for i in range(n + 1)]  # u(k), u(k-1), ..
+        m = np.zeros((size, size))
+        m[:nx, :nx] = self.phi
+        m[:nx] += np.outer(self.b1, past[n + 1]) + np.outer(self.b2, past[n])
+        m[iu] = u_row
+        for i in range(1, n + 1):
+            m[iu + i] = unit[iu + i - 1]
+        m[ic:, :nx] = bc @ c3
+        m[ic:, ic:] = ac
+        z = np.exp(1j * self.w_rad_s * self.sample_time_s)
+        resolvent = np.linalg.solve(z[:, None, None] * np.eye(nc) - ac, bc)  # (w, nc, 3)
+        k = np.einsum("i,wij->wj", cc, resolvent) + dc
+        drive = self.b1 * z[:, None] ** -(n + 1) + self.b2 * z[:, None] ** -n
+        x = np.linalg.solve(z[:, None, None] * np.eye(nx) - self.phi, drive[:, :, None])
+        g = x[:, :, 0] @ c3.T  # (w, 3)
+        return m, -np.sum(k * g, axis=1)
 
     def margins_of(self, many: Sequence[PIDGains]) -> list[Margins]:
         """:meth:`margins` of each of many gains (the eigenvalues in one batch)."""
@@ -181,7 +223,9 @@ class LoopModel:
                 for g, rho in zip(many, radius, strict=True)]
 
     def _margins(self, gains: PIDGains) -> Margins:
-        loop = self.loop_response(gains)
+        return self._margins_of_loop(self.loop_response(gains))
+
+    def _margins_of_loop(self, loop: np.ndarray) -> Margins:
         w = self.w_rad_s
         mag, phase = np.abs(loop), np.unwrap(np.angle(loop))
         ms = float(np.max(1.0 / np.abs(1.0 + loop)))
@@ -211,6 +255,38 @@ class LoopModel:
 
 
 UNSTABLE = Margins(False, 0.0, 0.0, 0.0, math.inf, math.nan)
+
+
+def _controller_lti(gains: PIDGains, ob: ObserverMatrices, ts: float, radius_m: float
+                    ) -> tuple[np.ndarray, ...]:
+    """(A, B, C, D) of the PID with the observer's compensation as the kernel runs it, from
+    the measurements' deviations [F_m, i, theta] to the voltage; state [u_fb, e(k-1),
+    e_f(k-1), e_f(k-2), tau_c(k-1), the observer's prior (7), u(k-1) .. u(k-n-1)]. Built
+    by stepping the law once from each unit state and input (the law is linear)."""
+    kp, ki_s, kd_s = gains.incremental(ts)
+    beta = ts / (gains.derivative_filter_s + ts)
+    n = ob.delay_periods
+    no = len(ob.a)
+    size = 5 + no + n + 1
+
+    def step(s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
+        u_fb, e1, ef1, ef2, tc_prev = s[:5]
+        z, hist = s[5:5 + no], s[5 + no:]
+        e = -radius_m * y[0]
+        ef = ef1 + beta * (e - ef1)
+        u_fb = u_fb + kp * (e - e1) + ki_s * e + kd_s * (ef - 2 * ef1 + ef2)
+        zc = z + ob.k @ (y - ob.c @ z)
+        tc = -ob.gain * zc[-1]
+        u = u_fb + ob.volt_per_nm * (tc + ob.current_lead * (tc - tc_prev))
+        past = np.concatenate([[u], hist])  # u(k), u(k-1), ..
+        z_next = ob.a @ zc + ob.b_voltage[:, 0] * past[n + 1] + ob.b_voltage[:, 1] * past[n]
+        return np.concatenate([[u_fb, e, ef, ef1, tc], z_next, past[:n + 1]]), u
+
+    cols = [step(s, np.zeros(3)) for s in np.eye(size)]
+    ins = [step(np.zeros(size), y) for y in np.eye(3)]
+    a = np.column_stack([c[0] for c in cols])
+    b = np.column_stack([c[0] for c in ins])
+    return a, b, np.array([c[1] for c in cols]), np.array([c[1] for c in ins])
 
 
 def _fraction(phase: np.ndarray, i: int) -> float:

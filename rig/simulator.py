@@ -86,6 +86,10 @@ def _controller_row(ctrl: Controller, plant: RigParams) -> np.ndarray:
     row[kernel.C_KIND] = {"open_loop": kernel.KIND_OPEN, "pid": kernel.KIND_PID,
                           "rbf_pid": kernel.KIND_RBF, "replay": kernel.KIND_REPLAY}[ctrl.kind]
     row[kernel.C_KP:kernel.C_KD + 1] = ctrl.gains.incremental(ts)
+    ob = ctrl.observer
+    if ob is not None:
+        row[[kernel.C_OBS, kernel.C_ODN, kernel.C_KDOB, kernel.C_CLEAD, kernel.C_VPT]] = (
+            1.0, ob.delay_periods, ob.gain, ob.current_lead, ob.volt_per_nm)
     row[kernel.C_BETA] = ts / (ctrl.gains.derivative_filter_s + ts)
     if ctrl.feedforward is not None:
         row[kernel.C_FFA] = ctrl.feedforward.accel_gain_v_s2_per_m
@@ -100,6 +104,16 @@ def _controller_row(ctrl: Controller, plant: RigParams) -> np.ndarray:
             ls.kd_min, ls.kd_max, ls.min_width)
         row[kernel.C_DZRULE] = {"literal": 0, "counter": 1}[ls.dead_zone_rule]
     return row
+
+
+def _observer_rows(ob) -> np.ndarray:
+    """The observer packed as the kernel reads it: per state row A | b_voltage | b_known |
+    K, then per measurement row C | D."""
+    no, nm = kernel.NO, kernel.NM
+    rows = np.zeros((no + nm, no + 7))
+    rows[:no] = np.hstack([ob.a, ob.b_voltage, ob.b_known, ob.k])
+    rows[no:, :no + 2] = np.hstack([ob.c, ob.d_known])
+    return rows
 
 
 def start_current_a(plant: RigParams, scenario: Scenario) -> float:
@@ -118,7 +132,8 @@ def start_current_a(plant: RigParams, scenario: Scenario) -> float:
     return (m.drum_radius_m * plant.weight_n + preload) / m.torque_constant_n_m_per_a
 
 
-NOISE_STREAMS = ("ripple", "disturbance", "force_sensor", "accelerometer", "recorded_sensors")
+NOISE_STREAMS = ("ripple", "disturbance", "force_sensor", "accelerometer", "recorded_sensors",
+                 "current_sensor")  # appended streams leave the earlier ones unchanged
 
 
 def noise_streams(seed: int) -> dict[str, np.random.Generator]:
@@ -197,6 +212,9 @@ def simulate(plants: RigParams | Sequence[RigParams],
     noisy = sensors is not None
     fnoise = np.zeros((n_cand, n if noisy else 0))
     anoise = np.zeros((n_cand, n if noisy else 0))
+    inoise = np.zeros((n_cand, n if noisy else 0))
+    obs = np.zeros((n_cand, kernel.NO + kernel.NM, kernel.NO + 7))
+    encoder_step = 2 * math.pi / sensors.encoder_counts_per_rev if noisy else 0.0
 
     for j, (p, ctrl, seed) in enumerate(zip(plants, controllers, seeds_list, strict=True)):
         loop = p.loop
@@ -208,10 +226,12 @@ def simulate(plants: RigParams | Sequence[RigParams],
                  f.viscous_nm_s_per_rad, f.coulomb_pos_nm, f.coulomb_neg_nm, f.stribeck_pos_nm,
                  f.stribeck_neg_nm, f.stribeck_velocity_rad_s, p.ripple.sample_time_s,
                  delay_n, delay_s, split, loop.force_sensor_lag_s > 0,
-                 loop.accel_sensor_lag_s > 0, loop.voltage_limit_v)
+                 loop.accel_sensor_lag_s > 0, loop.voltage_limit_v, encoder_step)
         for q, hm in enumerate(p.ripple.harmonics):
             harm[j, q] = (hm.order, hm.amplitude_nm, hm.phase_rad)
         cp[j] = _controller_row(ctrl, p)
+        if ctrl.observer is not None:
+            obs[j] = _observer_rows(ctrl.observer)
         if ctrl.net is not None:
             net_c[j], net_b[j], net_w[j] = ctrl.net.centres, ctrl.net.widths, ctrl.net.weights
         if scenario.start is None:
@@ -236,12 +256,13 @@ def simulate(plants: RigParams | Sequence[RigParams],
         fref[j] = scenario.reference(t, p.weight_n)
         if noisy:
             fnoise[j], anoise[j] = sensors.in_loop_noise(n, rng_force, rng_accel)
+            inoise[j] = rng["current_sensor"].standard_normal(n) * sensors.current_noise_std_a
 
     out = np.empty((n_cand, len(names), n))
     diverged = np.full(n_cand, -1, dtype=np.int64)
     k_static = round(scenario.static_until_s / ts)
-    kernel.run_batch(ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, x0,
-                     stuck0, u0, accel, jerk, fref, uplay, ripple, fnoise, anoise, ts,
+    kernel.run_batch(ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs, x0,
+                     stuck0, u0, accel, jerk, fref, uplay, ripple, fnoise, anoise, inoise, ts,
                      settings.plant_substeps, k_static, scenario.drum_braked,
                      settings.divergence_error_n, slot, out, diverged)
     traces = {name: out[:, i, :] for i, name in enumerate(names)}

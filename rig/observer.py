@@ -1,0 +1,166 @@
+"""A disturbance observer on the identified model: a steady-state Kalman filter that
+estimates the lumped drum torque d (friction, ripple, model error) from the tension, the
+motor current and the drum angle, and a partial cancellation of it in the voltage.
+
+The observer's model is the loop's linear plant (:func:`rig.linear.loop_state_space`, the
+drum sliding) as the controller believes it: its drum's five states (current, drum speed and
+angle, load height and speed), the force sensor's lag state where the sensor lags, and d as
+a random walk. Per control period T_s, from the sample t_k to t_{k+1},
+
+    z(k+1) = A z(k) + b_old u(k-n-1) + b_new u(k-n) + b_a a_m(k) + b_tau (-r F_ref(k))
+
+with the loop's delay n + f periods (the voltage computed n + 1 periods earlier held for
+the first f of the period, then the one of n periods earlier: exact zero-order-hold steps,
+as the margins model the loop), a_m the measured load acceleration held over the period and
+the known drum torque -r F_ref (the linear model is about the tension F_ref: the setpoint
+is the tension the rod holds at its reference angle). The voltages are the controller's own,
+kept for the delay. The measurements are
+
+    y = [F_m - F_ref, i, theta] = C z + D [a_m, -r F_ref]
+
+(D non-zero for a force sensor without lag: the tension feeds through the held inputs).
+The filter's gain K is the steady-state Kalman gain of the current estimate (the Riccati
+equation solved offline, here: the table carries A, the b's, C, D and K only):
+
+    z(k|k) = z(k|k-1) + K (y(k) - C z(k|k-1) - D w(k)),   z(k+1|k) = A z(k|k) + ...
+
+Noise model: d a random walk of intensity ``disturbance_rate_nm_per_sqrt_s`` (the tuned
+knob: higher follows the ripple faster, and lets the sensors' noise through), the load
+acceleration's input noise, and the measurements' noise from the rig's sensors.
+
+The compensation, partial (``gain`` < 1: a full cancellation fights the delay), with a lead
+on the current's rise through the winding (``current_lead``):
+
+    tau_c(k) = -gain d(k|k),   dU(k) = (R/K_T) (tau_c(k) + current_lead (tau_c(k) - tau_c(k-1)))
+
+added to the PID's and the feed-forward's voltage, outside the PID's integrator.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from ._fields import param, validate
+from .errors import ConfigError
+from .linear import FORCE_SENSOR, discretise, loop_state_space
+from .params import RigParams
+from .sensors import SensorModel
+
+__all__ = ["N_MEASURED", "N_OBSERVER", "ObserverMatrices", "ObserverSettings", "design"]
+
+N_OBSERVER = 7  # drum states (5), the force sensor's lag, the disturbance d
+N_MEASURED = 3  # tension minus reference, current, drum angle
+DISTURBANCE = N_OBSERVER - 1
+# Floors of the measurement noise the filter assumes, so that an ideal sensor still makes
+# a well-posed Riccati equation: N, A, rad.
+_NOISE_FLOOR = (1e-3, 1e-4, 1e-6)
+
+
+@dataclass(frozen=True)
+class ObserverSettings:
+    """What is tuned of the observer: the disturbance's random-walk intensity, the share of
+    it cancelled and the current lead."""
+
+    disturbance_rate_nm_per_sqrt_s: float = param(lo=0.0, lo_open=True, hi=1e6,
+                                                  unit="N m/sqrt(s)")
+    gain: float = param(lo=0.0, hi=1.0)  # k_dob
+    current_lead: float = param(lo=0.0, hi=100.0)  # c_L, control periods
+
+    def __post_init__(self) -> None:
+        validate(self, "observer")
+
+
+@dataclass(frozen=True, eq=False)
+class ObserverMatrices:
+    """The observer as a controller runs it (all a table carries of it).
+
+    a: (7, 7); b_voltage: (7, 2), the voltages u(k-n-1), u(k-n); b_known: (7, 2), a_m and
+    -r F_ref; c: (3, 7); d_known: (3, 2); k: (7, 3), the filter gain; delay_periods: the
+    whole periods n of the loop's delay the model has; then the compensation's gain, lead
+    and R/K_T (A/(N m) times ohm: V per N m)."""
+
+    a: np.ndarray
+    b_voltage: np.ndarray
+    b_known: np.ndarray
+    c: np.ndarray
+    d_known: np.ndarray
+    k: np.ndarray
+    delay_periods: int
+    gain: float
+    current_lead: float
+    volt_per_nm: float
+
+    def __post_init__(self) -> None:
+        no, nm = N_OBSERVER, N_MEASURED
+        want = {"a": (no, no), "b_voltage": (no, 2), "b_known": (no, 2), "c": (nm, no),
+                "d_known": (nm, 2), "k": (no, nm)}
+        for name, shape in want.items():
+            v = getattr(self, name)
+            if v.shape != shape or not np.all(np.isfinite(v)):
+                raise ConfigError(f"observer {name}: shape {v.shape} (want {shape}) or "
+                                  "values not finite")
+
+
+def _model(plant: RigParams, ts: float):
+    """Continuous (A, B) of the observer's state with inputs [U, a, tau], (C, D), and
+    whether the force sensor lags."""
+    a7, b7, c7, d7, c_m = loop_state_space(plant, stuck=False)
+    keep = list(range(FORCE_SENSOR + 1))  # the accelerometer's state is not the observer's
+    no = N_OBSERVER
+    a = np.zeros((no, no))
+    b = np.zeros((no, 3))
+    a[:-1, :-1] = a7[np.ix_(keep, keep)]
+    a[:-1, DISTURBANCE] = b7[keep, 2]  # d is a drum torque
+    b[:-1] = b7[keep]
+    c = np.zeros((N_MEASURED, no))
+    d = np.zeros((N_MEASURED, 3))
+    if c_m is not None:
+        c[0, :-1] = c_m[keep]
+    else:
+        c[0, :-1], c[0, DISTURBANCE] = c7[keep], d7[2]
+        d[0] = d7
+    c[1, 0] = 1.0
+    c[2, 2] = 1.0
+    return a, b, c, d, c_m is not None
+
+
+def design(plant: RigParams, sample_time_s: float, settings: ObserverSettings,
+           sensors: SensorModel) -> ObserverMatrices:
+    """The observer of ``plant`` (the identified model at one load, in its loop) with the
+    noise of ``sensors``: the steady-state Kalman gain of the current estimate."""
+    ts = sample_time_s
+    ac, bc, c, dfull, lags = _model(plant, ts)
+    delay = plant.loop.delay_periods
+    n = math.floor(delay + 1e-12)
+    f = delay - n
+    if f < 1e-12:
+        f = 0.0
+    phi, gam = discretise(ac, bc, ts)
+    e_rest, g_rest = discretise(ac, bc, (1.0 - f) * ts)
+    _, g_first = discretise(ac, bc, f * ts) if f > 0 else (None, np.zeros_like(bc))
+    b_voltage = np.column_stack([(e_rest @ g_first)[:, 0], g_rest[:, 0]])
+    b_known = gam[:, 1:]
+    if not lags:  # an ideal force sensor: the lag state is a mode at 0, never excited
+        phi[FORCE_SENSOR], phi[:, FORCE_SENSOR] = 0.0, 0.0
+    # Process noise: d's random walk, the acceleration's noise through its input.
+    q = np.zeros((N_OBSERVER, N_OBSERVER))
+    q[DISTURBANCE, DISTURBANCE] = settings.disturbance_rate_nm_per_sqrt_s ** 2 * ts
+    accel_std = max(sensors.accel_noise_std_m_s2, 1e-4)
+    q += np.outer(b_known[:, 0], b_known[:, 0]) * accel_std ** 2
+    q += np.eye(N_OBSERVER) * 1e-12  # keeps the Riccati equation well posed
+    encoder_step = 2 * math.pi / sensors.encoder_counts_per_rev
+    std = np.maximum([sensors.force_noise_std_n, sensors.current_noise_std_a,
+                      encoder_step / math.sqrt(12.0)], _NOISE_FLOOR)
+    r = np.diag(std ** 2)
+    try:
+        p = scipy.linalg.solve_discrete_are(phi.T, c.T, q, r)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ConfigError(f"observer: no steady-state Kalman gain for this model ({exc})"
+                          ) from None
+    k = p @ c.T @ np.linalg.inv(c @ p @ c.T + r)
+    m = plant.motor
+    return ObserverMatrices(phi, b_voltage, b_known, c, dfull[:, 1:], k, n, settings.gain,
+                            settings.current_lead,
+                            m.resistance_ohm / m.torque_constant_n_m_per_a)

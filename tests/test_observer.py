@@ -1,0 +1,98 @@
+"""The disturbance observer (rig.observer): its estimate against the simulator's true drum
+torques, its loop's margins against the PID's without compensation and against where the
+compiled simulator diverges."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from lowg.rig import FrictionParams, LoopParams, PIDGains, RippleParams, SensorModel, simulate
+from lowg.rig.margins import LoopModel
+from lowg.rig.observer import ObserverSettings, design
+
+LOOP = LoopParams(1.0, 0.001, 0.001, math.inf)
+
+
+def _observed(cfg, plant, gains: PIDGains, settings: ObserverSettings):
+    ob = design(plant, cfg.controller.sample_time_s, settings, SensorModel())
+    return dataclasses.replace(cfg.controller, pid=gains).pid_controller(), ob
+
+
+@pytest.mark.parametrize(("coulomb_pos", "coulomb_neg", "viscous", "loop"), [
+    (2.0, 2.0, 0.05, LOOP), (0.5, 0.4, 0.01, LoopParams.ideal()),
+    (5.0, 3.6, 0.2, LoopParams(2.0, 0.002, 0.0, math.inf))])
+def test_the_estimate_is_the_drum_torque_the_model_lacks(cfg, coulomb_pos, coulomb_neg, viscous,
+                                                           loop):
+    # The friction sweep (constant load speeds, both directions) on plants with a spread of
+    # true friction values, observed with the model of that plant: 0.5 s after each ramp the
+    # estimate d is the Coulomb friction the linear model lacks (the simulator's friction
+    # torque minus its viscous part) within 5e-3 N m (0.25 % of the paper's 2 N m).
+    p = cfg.rig.at_mass(40.0).replace(
+        friction=FrictionParams(coulomb_pos, coulomb_neg, viscous),
+        ripple=RippleParams.none(), loop=loop)
+    pid, ob = _observed(cfg, p, cfg.controller.pid, ObserverSettings(3.0, 0.5, 2.0))
+    r = simulate(p, dataclasses.replace(pid, observer=ob), cfg.scenarios.friction_sweep(40.0),
+                 settings=cfg.simulator)
+    acc, v = r["load_accel_m_s2"][0], r["load_velocity_m_s"][0]
+    last_change = np.maximum.accumulate(np.where(acc != 0, np.arange(len(acc)), 0))
+    settled = (np.arange(len(acc)) - last_change > 500) & (np.abs(v) > 0.01)
+    assert settled.sum() > 10_000
+    lacking = r["friction_nm"][0] + viscous * r["drum_velocity_rad_s"][0]
+    np.testing.assert_allclose(r["disturbance_estimate_nm"][0, settled], lacking[settled],
+                               rtol=0, atol=5e-3)
+
+
+@pytest.mark.parametrize("loop", [LoopParams.ideal(), LOOP,
+                                  LoopParams(2.0, 0.002, 0.0, math.inf)])
+def test_without_compensation_the_loop_is_the_pids(cfg, loop):
+    # An observer whose compensation gain is 0 leaves the PID's loop: the loop response
+    # (built from the controller's three measurements) equals the PID's to 1e-9, and so do
+    # the margins; the closed loop's modes are the PID loop's and the filter's own,
+    # A (I - K C).
+    p = cfg.rig.at_mass(30.0).replace(loop=loop)
+    gains = PIDGains(3.0, 300.0, 0.001)
+    _, ob = _observed(cfg, p, gains, ObserverSettings(3.0, 0.0, 5.0))
+    model = LoopModel(p, cfg.controller.sample_time_s)
+    m, loop_response = model.observer_loop(gains, ob)
+    np.testing.assert_allclose(loop_response, model.loop_response(gains), rtol=1e-9)
+    rho = [np.max(np.abs(np.linalg.eigvals(x))) for x in (
+        m, model.closed_loop(gains), ob.a @ (np.eye(len(ob.a)) - ob.k @ ob.c))]
+    assert rho[0] == pytest.approx(max(rho[1:]), abs=1e-9)
+    assert rho[0] < 1.0
+    ours, pid = model.margins(gains, ob), model.margins(gains)
+    for name in ("gain_margin", "phase_margin_deg", "delay_margin_periods",
+                 "sensitivity_peak"):
+        assert getattr(ours, name) == pytest.approx(getattr(pid, name), rel=1e-9), name
+
+
+def _grows(cfg, plant, ctrl) -> bool:
+    """Whether the simulated loop's error grows after the step to m g (linear plant)."""
+    r = simulate(plant, ctrl, cfg.scenarios.reference_step(3.0), settings=cfg.simulator)
+    e = np.abs(r.tension_error_n[0])
+    late, early = np.nanmax(e[-500:]), np.nanmax(e[500:1000])
+    return bool(not np.isfinite(late) or late > 10 * early)
+
+
+@pytest.mark.parametrize(("mass", "gains", "settings"), [
+    (50.0, PIDGains(1.5, 300.0, 0.0005), ObserverSettings(100.0, 0.4, 4.0)),
+    (10.0, PIDGains(3.0, 300.0, 0.001), ObserverSettings(3.0, 0.3, 2.0)),
+    (30.0, PIDGains(2.0, 500.0, 0.002), ObserverSettings(10.0, 0.6, 1.0))])
+def test_observer_delay_margin_predicts_where_the_simulated_loop_diverges(cfg, mass, gains,
+                                                                          settings):
+    # Issue 22, must-show 4, as for the PID (test_margins): the observer is designed for the
+    # configured loop (1 period, 1 ms lag) and keeps that model while the plant's delay
+    # grows; the delay margin of its loop is where the compiled simulator's loop (no
+    # friction, no ripple, no voltage limit) turns unstable, within one control period.
+    p = cfg.rig.at_mass(mass).replace(friction=FrictionParams.none(),
+                                      ripple=RippleParams.none(), loop=LOOP)
+    pid, ob = _observed(cfg, p, gains, settings)
+    ctrl = dataclasses.replace(pid, observer=ob)
+    dm = LoopModel(p, cfg.controller.sample_time_s).margins(gains, ob).delay_margin_periods
+    assert 1.0 < dm < 6.0
+    quarter = cfg.simulator.plant_substeps
+    for extra, grows in ((math.floor((dm - 1) * quarter) / quarter, False),
+                         (math.ceil((dm + 1) * quarter) / quarter, True)):
+        delayed = p.replace(loop=LOOP.replace(delay_periods=LOOP.delay_periods + extra))
+        assert _grows(cfg, delayed, ctrl) == grows, (dm, extra)
