@@ -28,13 +28,18 @@ from lowg.rig.observer import ObserverSettings, design
 
 PID_AXES = {"kp": (1.5, 2.0, 3.0, 4.0, 5.0, 6.0), "ki_ts": (0.1, 0.2, 0.3, 0.5, 0.8),
             "kd_over_ts": (0.5, 1.0, 2.0, 3.5)}
-OBSERVER_AXES = {"rate": (10.0, 100.0), "gain": (0.2, 0.3, 0.4, 0.6),
-                 "lead": (0.0, 1.0, 2.0, 4.0)}
+OBSERVER_AXES = {"rate": (10.0,), "gain": (0.2, 0.3, 0.4, 0.6), "lead": (0.0, 2.0, 4.0)}
 FINALISTS = 6
+
+
+CHUNK = 32  # controllers per simulate call (its traces are held in memory)
 
 
 def _peaks(cfg, plant, ctrls, n_real):
     """95th-percentile peak per controller, max over the paper's case and the sweep, N."""
+    if len(ctrls) > CHUNK:
+        return np.concatenate([_peaks(cfg, plant, ctrls[i:i + CHUNK], n_real)
+                               for i in range(0, len(ctrls), CHUNK)])
     worst = np.zeros(len(ctrls))
     for name, sc, start in (("paper", cfg.scenarios.paper_validation(6.0), 3.0),
                             ("sweep", cfg.scenarios.sweep(), 1.0)):

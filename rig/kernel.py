@@ -48,10 +48,12 @@ SIGNALS = (
     "kp_v_per_nm",
     "ki_v_per_nm_s", "kd_v_s_per_nm", "load_position_m", "load_velocity_m_s",
     "load_accel_m_s2", "load_accel_measured_m_s2", "rbf_output_nm", "jacobian_nm_per_v",
-    "drum_stuck", "ripple_nm", "friction_nm", "disturbance_estimate_nm",
+    "drum_stuck", "ripple_nm", "friction_nm", "disturbance_estimate_nm", "current_measured_a",
+    "drum_angle_measured_rad",
 )
 (S_F, S_FM, S_REF, S_ROD, S_DRUM, S_W, S_I, S_U, S_UC, S_UFF, S_KP, S_KI, S_KD, S_Y, S_V,
- S_A, S_AM, S_YM, S_JAC, S_STUCK, S_RIP, S_FRIC, S_DHAT) = range(len(SIGNALS))
+ S_A, S_AM, S_YM, S_JAC, S_STUCK, S_RIP, S_FRIC, S_DHAT, S_IM,
+ S_THM) = range(len(SIGNALS))
 
 
 @numba.njit(cache=True)
@@ -176,8 +178,9 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
     force_left = 0.0
     quiet = 0
     ym = jac = 0.0
-    # The observer: obs[j] packs A | b_voltage | b_known | K (rows 0..NO-1) and C | D (rows
-    # NO..NO+NM-1), see _observer_rows; z its prior estimate, uc_hist the voltages it was fed.
+    # The observer: obs[j] packs A | b_voltage | b_known | K | Z0 (rows 0..NO-1) and C | D
+    # (rows NO..NO+NM-1), see rig.observer.ObserverMatrices.kernel_rows; z its prior
+    # estimate, uc_hist the voltages it was fed, th0 the drum angle it counts from.
     has_obs = cp[j, C_OBS] > 0.0
     obs_n = int(cp[j, C_ODN])
     kdob, clead, vpt = cp[j, C_KDOB], cp[j, C_CLEAD], cp[j, C_VPT]
@@ -185,7 +188,7 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
     zc = np.zeros(NO)
     innov = np.zeros(NM)
     uc_hist = np.full(NU_HIST, u_fb)
-    tau_c_prev = tau_known = du_obs = 0.0
+    tau_c_prev = tau_known = du_obs = th0 = 0.0
 
     for k in range(n):
         a_start = accel[j, k] - 0.5 * ts * jerk[j, k]  # at t_k (the sample), m/s^2
@@ -222,6 +225,8 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
                 force_m = (tp + x[5] if force_lag else force) + (fnoise[j, k] if has_fn else 0.0)
                 accel_m = (x[6] if accel_lag else a_start) + (anoise[j, k] if has_an else 0.0)
                 f_ref = fref[j, k]
+                i_m = x[0] + (inoise[j, k] if has_in else 0.0)
+                th_m = x[2] if enc == 0.0 else enc * math.floor(x[2] / enc + 0.5)
                 if not math.isfinite(force) or (k >= k_static and abs(f_ref - force) > div_n):
                     diverged[j] = k
                     for q in range(out.shape[1]):
@@ -255,9 +260,13 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
                     uff = ffa * accel_m + ffv * a_int
                     if has_obs:
                         tau_known = -rc * f_ref
-                        th_m = x[2] if enc == 0.0 else enc * math.floor(x[2] / enc + 0.5)
-                        i_m = x[0] + (inoise[j, k] if has_in else 0.0)
-                        meas = (force_m - f_ref, i_m, th_m)
+                        if k == 0:  # at rest where the first sample says
+                            th0 = th_m
+                            for q in range(NO):
+                                row = obs[j, q]
+                                z[q] = (row[NO + 7] * (force_m - f_ref) + row[NO + 8] * i_m
+                                        + row[NO + 9] * f_ref)
+                        meas = (force_m - f_ref, i_m, th_m - th0)
                         for q in range(NM):
                             row = obs[j, NO + q]
                             innov[q] = (meas[q] - _dotn(row, z, 0, NO) - row[NO] * accel_m
@@ -317,6 +326,8 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
                 _put(out, slot, j, S_RIP, k, tau_r)
                 _put(out, slot, j, S_FRIC, k, friction)
                 _put(out, slot, j, S_DHAT, k, zc[NO - 1])
+                _put(out, slot, j, S_IM, k, i_m)
+                _put(out, slot, j, S_THM, k, th_m)
 
             if s == delay_s and split > 0.0:
                 # The delayed voltage arrives inside this step: two exact steps, the first
@@ -346,7 +357,7 @@ def run_batch(ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs, 
               k_static, braked, div_n, slot, out, diverged):
     """Simulate every candidate j; traces into out[j, slot[s], k], divergence step into diverged.
     adf, bdf: the two parts of the plant step a delay ends in (where it does not end on a
-    plant step). obs: each candidate's observer, (N, NO + NM, NO + 7) (zeros where it has
+    plant step). obs: each candidate's observer, (N, NO + NM, NO + 10) (zeros where it has
     none); inoise: the current sensor's noise (N, 0) without sensors."""
     for j in numba.prange(pp.shape[0]):
         _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs, x0,

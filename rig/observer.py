@@ -18,7 +18,10 @@ kept for the delay. The measurements are
 
     y = [F_m - F_ref, i, theta] = C z + D [a_m, -r F_ref]
 
-(D non-zero for a force sensor without lag: the tension feeds through the held inputs).
+(D non-zero for a force sensor without lag: the tension feeds through the held inputs),
+with the drum angle counted from its value at the first sample. The observer starts at rest
+where the first sample says, z(0) = Z0 [F_m - F_ref, i, F_ref]: the drum and load still,
+the rod at the angle the measured tension holds, d the torque that balances the drum there.
 The filter's gain K is the steady-state Kalman gain of the current estimate (the Riccati
 equation solved offline, here: the table carries A, the b's, C, D and K only):
 
@@ -48,7 +51,8 @@ from .linear import FORCE_SENSOR, discretise, loop_state_space
 from .params import RigParams
 from .sensors import SensorModel
 
-__all__ = ["N_MEASURED", "N_OBSERVER", "ObserverMatrices", "ObserverSettings", "design"]
+__all__ = ["COLUMNS", "N_MEASURED", "N_OBSERVER", "ObserverMatrices", "ObserverSettings",
+           "design", "from_columns", "to_columns"]
 
 N_OBSERVER = 7  # drum states (5), the force sensor's lag, the disturbance d
 N_MEASURED = 3  # tension minus reference, current, drum angle
@@ -77,9 +81,9 @@ class ObserverMatrices:
     """The observer as a controller runs it (all a table carries of it).
 
     a: (7, 7); b_voltage: (7, 2), the voltages u(k-n-1), u(k-n); b_known: (7, 2), a_m and
-    -r F_ref; c: (3, 7); d_known: (3, 2); k: (7, 3), the filter gain; delay_periods: the
-    whole periods n of the loop's delay the model has; then the compensation's gain, lead
-    and R/K_T (A/(N m) times ohm: V per N m)."""
+    -r F_ref; c: (3, 7); d_known: (3, 2); k: (7, 3), the filter gain; start: (7, 3), Z0;
+    delay_periods: the whole periods n of the loop's delay the model has; then the
+    compensation's gain, lead and R/K_T (A/(N m) times ohm: V per N m)."""
 
     a: np.ndarray
     b_voltage: np.ndarray
@@ -87,6 +91,7 @@ class ObserverMatrices:
     c: np.ndarray
     d_known: np.ndarray
     k: np.ndarray
+    start: np.ndarray
     delay_periods: int
     gain: float
     current_lead: float
@@ -95,12 +100,61 @@ class ObserverMatrices:
     def __post_init__(self) -> None:
         no, nm = N_OBSERVER, N_MEASURED
         want = {"a": (no, no), "b_voltage": (no, 2), "b_known": (no, 2), "c": (nm, no),
-                "d_known": (nm, 2), "k": (no, nm)}
+                "d_known": (nm, 2), "k": (no, nm), "start": (no, 3)}
         for name, shape in want.items():
             v = getattr(self, name)
             if v.shape != shape or not np.all(np.isfinite(v)):
                 raise ConfigError(f"observer {name}: shape {v.shape} (want {shape}) or "
                                   "values not finite")
+        if not 0 <= self.delay_periods <= 10:
+            raise ConfigError(f"observer delay {self.delay_periods} periods is outside 0..10")
+        for name, lo, hi in (("gain", 0.0, 1.0), ("current_lead", 0.0, 100.0),
+                             ("volt_per_nm", 1e-9, 1e6)):
+            v = getattr(self, name)
+            if not lo <= v <= hi:
+                raise ConfigError(f"observer {name} = {v:g} is outside {lo:g}..{hi:g}")
+
+    def kernel_rows(self) -> np.ndarray:
+        """Packed as the kernel reads it (rig.kernel): per state row A | b_voltage |
+        b_known | K | Z0, then per measurement row C | D."""
+        no = N_OBSERVER
+        rows = np.zeros((no + N_MEASURED, no + 10))
+        rows[:no] = np.hstack([self.a, self.b_voltage, self.b_known, self.k, self.start])
+        rows[no:, :no + 2] = np.hstack([self.c, self.d_known])
+        return rows
+
+
+# The observer in a gain table's row (lowg-gains/3): each matrix element a column named
+# obs_<matrix>_<row>_<column>, SI units of the states and inputs (docs/controller.md), then
+# the compensation's constants.
+MATRICES = {"a": ("obs_a", N_OBSERVER, N_OBSERVER), "b_voltage": ("obs_bv", N_OBSERVER, 2),
+            "b_known": ("obs_bk", N_OBSERVER, 2), "c": ("obs_c", N_MEASURED, N_OBSERVER),
+            "d_known": ("obs_dk", N_MEASURED, 2), "k": ("obs_k", N_OBSERVER, N_MEASURED),
+            "start": ("obs_z0", N_OBSERVER, 3)}
+SCALARS = {"gain": ("obs_gain", "1"), "current_lead": ("obs_current_lead", "periods"),
+           "volt_per_nm": ("obs_volt_per_nm", "V/(N m)")}
+COLUMNS: dict[str, str] = {
+    **{f"{prefix}_{i}_{j}": "SI" for prefix, rows, cols in MATRICES.values()
+       for i in range(rows) for j in range(cols)},
+    **dict(SCALARS.values()),
+}
+
+
+def to_columns(ob: ObserverMatrices) -> dict[str, float]:
+    """The observer as a row's columns (:data:`COLUMNS`)."""
+    out = {f"{prefix}_{i}_{j}": float(getattr(ob, name)[i, j])
+           for name, (prefix, rows, cols) in MATRICES.items()
+           for i in range(rows) for j in range(cols)}
+    return {**out, **{col: float(getattr(ob, name)) for name, (col, _) in SCALARS.items()}}
+
+
+def from_columns(row: dict, delay_periods: int) -> ObserverMatrices:
+    """The observer of a row's columns, its model's delay ``delay_periods`` whole periods."""
+    mats = {name: np.array([[row[f"{prefix}_{i}_{j}"] for j in range(cols)]
+                            for i in range(rows)], dtype=float)
+            for name, (prefix, rows, cols) in MATRICES.items()}
+    return ObserverMatrices(**mats, delay_periods=int(delay_periods),
+                            **{name: float(row[col]) for name, (col, _) in SCALARS.items()})
 
 
 def _model(plant: RigParams, ts: float):
@@ -124,6 +178,27 @@ def _model(plant: RigParams, ts: float):
     c[1, 0] = 1.0
     c[2, 2] = 1.0
     return a, b, c, d, c_m is not None
+
+
+def _rest(plant: RigParams, ac: np.ndarray, bc: np.ndarray, lags: bool) -> np.ndarray:
+    """Z0 (7, 3): the state at rest (drum, load and rod still; the drum angle 0) with the
+    tension deviation, the current and the reference of the columns: the load height that
+    puts the rod where that tension is, and d balancing the drum there."""
+    _, _, c7, d7, _ = loop_state_space(plant, stuck=False)
+    r = plant.motor.drum_radius_m
+    y, d = 3, DISTURBANCE
+    out = np.zeros((N_OBSERVER, 3))
+    for col, (tension, current, reference) in enumerate(np.eye(3)):
+        tau_known = -r * reference
+        # Unknowns (y, d): the drum's acceleration 0 and the tension its deviation.
+        lhs = np.array([[ac[1, y], ac[1, d]], [c7[y], d7[2]]])
+        rhs = np.array([-ac[1, 0] * current - bc[1, 2] * tau_known,
+                        tension - c7[0] * current - d7[2] * tau_known])
+        out[[y, d], col] = np.linalg.solve(lhs, rhs)
+        out[0, col] = current
+        if lags:
+            out[FORCE_SENSOR, col] = tension
+    return out
 
 
 def design(plant: RigParams, sample_time_s: float, settings: ObserverSettings,
@@ -161,6 +236,7 @@ def design(plant: RigParams, sample_time_s: float, settings: ObserverSettings,
                           ) from None
     k = p @ c.T @ np.linalg.inv(c @ p @ c.T + r)
     m = plant.motor
-    return ObserverMatrices(phi, b_voltage, b_known, c, dfull[:, 1:], k, n, settings.gain,
+    return ObserverMatrices(phi, b_voltage, b_known, c, dfull[:, 1:], k,
+                            _rest(plant, ac, bc, lags), n, settings.gain,
                             settings.current_lead,
                             m.resistance_ohm / m.torque_constant_n_m_per_a)

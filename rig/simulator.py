@@ -106,16 +106,6 @@ def _controller_row(ctrl: Controller, plant: RigParams) -> np.ndarray:
     return row
 
 
-def _observer_rows(ob) -> np.ndarray:
-    """The observer packed as the kernel reads it: per state row A | b_voltage | b_known |
-    K, then per measurement row C | D."""
-    no, nm = kernel.NO, kernel.NM
-    rows = np.zeros((no + nm, no + 7))
-    rows[:no] = np.hstack([ob.a, ob.b_voltage, ob.b_known, ob.k])
-    rows[no:, :no + 2] = np.hstack([ob.c, ob.d_known])
-    return rows
-
-
 def start_current_a(plant: RigParams, scenario: Scenario) -> float:
     """The motor current at the scenario's start, A: the torque r T_p + friction preload
     (equilibrium) or none (deviation). The controller's integrator starts at R times it, the
@@ -213,7 +203,7 @@ def simulate(plants: RigParams | Sequence[RigParams],
     fnoise = np.zeros((n_cand, n if noisy else 0))
     anoise = np.zeros((n_cand, n if noisy else 0))
     inoise = np.zeros((n_cand, n if noisy else 0))
-    obs = np.zeros((n_cand, kernel.NO + kernel.NM, kernel.NO + 7))
+    obs = np.zeros((n_cand, kernel.NO + kernel.NM, kernel.NO + 10))
     encoder_step = 2 * math.pi / sensors.encoder_counts_per_rev if noisy else 0.0
 
     for j, (p, ctrl, seed) in enumerate(zip(plants, controllers, seeds_list, strict=True)):
@@ -231,7 +221,7 @@ def simulate(plants: RigParams | Sequence[RigParams],
             harm[j, q] = (hm.order, hm.amplitude_nm, hm.phase_rad)
         cp[j] = _controller_row(ctrl, p)
         if ctrl.observer is not None:
-            obs[j] = _observer_rows(ctrl.observer)
+            obs[j] = ctrl.observer.kernel_rows()
         if ctrl.net is not None:
             net_c[j], net_b[j], net_w[j] = ctrl.net.centres, ctrl.net.widths, ctrl.net.weights
         if scenario.start is None:

@@ -42,18 +42,22 @@ def hand_schedule(cfg):
     """A factory of small gain schedules built by hand (no tuning, seconds): per load a
     starting PID scaled with the load, the given learning rates, dead zone and derivative
     filter, the learned gains' box on the configured loop's margins (tune.grid.row_box),
-    the model-based start net and the motor's feed-forward; the tuner's scores zero."""
+    the model-based start net and the motor's feed-forward; the tuner's scores zero. With
+    ``observer`` (rig.observer.ObserverSettings), each row has the observer designed on the
+    rig's model at its load (an rbf_pid_observer table)."""
     import dataclasses
 
     from lowg.rig import FeedForward, PIDGains, RBFNet
     from lowg.rig.margins import LoopModel
+    from lowg.rig.observer import COLUMNS as OBSERVER_COLUMNS
+    from lowg.rig.observer import design, to_columns
     from lowg.tune.export import TUNER_COLUMNS
     from lowg.tune.grid import row_box
     from lowg.tune.run import UNITS
     from lowg.tune.schedule import GainSchedule
 
     def make(masses=(10.0, 50.0), *, eta=(30.0, 5.0, 100.0), dead_zone_n=0.5,
-             filter_s=0.0, rig=None, controller=None):
+             filter_s=0.0, rig=None, controller=None, observer=None):
         rig, controller = rig or cfg.rig, controller or cfg.controller
         ts = controller.sample_time_s
         rows = []
@@ -76,8 +80,11 @@ def hand_schedule(cfg):
                 row |= {f"rbf_centre_{j}_{i}": float(net.centres[j, i]) for i in range(3)}
                 row |= {f"rbf_width_{j}": float(net.widths[j]),
                         f"rbf_weight_{j}": float(net.weights[j])}
+            if observer is not None:
+                row |= to_columns(design(plant, ts, observer, cfg.sensors))
             rows.append(row)
-        return GainSchedule.from_rows(rows, UNITS, {}, 0.0)
+        units = {**UNITS, **(OBSERVER_COLUMNS if observer is not None else {})}
+        return GainSchedule.from_rows(rows, units, {}, 0.0)
 
     return make
 

@@ -1,4 +1,4 @@
-"""gains.json (lowg-gains/2) specifies the controller: the table alone builds it, its hash
+"""gains.json (lowg-gains/3) specifies the controller: the table alone builds it, its hash
 covers all it reads, gains.csv carries units and ids (issue 12, items 1 and 5)."""
 
 import csv
@@ -51,17 +51,17 @@ def _numbers(ctrl) -> list[float]:
 def test_the_table_holds_every_constant_of_the_controller_with_the_configured_values(
         cfg, written):
     d, doc = written
-    assert doc["format"] == FORMAT == "lowg-gains/2"
+    assert doc["format"] == FORMAT == "lowg-gains/3"
     assert (doc["rig_id"], doc["run_id"]) == (cfg.rig.rig_id, RUN_ID)
     ls = cfg.controller.rbf_pid
     assert doc["controller"] == {
-        "sample_time_s": cfg.controller.sample_time_s,
+        "family": "rbf_pid", "sample_time_s": cfg.controller.sample_time_s,
         "drum_radius_m": cfg.rig.motor.drum_radius_m,
         "rbf_learning_rate": ls.rbf_learning_rate, "rbf_momentum": ls.rbf_momentum,
         "rbf_min_width": ls.min_width, "dead_zone_rule": ls.dead_zone_rule,
         "dead_zone_samples": ls.dead_zone_samples, "static_stage": "signalled",
         "interpolation": "linear", "outside_mass_range": "refused"}
-    assert set(doc["controller"]) == set(CONTROLLER_KEYS) | set(RULE_VALUES)
+    assert set(doc["controller"]) == set(CONTROLLER_KEYS) | set(RULE_VALUES) | {"family"}
     assert doc["loop"] == dataclasses.asdict(cfg.rig.loop)
     for row in doc["rows"]:
         assert set(row) == set(ROW_UNITS) | {"learning"}
@@ -131,7 +131,7 @@ def test_the_content_hash_changes_whenever_anything_the_controller_reads_changes
 def test_gains_csv_has_ids_one_header_row_with_units_and_decimal_points(written):
     d, doc = written
     lines = (d / "gains.csv").read_text().splitlines()
-    assert lines[0] == (f'# lowg-gains/2 rig_id="cao2023-sim" run_id="{RUN_ID}" '
+    assert lines[0] == (f'# lowg-gains/3 rig_id="cao2023-sim" run_id="{RUN_ID}" '
                         f"content_sha256={doc['content_sha256']}")
     rows = list(csv.reader(lines[1:]))
     assert rows[0] == [f"{k} [{u}]" for k, u in ROW_UNITS.items()] + ["learning"]
@@ -190,7 +190,7 @@ def test_the_simulated_controller_uses_its_own_drum_radius_and_voltage_limit(cfg
 def test_a_bad_table_is_one_line_naming_file_and_key(written, tmp_path):
     doc = written[1]
     cases = {
-        "v1": ({**doc, "format": "lowg-gains/1"}, "not a lowg-gains/2 table"),
+        "v1": ({**doc, "format": "lowg-gains/1"}, "not a lowg-gains/2 or lowg-gains/3 table"),
         "missing": ({k: v for k, v in doc.items() if k != "loop"}, "has no loop"),
         "edited": ({**doc, "rows": [{**doc["rows"][0], "kp_v_per_nm": 9.0}, *doc["rows"][1:]]},
                    "content_sha256 does not match"),

@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 
 from lowg.pipeline.config import DEFAULT_RIG_CONFIG
+from lowg.rig.observer import ObserverSettings
 from lowg.tune.export import gain_table, row_at, write_gains
 from lowg.tune.firmware import write_firmware
+from lowg.tune.firmware.golden import INPUTS, OUTPUTS
 from lowg.tune.firmware.header import ROW_SCALARS
 
 STRICT = ["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wfloat-conversion",
@@ -36,15 +38,24 @@ def _other_controller(cfg):
 
 @pytest.fixture(scope="module")
 def folders(cfg, hand_schedule, tmp_path_factory):
-    """Firmware folders of two tables: the default rig's with three rows (literal dead
-    zone, all gains learning) and another rig's with two (see _other_controller)."""
+    """Firmware folders of four tables: the default rig's with three rows (literal dead
+    zone, all gains learning) and another rig's with two (see _other_controller), each
+    also with a disturbance observer (c: the default rig's, d: the other's, whose half a
+    period of delay splits the observer's voltage input)."""
     rig_b, ctrl_b = _other_controller(cfg)
+    observer = ObserverSettings(10.0, 0.4, 2.0)
     tables = {
         "a": gain_table(hand_schedule((10.0, 30.0, 50.0)), cfg.rig, cfg.controller,
                         run_id="20261215T000000Z-0badcafe"),
         "b": gain_table(hand_schedule((15.0, 35.0), eta=(10.0, 20.0, 50.0), dead_zone_n=0.3,
                                       filter_s=3e-4, rig=rig_b, controller=ctrl_b),
-                        rig_b, ctrl_b, run_id=None)}
+                        rig_b, ctrl_b, run_id=None),
+        "c": gain_table(hand_schedule((10.0, 30.0, 50.0), eta=(0.0, 5.0, 0.0),
+                                      observer=observer), cfg.rig, cfg.controller,
+                        run_id="20261215T000000Z-0badcafe"),
+        "d": gain_table(hand_schedule((15.0, 35.0), eta=(10.0, 20.0, 50.0), dead_zone_n=0.3,
+                                      filter_s=3e-4, rig=rig_b, controller=ctrl_b,
+                                      observer=observer), rig_b, ctrl_b, run_id=None)}
     out = {}
     for name, doc in tables.items():
         d = tmp_path_factory.mktemp(f"firmware-{name}") / "fw"
@@ -59,7 +70,7 @@ def _make_test(d: Path) -> subprocess.CompletedProcess:
                           check=False)
 
 
-@pytest.mark.parametrize("name", ["a", "b"])
+@pytest.mark.parametrize("name", ["a", "b", "c", "d"])
 def test_make_test_matches_the_simulator_in_double_and_stays_close_in_float(folders, name):
     # Must show 1 and 2, both builds with -std=c99 -Wall -Wextra -Werror -pedantic
     # -Wfloat-conversion -Wdouble-promotion: every vector (each row in the paper's case,
@@ -90,10 +101,13 @@ def test_the_vectors_exercise_learning_the_dead_zone_and_the_voltage_limit(folde
     doc, folder = folders["b"]
     traces = {v: np.loadtxt(folder.path / "vectors" / f"{v}.csv", delimiter=",", skiprows=6)
               for v in folder.vectors}
-    for col in (4, 5, 6):  # k_p, k_i, k_d learned in the paper's case at the first row
-        assert np.ptp(traces["15kg_paper"][:, col]) > 0
-    assert traces["15kg_step"][:, 3].max() == doc["loop"]["voltage_limit_v"]
-    error = np.abs(traces["15kg_paper"][:, 2] - traces["15kg_paper"][:, 0])
+    col = {name: i for i, name in enumerate(INPUTS + OUTPUTS)}.__getitem__
+    for gain in OUTPUTS[1:]:  # k_p, k_i, k_d learned in the paper's case at the first row
+        assert np.ptp(traces["15kg_paper"][:, col(gain)]) > 0
+    assert traces["15kg_step"][:, col("controller_voltage_v")].max() == doc["loop"][
+        "voltage_limit_v"]
+    paper = traces["15kg_paper"]
+    error = np.abs(paper[:, col("reference_n")] - paper[:, col("tension_measured_n")])
     inside = error <= doc["rows"][0]["dead_zone_n"]
     assert 0.1 < inside.mean() < 0.99
 
@@ -106,7 +120,8 @@ def test_a_vector_off_by_more_than_the_tolerance_fails(folders, tmp_path):
     path = d / "vectors" / "30kg_paper.csv"
     lines = path.read_text().splitlines()
     cols = lines[3000].split(",")
-    cols[3] = repr(float(cols[3]) * (1 + 1e-8))
+    v = (INPUTS + OUTPUTS).index("controller_voltage_v")
+    cols[v] = repr(float(cols[v]) * (1 + 1e-8))
     lines[3000] = ",".join(cols)
     path.write_text("\n".join(lines) + "\n")
     run = _make_test(d)
@@ -128,7 +143,7 @@ def test_the_header_compiles_alone_and_reads_back_every_row(folders, tmp_path, p
     body = "\n".join(f'        printf("%.17g\\n", (double)lowg_rows[k].{f});' for f in fields)
     src = tmp_path / "read.c"
     src.write_text('#include <stdio.h>\n#include "gains.h"\n'
-                   "#if LOWG_GAINS_FORMAT != 2\n#error wrong format\n#endif\n"
+                   "#if LOWG_GAINS_FORMAT != 3\n#error wrong format\n#endif\n"
                    f"int main(void) {{\n    int k;\n    puts(LOWG_RIG_ID);\n"
                    f"    for (k = 0; k < LOWG_N_LOADS; k++) {{\n{body}\n    }}\n"
                    "    return 0;\n}\n")

@@ -96,3 +96,19 @@ def test_observer_delay_margin_predicts_where_the_simulated_loop_diverges(cfg, m
                          (math.ceil((dm + 1) * quarter) / quarter, True)):
         delayed = p.replace(loop=LOOP.replace(delay_periods=LOOP.delay_periods + extra))
         assert _grows(cfg, delayed, ctrl) == grows, (dm, extra)
+
+
+@pytest.mark.parametrize("loop", [LoopParams.ideal(), LOOP, LoopParams(2.0, 0.002, 0.0, 72.0)])
+@pytest.mark.parametrize("mass", [10.0, 50.0])
+def test_the_observer_starts_at_rest_where_the_first_sample_says(cfg, loop, mass):
+    # The paper's case holds the load still for its static stage (no ripple): an observer
+    # that starts where the first sample says (the rod at the measured tension, d
+    # balancing the drum) estimates no disturbance and moves no voltage there, to 1e-9.
+    p = cfg.rig.at_mass(mass).replace(ripple=RippleParams.none(), loop=loop)
+    pid, ob = _observed(cfg, p, cfg.controller.pid, ObserverSettings(3.0, 0.5, 2.0))
+    sc = cfg.scenarios.paper_validation(4.0)
+    r = simulate(p, dataclasses.replace(pid, observer=ob), sc, settings=cfg.simulator)
+    static = round(sc.static_until_s / cfg.controller.sample_time_s)
+    assert np.abs(r["disturbance_estimate_nm"][0, :static]).max() < 1e-9
+    assert np.ptp(r["controller_voltage_v"][0, :static]) < 1e-9
+    assert np.abs(r["disturbance_estimate_nm"][0, static:]).max() > 0.1  # then it works

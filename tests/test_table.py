@@ -8,7 +8,8 @@ import pytest
 
 from lowg.rig.errors import LowgError
 from lowg.tune.export import CONTENT_KEYS, content_sha256, write_gains
-from lowg.tune.table import COLUMNS, GainsError, read_gains
+from lowg.tune.export import ROW_UNITS as COLUMNS
+from lowg.tune.table import GainsError, read_gains
 
 LOADS = (10.0, 20.0, 30.0, 40.0, 50.0)
 TS = 0.001
@@ -63,15 +64,15 @@ def _set(key, value, row=0):
      r"controller.sample_time_s '0.001' is not a finite number"),
     (_set("kp_v_per_nm", "5"), r"rows\[0\].kp_v_per_nm '5' is not a finite number"),
     (_set("ki_v_per_nm_s", True, 2), r"rows\[2\].ki_v_per_nm_s True is not a finite number"),
-    (_set("k_p", 5.0), r"rows\[0\].k_p is not a column of the table's units"),
-    (lambda d: d.update(format="lowg-gains/1"), r"not a lowg-gains/2 table"),
+    (_set("k_p", 5.0), r"rows\[0\].k_p is not a column of an rbf_pid table"),
+    (lambda d: d.update(format="lowg-gains/1"), r"not a lowg-gains/2 or lowg-gains/3 table"),
     (lambda d: d.pop("loop"), r"has no loop"),
     (lambda d: d["controller"].update(dead_zone_rule="x"),
      r"controller.dead_zone_rule 'x' is not one of literal, counter"),
     (lambda d: d["loop"].update(delay_periods="1"), r"loop.delay_periods '1' is not a number"),
     (_set("learning", "maybe"), r"rows\[0\].learning 'maybe' is not one of adaptive, fixed"),
     (_set("rbf_width_0", -1.0), r"rows\[0\] \(10 kg\): RBF widths"),
-    (lambda d: d["units"].pop("eta_p"), r"units has no eta_p \(a column of every table\)"),
+    (lambda d: d["units"].pop("eta_p"), r"units has no eta_p \(a column of every rbf_pid table\)"),
     (lambda d: d["units"].update(kp_v_per_nm="V/N"),
      r"units.kp_v_per_nm is 'V/N', lowg writes 'V/\(N m\)'"),
 ])

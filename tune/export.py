@@ -1,11 +1,15 @@
-"""The gain table: gains.json (lowg-gains/2), gains.csv and gains.h.
+"""The gain table: gains.json (lowg-gains/3; lowg-gains/2 still read), gains.csv and gains.h.
 
 gains.json specifies the controller completely (docs/controller.md): the constants every
 row shares (``controller``: sample time, drum radius, the RBF identifier's settings, the
 dead-zone rule, the static stage, the interpolation rule), the loop it was tuned and
 validated in (``loop``: delay, sensor lags, the voltage limit the controller clamps at),
 and per load the starting PID, learning rates, dead zone, the learned gains' bounds,
-feed-forward and start net, beside the tuner's margins and scores. The controller is built
+feed-forward and start net, beside the tuner's margins and scores. The table's controller
+family (``controller.family``, one per table): ``rbf_pid``, the paper's law, or
+``rbf_pid_observer``, the same with a disturbance observer's compensation, whose rows carry
+the observer (:data:`rig.observer.COLUMNS`); a lowg-gains/2 table is an ``rbf_pid`` one.
+The controller is built
 from the table alone (:func:`controller_of_row`, :func:`row_at`), never from the config, so
 what was validated is what is exported.
 
@@ -41,6 +45,8 @@ from lowg.rig import (
 from lowg.rig.atomic import atomic_write
 from lowg.rig.controllers import HIDDEN, INPUTS
 from lowg.rig.jsonio import dumps
+from lowg.rig.observer import COLUMNS as OBSERVER_COLUMNS
+from lowg.rig.observer import from_columns
 
 from .schedule import GainSchedule
 
@@ -48,26 +54,35 @@ __all__ = [
     "CONTENT_KEYS",
     "CONTROLLER_COLUMNS",
     "CONTROLLER_KEYS",
+    "FAMILIES",
     "FORMAT",
+    "FORMATS_READ",
     "FORMAT_VERSION",
     "LEARNING",
     "LOOP_KEYS",
+    "OBSERVER_FAMILY",
     "ROW_UNITS",
     "RULES",
     "RULE_VALUES",
     "TUNER_COLUMNS",
     "content_sha256",
+    "controller_columns",
     "controller_of_row",
+    "family_of",
     "file_sha256",
     "gain_table",
     "loop_of",
     "net_of_row",
     "row_at",
+    "row_units",
     "write_gains",
 ]
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 FORMAT = f"lowg-gains/{FORMAT_VERSION}"
+FORMATS_READ = ("lowg-gains/2", FORMAT)
+OBSERVER_FAMILY = "rbf_pid_observer"
+FAMILIES = ("rbf_pid", OBSERVER_FAMILY)  # a lowg-gains/2 table is the first
 
 # What the controller reads of a row (continuous units), in the order of the C struct.
 CONTROLLER_COLUMNS: dict[str, str] = {
@@ -94,7 +109,7 @@ TUNER_COLUMNS: dict[str, str] = {
     "criteria_broken": "1", "score_pid_n_s": "N s", "score_pid_ff_n_s": "N s",
     "score_default_rbf_pid_n_s": "N s",
 }
-ROW_UNITS = {**CONTROLLER_COLUMNS, **TUNER_COLUMNS}  # every numeric column of a row
+ROW_UNITS = {**CONTROLLER_COLUMNS, **TUNER_COLUMNS}  # every numeric column of an rbf_pid row
 # The constants every row shares: name -> unit (numbers), and the rules' legal values.
 CONTROLLER_KEYS: dict[str, str] = {
     "sample_time_s": "s", "drum_radius_m": "m", "rbf_learning_rate": "1",
@@ -121,9 +136,29 @@ RULES = {
                           "one's has not been validated; the controller does not start",
     "voltage_limit": "the computed voltage is clipped at +-loop.voltage_limit_v (null: none) "
                      "and the integrator holds what was clipped (anti-windup)",
+    "observer": "rbf_pid_observer: a disturbance observer (obs_ columns, "
+                "controller.observer_delay_periods) estimates a lumped drum torque from the "
+                "measured tension, current and drum angle, and its compensation is added to "
+                "the voltage outside the integrator (docs/controller.md); its matrices are "
+                "interpolated as every column",
 }
 CONTENT_KEYS = ("format", "rig_id", "run_id", "controller", "rules", "loop", "units", "rows")
 LEARNING = ("adaptive", "fixed")  # a row's learning: some rate above zero, or all zero
+
+
+def family_of(doc: Mapping) -> str:
+    """The table's controller family (a lowg-gains/2 table's is rbf_pid)."""
+    return doc["controller"].get("family", FAMILIES[0])
+
+
+def controller_columns(family: str) -> dict[str, str]:
+    """What the controller reads of a row of a table of ``family``, with units."""
+    return {**CONTROLLER_COLUMNS, **(OBSERVER_COLUMNS if family == OBSERVER_FAMILY else {})}
+
+
+def row_units(family: str) -> dict[str, str]:
+    """Every numeric column of a row of a table of ``family``, with units."""
+    return {**controller_columns(family), **TUNER_COLUMNS}
 
 
 def file_sha256(path: Path) -> str:
@@ -143,16 +178,19 @@ def _decimal(v: float) -> float:
 
 def gain_table(schedule: GainSchedule, rig: RigConfig, controller: ControllerConfig, *,
                run_id: str | None) -> dict:
-    """The lowg-gains/2 document of a tuned schedule (no provenance yet): the rows (each
+    """The lowg-gains/3 document of a tuned schedule (no provenance yet): the rows (each
     value to 15 significant digits, :func:`_decimal`), and the shared constants from the
-    configured controller, drum and loop of the rig it was tuned for. ``run_id``: the
-    nightly run's id, None for a ``lowg tune`` candidate."""
-    missing = set(ROW_UNITS) - {"mass_kg", *schedule.columns}
-    extra = set(schedule.columns) - set(ROW_UNITS)
+    configured controller, drum and loop of the rig it was tuned for; the family is the
+    observer's where the schedule has its columns. ``run_id``: the nightly run's id, None
+    for a ``lowg tune`` candidate."""
+    family = OBSERVER_FAMILY if set(OBSERVER_COLUMNS) & set(schedule.columns) else FAMILIES[0]
+    units = row_units(family)
+    missing = set(units) - {"mass_kg", *schedule.columns}
+    extra = set(schedule.columns) - set(units)
     if missing or extra:
         raise ValueError(f"schedule columns differ from the table's: missing {sorted(missing)}, "
                          f"extra {sorted(extra)}")
-    rows = [{"mass_kg": _decimal(m), **{k: _decimal(schedule.columns[k][i]) for k in ROW_UNITS
+    rows = [{"mass_kg": _decimal(m), **{k: _decimal(schedule.columns[k][i]) for k in units
                                         if k != "mass_kg"}}
             for i, m in enumerate(schedule.masses_kg)]
     for r in rows:  # a row whose rates are all zero is a fixed-gain PID with feed-forward
@@ -160,8 +198,11 @@ def gain_table(schedule: GainSchedule, rig: RigConfig, controller: ControllerCon
     ls = controller.rbf_pid
     if ls is None:
         raise ConfigError("[controller.rbf_pid] missing table")
+    observer = ({"observer_delay_periods": math.floor(rig.loop.delay_periods + 1e-12)}
+                if family == OBSERVER_FAMILY else {})
     doc = {"format": FORMAT, "rig_id": rig.rig_id, "run_id": run_id,
-           "controller": {"sample_time_s": controller.sample_time_s,
+           "controller": {"family": family, **observer,
+                          "sample_time_s": controller.sample_time_s,
                           "drum_radius_m": rig.motor.drum_radius_m,
                           "rbf_learning_rate": ls.rbf_learning_rate,
                           "rbf_momentum": ls.rbf_momentum, "rbf_min_width": ls.min_width,
@@ -172,7 +213,7 @@ def gain_table(schedule: GainSchedule, rig: RigConfig, controller: ControllerCon
            "rules": RULES,
            "loop": {k: (v if math.isfinite(v) else None)
                     for k, v in ((k, getattr(rig.loop, k)) for k in LOOP_KEYS)},
-           "units": ROW_UNITS, "rows": rows}
+           "units": units, "rows": rows}
     doc["content_sha256"] = content_sha256(doc)
     return doc
 
@@ -189,8 +230,9 @@ def _csv(doc: Mapping) -> str:
     per load; numbers as Python's shortest round-trip repr (a decimal point, any locale)."""
     ids = (f"# {doc['format']} rig_id={json.dumps(doc['rig_id'])} "
            f"run_id={json.dumps(doc['run_id'])} content_sha256={doc['content_sha256']}\n")
-    head = ",".join([*(f"{k} [{u}]" for k, u in ROW_UNITS.items()), "learning"]) + "\n"
-    body = "".join(",".join([*(repr(float(r[k])) for k in ROW_UNITS), r["learning"]]) + "\n"
+    units = doc["units"]
+    head = ",".join([*(f"{k} [{u}]" for k, u in units.items()), "learning"]) + "\n"
+    body = "".join(",".join([*(repr(float(r[k])) for k in units), r["learning"]]) + "\n"
                    for r in doc["rows"])
     return ids + head + body
 
@@ -223,8 +265,8 @@ def row_at(doc: Mapping, mass_kg: float) -> dict[str, float]:
     ConfigError outside them."""
     rows = doc["rows"]
     masses = np.array([r["mass_kg"] for r in rows])
-    cols = {k: np.array([r[k] for r in rows], dtype=float) for k in CONTROLLER_COLUMNS
-            if k != "mass_kg"}
+    cols = {k: np.array([r[k] for r in rows], dtype=float)
+            for k in controller_columns(family_of(doc)) if k != "mass_kg"}
     return {"mass_kg": float(mass_kg), **GainSchedule(masses, cols, {}).at(float(mass_kg))}
 
 
@@ -237,8 +279,9 @@ def net_of_row(row: Mapping[str, float]) -> RBFNet:
 
 
 def controller_of_row(doc: Mapping, row: Mapping[str, float]) -> Controller:
-    """The RBF-PID with feed-forward that one row of the table ``doc`` describes (a row of
-    ``doc["rows"]`` or :func:`row_at`): the controller at that load, from the table alone."""
+    """The RBF-PID with feed-forward (and the observer of an rbf_pid_observer table) that
+    one row of the table ``doc`` describes (a row of ``doc["rows"]`` or :func:`row_at`): the
+    controller at that load, from the table alone."""
     c = doc["controller"]
     ts = c["sample_time_s"]
     gains = PIDGains(row["kp_v_per_nm"], row["ki_v_per_nm_s"], row["kd_v_s_per_nm"],
@@ -252,6 +295,8 @@ def controller_of_row(doc: Mapping, row: Mapping[str, float]) -> Controller:
         dead_zone_rule=c["dead_zone_rule"], kp_min=row["kp_min_v_per_nm"],
         ki_min=row["ki_min_v_per_nm_s"] * ts, kd_min=row["kd_min_v_s_per_nm"] / ts)
     ff = FeedForward(row["ff_accel_v_s2_per_m"], row["ff_velocity_v_s_per_m"])
+    observer = (from_columns(row, c["observer_delay_periods"])
+                if family_of(doc) == OBSERVER_FAMILY else None)
     return Controller("rbf_pid", gains, ts, ff, net_of_row(row), learning,
                       drum_radius_m=c["drum_radius_m"],
-                      voltage_limit_v=loop_of(doc).voltage_limit_v)
+                      voltage_limit_v=loop_of(doc).voltage_limit_v, observer=observer)

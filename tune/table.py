@@ -1,4 +1,5 @@
-"""The one reader of a gain table (gains.json, lowg-gains/2): complete and intact, or refused.
+"""The one reader of a gain table (gains.json, lowg-gains/3 or /2): complete and intact, or
+refused.
 
 Every consumer of a gains.json (``lowg validate``, the nightly's validation stage and its
 view of the deployed table, ``lowg firmware``) reads it here. What a table must hold comes
@@ -19,23 +20,25 @@ from lowg.rig.jsonio import is_number, read_json
 from .export import (
     CONTENT_KEYS,
     CONTROLLER_KEYS,
-    FORMAT,
+    FAMILIES,
+    FORMATS_READ,
     LEARNING,
     LOOP_KEYS,
-    ROW_UNITS,
+    OBSERVER_FAMILY,
     RULE_VALUES,
     content_sha256,
     controller_of_row,
+    family_of,
+    row_units,
 )
 
-__all__ = ["COLUMNS", "GainsError", "check_gains", "read_gains"]
+__all__ = ["GainsError", "check_gains", "read_gains"]
 
-COLUMNS = ROW_UNITS  # every row's numeric fields and their units
 MAX_ROWS = 100  # loads in one table ([tune] loads_kg): the firmware's golden vectors grow with it
 
 
 class GainsError(LowgError, ValueError):
-    """A gain table that is not a complete, intact lowg-gains/2 table (names file and key)."""
+    """A gain table that is not a complete, intact lowg-gains table (names file and key)."""
 
 
 def _same(a: float, b: float) -> bool:
@@ -48,22 +51,25 @@ def _kg(masses: Sequence[float]) -> str:
 
 def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
                 sample_time_s: float | None = None) -> dict:
-    """``doc`` if it is a complete lowg-gains/2 table, else a :class:`GainsError`.
+    """``doc`` if it is a complete lowg-gains/3 (or /2) table, else a :class:`GainsError`.
 
-    Complete: the format and every content key; the rig id a rig id, the run id null or
+    Complete: the format and every content key; a /3 table's controller family one of
+    :data:`tune.export.FAMILIES` (an observer table's ``observer_delay_periods`` the whole
+    periods of its loop's delay); the rig id a rig id, the run id null or
     a run id (:mod:`rig.ids`); the ``controller`` constants finite numbers
     (``sample_time_s`` equal to the controller's, s, when given) and its rules legal values;
-    the ``loop`` numbers (a voltage limit of null: none); ``units`` naming every column with
-    the unit lowg writes; ``rows`` a non-empty list, each row exactly the table's columns
-    (finite numbers) and its learning kind, masses strictly increasing (one row per load of
-    ``loads_kg`` when given), every row's controller within its legal ranges;
+    the ``loop`` numbers (a voltage limit of null: none); ``units`` naming every column of the
+    family, and only those, with the unit lowg writes; ``rows`` a non-empty list, each row
+    exactly the table's columns (finite numbers) and its learning kind, masses strictly
+    increasing (one row per load of ``loads_kg`` when given), every row's controller within
+    its legal ranges;
     ``content_sha256`` matching the content.
     """
     def fail(what: str) -> GainsError:
         return GainsError(f"{path}: {what}")
 
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise fail(f"not a {FORMAT} table (format "
+    if not isinstance(doc, dict) or doc.get("format") not in FORMATS_READ:
+        raise fail(f"not a {' or '.join(FORMATS_READ)} table (format "
                    f"{shown(doc.get('format') if isinstance(doc, dict) else None)})")
     for key in (*CONTENT_KEYS, "content_sha256"):
         if key not in doc:
@@ -90,17 +96,31 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
     for key, legal in RULE_VALUES.items():
         if ctrl.get(key) not in legal:
             raise fail(f"controller.{key} {shown(ctrl.get(key))} is not one of {', '.join(legal)}")
+    if doc["format"] != FORMATS_READ[0] and ctrl.get("family") not in FAMILIES:
+        raise fail(f"controller.family {shown(ctrl.get('family'))} is not one of "
+                   f"{', '.join(FAMILIES)}")
     for key in LOOP_KEYS:
         v = loop.get(key, "missing") if isinstance(loop, dict) else "missing"
         if not (is_number(v) or (v is None and key == "voltage_limit_v")):
             raise fail(f"loop.{key} {shown(v)} is not a number")
+    family = family_of(doc)
+    if family == OBSERVER_FAMILY:
+        n = ctrl.get("observer_delay_periods")
+        if not (isinstance(n, int) and not isinstance(n, bool)
+                and n == math.floor(loop["delay_periods"] + 1e-12)):
+            raise fail(f"controller.observer_delay_periods {shown(n)} is not the whole periods "
+                       f"of loop.delay_periods {loop['delay_periods']:g}")
     if not isinstance(units, dict):
         raise fail("units is not an object")
-    for name, unit in COLUMNS.items():
+    columns = row_units(family)
+    for name, unit in columns.items():
         if name not in units:
-            raise fail(f"units has no {name} (a column of every table)")
+            raise fail(f"units has no {name} (a column of every {family} table)")
         if units[name] != unit:
             raise fail(f"units.{name} is {shown(units[name])}, lowg writes {shown(unit)}")
+    stray = [name for name in units if name not in columns]
+    if stray:
+        raise fail(f"units.{stray[0]} is not a column of an {family} table")
     if not isinstance(rows, list) or not rows:
         raise fail("rows is not a non-empty list (one row per load)")
     if len(rows) > MAX_ROWS:
@@ -111,9 +131,9 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
         missing = [c for c in (*units, "learning") if c not in row]
         if missing:
             raise fail(f"rows[{k}] has no {missing[0]}")
-        extra = [c for c in row if c not in units and c != "learning"]
+        extra = [c for c in row if c not in columns and c != "learning"]
         if extra:
-            raise fail(f"rows[{k}].{extra[0]} is not a column of the table's units")
+            raise fail(f"rows[{k}].{extra[0]} is not a column of an {family} table")
         bad = [c for c in units if not is_number(row[c])]
         if bad:
             raise fail(f"rows[{k}].{bad[0]} {shown(row[bad[0]])} is not a finite number")
@@ -142,7 +162,7 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
 
 def read_gains(path: str | Path, *, loads_kg: Sequence[float] | None = None,
                sample_time_s: float | None = None) -> dict:
-    """The complete lowg-gains/2 table in ``path`` (:func:`check_gains`); a one-line
+    """The complete lowg-gains table in ``path`` (:func:`check_gains`); a one-line
     :class:`GainsError` naming the file and the key otherwise."""
     path = Path(path)
     return check_gains(read_json(path), path, loads_kg=loads_kg, sample_time_s=sample_time_s)

@@ -7,7 +7,8 @@ noise: the paper's disturbance (section 4.3: the 0.1 m/s^2 step with the 1 Hz si
 band-limited noise, two seconds of it after the static stage), the configured
 acceleration sweep (0-3 Hz by default; one second at rest, three of sweep) and the step to
 m g from zero tension (the voltage limit and its anti-windup at work). A vector holds what
-the controller saw (measured tension, measured load acceleration, reference) and what it
+the controller saw (measured tension, measured load acceleration, reference, measured current
+and drum angle: an observer's inputs) and what it
 computed (voltage, gains), with the load, the start voltage and the sample its gains start
 learning at.
 
@@ -32,7 +33,8 @@ from ..export import controller_of_row, loop_of, row_at
 
 __all__ = ["INPUTS", "OUTPUTS", "GoldenVector", "golden_vectors", "write_vector"]
 
-INPUTS = ("tension_measured_n", "load_accel_measured_m_s2", "reference_n")
+INPUTS = ("tension_measured_n", "load_accel_measured_m_s2", "reference_n", "current_measured_a",
+          "drum_angle_measured_rad")
 OUTPUTS = ("controller_voltage_v", "kp_v_per_nm", "ki_v_per_nm_s", "kd_v_s_per_nm")
 DISTURBANCE_S = 2.0  # of the paper's case, after the static stage
 SWEEP_S = 3.0  # the sweep's length, after one second at rest
@@ -63,7 +65,7 @@ def _cases(doc: Mapping) -> list[tuple[float, str, str]]:
 def golden_vectors(doc: Mapping, rig: RigConfig, scenarios: ScenarioConfig,
                    simulator: SimSettings, sensors: SensorModel | None, seed: int
                    ) -> list[GoldenVector]:
-    """The golden vectors of the lowg-gains/2 table ``doc`` (run i seeded ``seed + i``)."""
+    """The golden vectors of the lowg-gains table ``doc`` (run i seeded ``seed + i``)."""
     rig = dataclasses.replace(rig, loop=loop_of(doc))
     kinds = {"paper": scenarios.paper_validation(scenarios.step_time_s + DISTURBANCE_S),
              "sweep": dataclasses.replace(scenarios, sweep_duration_s=SWEEP_S).sweep(),

@@ -1,7 +1,8 @@
 """gains.h: the gain table as a C99 header, generated from gains.json alone.
 
 One struct type per row (``lowg_row``, continuous SI units, the net as ``[6][3]`` centres,
-``[6]`` widths and weights) and one array of rows by increasing load (``lowg_rows``,
+``[6]`` widths and weights; an observer table's observer as its matrices, ``obs_a[7][7]``
+and so on, ``LOWG_OBSERVER`` 1) and one array of rows by increasing load (``lowg_rows``,
 effectively ``[LOWG_N_LOADS][6][3]`` centres); the shared constants as macros; an integer
 format version (``LOWG_GAINS_FORMAT``) for ``#if``; the rig and run id and the mass range.
 Real values are ``LOWG_REAL`` (double, or float with ``-DLOWG_FLOAT``), written as the
@@ -16,13 +17,16 @@ from collections.abc import Mapping
 from lowg.rig.controllers import HIDDEN, INPUTS
 from lowg.rig.errors import shown
 from lowg.rig.ids import is_rig_id, is_run_id
+from lowg.rig.observer import MATRICES, SCALARS
 
-from ..export import CONTROLLER_COLUMNS, FORMAT_VERSION
+from ..export import CONTROLLER_COLUMNS, OBSERVER_FAMILY, family_of
 
 __all__ = ["ROW_SCALARS", "gains_header"]
 
-# The scalar columns of a row (the net's arrays follow them in the struct).
+# The scalar columns of a row (the net's arrays follow them in the struct); an observer
+# table's add the compensation's constants, then its matrices.
 ROW_SCALARS = tuple(k for k in CONTROLLER_COLUMNS if not k.startswith("rbf_"))
+OBSERVER_SCALARS = tuple(col for col, _ in SCALARS.values())
 _NOTES = {  # what each scalar is, beside its unit
     "mass_kg": "load of the row", "kp_v_per_nm": "starting k_p", "ki_v_per_nm_s": "starting k_i",
     "kd_v_s_per_nm": "starting k_d",
@@ -34,7 +38,18 @@ _NOTES = {  # what each scalar is, beside its unit
     "kd_min_v_s_per_nm": "learned k_d bounds", "kd_max_v_s_per_nm": "",
     "ff_accel_v_s2_per_m": "feed-forward on the measured load acceleration",
     "ff_velocity_v_s_per_m": "feed-forward on its integral",
+    "obs_gain": "the observer's compensation gain k_dob",
+    "obs_current_lead": "its lead on the current's rise c_L",
+    "obs_volt_per_nm": "R/K_T, the voltage per N m of compensated torque",
 }
+_MATRIX_NOTES = {"obs_a": "A, the observer's model per period", "obs_bv": "its voltage inputs",
+                 "obs_bk": "its known inputs a_m, -r F_ref", "obs_c": "its measurements",
+                 "obs_dk": "their feedthrough of a_m, -r F_ref", "obs_k": "the filter gain K",
+                 "obs_z0": "Z0, the state at rest"}
+
+
+def _scalars(family: str) -> tuple[str, ...]:
+    return ROW_SCALARS + (OBSERVER_SCALARS if family == OBSERVER_FAMILY else ())
 
 
 def _real(v: float) -> str:
@@ -49,8 +64,15 @@ def _c_string(s: str | None) -> str:
     return json.dumps(s or "")
 
 
-def _row(row: Mapping[str, float]) -> str:
-    net = ["        .rbf_centres = {"
+def _matrix(row: Mapping[str, float], prefix: str, rows: int, cols: int) -> str:
+    return ("{" + ", ".join("{" + ", ".join(_real(row[f"{prefix}_{i}_{j}"]) for j in range(cols))
+                            + "}" for i in range(rows)) + "}")
+
+
+def _row(row: Mapping[str, float], family: str) -> str:
+    observer = ([f"        .{prefix} = {_matrix(row, prefix, n, m)},"
+                 for prefix, n, m in MATRICES.values()] if family == OBSERVER_FAMILY else [])
+    net = [*observer, "        .rbf_centres = {"
            + ", ".join("{" + ", ".join(_real(row[f"rbf_centre_{j}_{i}"]) for i in range(INPUTS))
                        + "}" for j in range(HIDDEN)) + "},",
            "        .rbf_widths = {" + ", ".join(_real(row[f"rbf_width_{j}"])
@@ -58,21 +80,27 @@ def _row(row: Mapping[str, float]) -> str:
            "        .rbf_weights = {" + ", ".join(_real(row[f"rbf_weight_{j}"])
                                                for j in range(HIDDEN)) + "}"]
     return "\n".join([f"    {{  /* {row['mass_kg']:g} kg */",
-                      *(f"        .{k} = {_real(row[k])}," for k in ROW_SCALARS), *net,
+                      *(f"        .{k} = {_real(row[k])}," for k in _scalars(family)), *net,
                       "    }"])
 
 
 def gains_header(doc: Mapping) -> str:
-    """The text of gains.h for the lowg-gains/2 document ``doc``."""
+    """The text of gains.h for the lowg-gains document ``doc``."""
     if not is_rig_id(doc["rig_id"]) or not (doc["run_id"] is None or is_run_id(doc["run_id"])):
         # The ids go into a C comment and string literals: only a checked table gets here.
         raise ValueError(f"gains_header of a table whose ids are not checked: rig_id "
                          f"{shown(doc['rig_id'])}, run_id {shown(doc['run_id'])}")
     c, loop, rows = doc["controller"], doc["loop"], doc["rows"]
+    family = family_of(doc)
+    observed = family == OBSERVER_FAMILY
+    scalars = _scalars(family)
     limit = loop["voltage_limit_v"]
     units = doc["units"]
     fields = [f"    LOWG_REAL {k};  /* {units[k]}{', ' if _NOTES[k] else ''}{_NOTES[k]} */"
-              for k in ROW_SCALARS]
+              for k in scalars]
+    if observed:
+        fields += [f"    LOWG_REAL {prefix}[{n}][{m}];  /* SI, {_MATRIX_NOTES[prefix]} */"
+                   for prefix, n, m in MATRICES.values()]
     defines = [
         ("LOWG_SAMPLE_TIME_S", _real(c["sample_time_s"]), "s, the control period T_s"),
         ("LOWG_DRUM_RADIUS_M", _real(c["drum_radius_m"]),
@@ -91,6 +119,10 @@ def gains_header(doc: Mapping) -> str:
          "s, first-order lag of the force sensor"),
         ("LOWG_LOOP_ACCEL_SENSOR_LAG_S", _real(loop["accel_sensor_lag_s"]),
          "s, first-order lag of the accelerometer"),
+        ("LOWG_OBSERVER", "1" if observed else "0",
+         f"the family: {family} (1: a disturbance observer)"),
+        ("LOWG_OBSERVER_DELAY_PERIODS", str(c.get("observer_delay_periods", 0)),
+         "whole periods of delay in the observer's model"),
         ("LOWG_N_LOADS", str(len(rows)), "rows, by increasing mass_kg"),
         ("LOWG_MASS_MIN_KG", _real(rows[0]["mass_kg"]), "kg, the first row's load"),
         ("LOWG_MASS_MAX_KG", _real(rows[-1]["mass_kg"]), "kg, the last row's load"),
@@ -112,7 +144,7 @@ def gains_header(doc: Mapping) -> str:
         " */",
         "#ifndef LOWG_GAINS_H", "#define LOWG_GAINS_H", "",
         "#include <math.h>  /* INFINITY */", "",
-        f"#define LOWG_GAINS_FORMAT {FORMAT_VERSION}  /* {doc['format']} */",
+        f"#define LOWG_GAINS_FORMAT {int(doc['format'].rsplit('/', 1)[1])}  /* {doc['format']} */",
         f"#define LOWG_GAINS_FORMAT_NAME {_c_string(doc['format'])}",
         f"#define LOWG_GAINS_CONTENT_SHA256 {_c_string(doc['content_sha256'])}",
         f"#define LOWG_RIG_ID {_c_string(doc['rig_id'])}",
@@ -137,7 +169,7 @@ def gains_header(doc: Mapping) -> str:
         "",
         "/* The scalar fields of a row, for code that treats them alike (interpolation). */",
         "#define LOWG_ROW_SCALARS(X) \\",
-        *(f"    X({k}) \\" for k in ROW_SCALARS[:-1]), f"    X({ROW_SCALARS[-1]})", "",
+        *(f"    X({k}) \\" for k in scalars[:-1]), f"    X({scalars[-1]})", "",
         "/* One load's controller: starting PID, learning, bounds, feed-forward, start net. */",
         "typedef struct {", *fields,
         "    LOWG_REAL rbf_centres[LOWG_RBF_HIDDEN][LOWG_RBF_INPUTS];  /* V, N m, N m */",
@@ -145,7 +177,7 @@ def gains_header(doc: Mapping) -> str:
         "    LOWG_REAL rbf_weights[LOWG_RBF_HIDDEN];  /* N m */",
         "} lowg_row;", "",
         "static const lowg_row lowg_rows[LOWG_N_LOADS] LOWG_UNUSED = {",
-        ",\n".join(_row(r) for r in rows),
+        ",\n".join(_row(r, family) for r in rows),
         "};", "",
         "#endif /* LOWG_GAINS_H */", ""]
     return "\n".join(lines)

@@ -1,11 +1,14 @@
-/* lowg_controller.h: the reference RBF-PID with feed-forward of a lowg gain table (C99).
+/* lowg_controller.h: the reference RBF-PID with feed-forward of a lowg gain table (C99),
+ * with the disturbance observer's compensation in an observer table (LOWG_OBSERVER 1).
  *
  * One call of lowg_step per control period LOWG_SAMPLE_TIME_S: measured tension (N),
- * measured load acceleration (m/s^2) and tension reference (N) in, the voltage to apply
- * (V) out. It computes exactly what lowg's simulator computes (rig/kernel.py): the RBF
+ * measured load acceleration (m/s^2), tension reference (N), motor current (A) and drum
+ * angle (rad) in, the voltage to apply (V) out (current and angle are read by the observer
+ * alone). It computes exactly what lowg's simulator computes (rig/kernel.py): the RBF
  * identifier's update and Jacobian, the gains' learning with the dead zone and the bounds,
  * the incremental PID with its derivative filter, the feed-forward of the measured
- * acceleration and its integral, and the clip at LOWG_VOLTAGE_LIMIT_V with anti-windup.
+ * acceleration and its integral, the observer's estimate and compensation, and the clip at
+ * LOWG_VOLTAGE_LIMIT_V with anti-windup.
  *
  * No dynamic memory, no I/O; only exp (expf in the float build) from libm. The caller owns
  * the state; nothing else is kept between calls. Not reentrant on one state, safe on
@@ -16,9 +19,15 @@
 
 #include "gains.h"
 
-#if LOWG_GAINS_FORMAT != 2
-#error "lowg_controller.c implements lowg-gains/2 tables"
+#if LOWG_GAINS_FORMAT != 2 && LOWG_GAINS_FORMAT != 3
+#error "lowg_controller.c implements lowg-gains/2 and lowg-gains/3 tables"
 #endif
+#ifndef LOWG_OBSERVER
+#define LOWG_OBSERVER 0  /* a lowg-gains/2 table: the paper's law alone */
+#endif
+#define LOWG_OBS_STATES 7    /* drum (5), the force sensor's lag, the disturbance d */
+#define LOWG_OBS_MEASURED 3  /* tension minus reference, current, drum angle */
+#define LOWG_OBS_HISTORY 12  /* computed voltages kept for the delay (as the simulator) */
 
 #define LOWG_OK 0
 #define LOWG_E_MASS_RANGE (-1) /* the load is outside the table's rows: not validated */
@@ -40,6 +49,14 @@ typedef struct {
     LOWG_REAL e1, ef1, ef2;  /* the error one sample ago, the filtered error one and two, N m */
     LOWG_REAL a_int;   /* integral of the measured load acceleration, m/s */
     long quiet;        /* samples in the dead zone in a row (saturates at the counter) */
+#if LOWG_OBSERVER
+    LOWG_REAL z[LOWG_OBS_STATES];  /* the observer's prior estimate of this sample's state */
+    LOWG_REAL u_hist[LOWG_OBS_HISTORY];  /* computed voltages by sample, [k % HISTORY] */
+    LOWG_REAL u_start;  /* the voltage at reset: the one before the first computed */
+    LOWG_REAL theta0;   /* the drum angle at the first sample, rad */
+    LOWG_REAL tau_c_prev;  /* the compensated torque one sample ago, N m */
+    long k;             /* samples since the reset */
+#endif
     int first;         /* the next sample is the first since the reset */
     int learning;      /* the gains learn: the static stage has ended */
 } lowg_state;
@@ -59,9 +76,11 @@ int lowg_reset(lowg_state *s, LOWG_REAL mass_kg, LOWG_REAL voltage_v);
  * next lowg_step on, until the next reset. */
 void lowg_start_learning(lowg_state *s);
 
-/* One control period: the voltage to apply, V (within +-LOWG_VOLTAGE_LIMIT_V). */
+/* One control period: the voltage to apply, V (within +-LOWG_VOLTAGE_LIMIT_V). current_a
+ * and drum_angle_rad: the motor current and the drum encoder's angle (read by an observer
+ * table's controller; any value otherwise). */
 LOWG_REAL lowg_step(lowg_state *s, LOWG_REAL force_n, LOWG_REAL accel_m_s2,
-                    LOWG_REAL reference_n);
+                    LOWG_REAL reference_n, LOWG_REAL current_a, LOWG_REAL drum_angle_rad);
 
 /* The gains now, continuous units: k_p V/(N m), k_i V/(N m s), k_d V s/(N m). */
 void lowg_gains(const lowg_state *s, LOWG_REAL *kp_v_per_nm, LOWG_REAL *ki_v_per_nm_s,

@@ -3,7 +3,8 @@
  *   test_vectors NAME REL_TOL VECTOR.csv...
  *
  * Each vector is one closed-loop run of lowg's simulator at one load: its per-sample
- * inputs (measured tension, measured load acceleration, reference) and what the
+ * inputs (measured tension, measured load acceleration, reference, measured current and
+ * drum angle) and what the
  * simulator's controller computed (the voltage and the three gains). The controller is
  * reset to the vector's load and start voltage, learns from the vector's learning sample
  * on, and is fed the inputs. A vector passes when the controller stays stable over it
@@ -20,11 +21,13 @@
 
 #include "lowg_controller.h"
 
-#define N_COLUMNS 7
+#define N_COLUMNS 9
+#define N_INPUTS 5
 #define N_OUTPUTS 4
 static const char *const COLUMNS[N_COLUMNS] = {
-    "tension_measured_n", "load_accel_measured_m_s2", "reference_n", "controller_voltage_v",
-    "kp_v_per_nm", "ki_v_per_nm_s", "kd_v_s_per_nm"};
+    "tension_measured_n", "load_accel_measured_m_s2", "reference_n", "current_measured_a",
+    "drum_angle_measured_rad", "controller_voltage_v", "kp_v_per_nm", "ki_v_per_nm_s",
+    "kd_v_s_per_nm"};
 
 typedef struct {
     double max_diff[N_OUTPUTS], max_mag[N_OUTPUTS];
@@ -117,12 +120,13 @@ static int replay(const char *path, result *res)
             lowg_start_learning(&s);
         {
             LOWG_REAL out[N_OUTPUTS];
-            out[0] = lowg_step(&s, (LOWG_REAL)v[0], (LOWG_REAL)v[1], (LOWG_REAL)v[2]);
+            out[0] = lowg_step(&s, (LOWG_REAL)v[0], (LOWG_REAL)v[1], (LOWG_REAL)v[2],
+                               (LOWG_REAL)v[3], (LOWG_REAL)v[4]);
             lowg_gains(&s, &out[1], &out[2], &out[3]);
             if (!stable(&s, out[0]))
                 res->unstable++;
             for (k = 0; k < N_OUTPUTS; k++) {
-                double got = (double)out[k], want = v[3 + k];
+                double got = (double)out[k], want = v[N_INPUTS + k];
                 double diff = fabs(got - want);
                 if (diff > res->max_diff[k] || isnan(diff))
                     res->max_diff[k] = isnan(diff) ? (double)INFINITY : diff;
