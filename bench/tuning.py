@@ -55,7 +55,8 @@ def child(jobs: int) -> dict:
     cfg = load_config()
     t0 = time.perf_counter()
     schedule = tune_loads(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
-                          cfg.margins, cfg.stress, cfg.validate.judge(cfg.scenarios), n_jobs=jobs)
+                          cfg.margins, cfg.stress, cfg.validate.judge(cfg.scenarios, cfg.sensors),
+                          sensors=cfg.sensors, n_jobs=jobs)
     wall = time.perf_counter() - t0
     runs, sim_s = closed_loop_runs(cfg)
     return {"wall_s": wall, "closed_loop_runs": runs, "runs_per_s": runs / wall,

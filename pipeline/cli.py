@@ -203,7 +203,8 @@ def _tune(args) -> int:
         inputs.append({"path": str(path), "sha256": file_sha256(path)})
     with Bar("tune", quiet=args.quiet or args.json) as bar:
         schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
-                              cfg.margins, cfg.stress, cfg.validate.judge(cfg.scenarios),
+                              cfg.margins, cfg.stress,
+                              cfg.validate.judge(cfg.scenarios, cfg.sensors), sensors=cfg.sensors,
                               relative_ci=relative_half_widths(identified), n_jobs=args.jobs,
                               scheduler=args.scheduler, progress=bar)
     doc = write_gains(schedule, args.out, rig=rig, controller=cfg.controller, run_id=None,
@@ -352,7 +353,7 @@ def _validate(args) -> int:
                        sample_time_s=cfg.controller.sample_time_s)
     doc, traces = validate_gains(gains, rig, identified,
                                  cfg.controller, cfg.scenarios, cfg.simulator, cfg.validate,
-                                 cfg.margins, cfg.stress)
+                                 cfg.margins, cfg.stress, cfg.sensors)
     write_validation(args.out, doc, traces)
     if args.json:
         _print_json({"validation_json": str(args.out / "validation.json"),

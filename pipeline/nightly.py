@@ -356,7 +356,8 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
     rig = rig_with(cfg.rig, identified)
     with stages.stage("tune"), Bar("tune", quiet=req.quiet) as bar:
         schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
-                              cfg.margins, cfg.stress, cfg.validate.judge(cfg.scenarios),
+                              cfg.margins, cfg.stress,
+                              cfg.validate.judge(cfg.scenarios, cfg.sensors), sensors=cfg.sensors,
                               relative_ci=relative_half_widths(identified), progress=bar)
         write_gains(schedule, work / "tune", rig=rig, controller=cfg.controller, run_id=run_id,
                     provenance={"inputs": [i for i in inputs if i["used"]],
@@ -367,7 +368,7 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
                            sample_time_s=cfg.controller.sample_time_s)
         validation, traces = validate_gains(gains, rig, identified, cfg.controller,
                                             cfg.scenarios, cfg.simulator, cfg.validate,
-                                            cfg.margins, cfg.stress)
+                                            cfg.margins, cfg.stress, cfg.sensors)
         write_validation(work / "validate", validation, traces)
     now = {"run_id": run_id, "created_at": created.isoformat(),
            "passed": bool(validation["passed"]), "parameters": identified_values(identified),

@@ -39,6 +39,7 @@ from lowg.rig import (
     RippleParams,
     Scenario,
     ScenarioConfig,
+    SensorModel,
 )
 from lowg.rig._fields import param, validate
 from lowg.rig.criteria import SCENARIOS, Criteria, case_metrics, failures
@@ -77,6 +78,7 @@ class ValidateSettings:
     realisations: int = param(lo=8, hi=10**4)  # floors: docs/nightly.md, "Safety floors"
     quantile: float = param(lo=0.9, hi=1.0)
     stress_band_factor: float = param(lo=1.0, hi=3.0)
+    sensor_noise: bool  # judged runs read the sensors' noise of [sensors] (docs/nightly.md)
     monte_carlo_n: int = param(lo=16, hi=10**5)
     min_pass_rate: float = param(lo=0.9, hi=1.0)
     seed: int = param(lo=0, hi=2**63)
@@ -89,12 +91,14 @@ class ValidateSettings:
         return Criteria(self.fluctuation_n, self.fluctuation_fraction_at_max_load,
                         self.max_load_kg, self.decay_s, self.step_settle_s)
 
-    def judge(self, scenarios: ScenarioConfig) -> JudgeSettings:
+    def judge(self, scenarios: ScenarioConfig, sensors: SensorModel) -> JudgeSettings:
         """How a case is judged (rig.judge): the scenarios, the criteria (the stress set's
-        with the peak limit widened), the realisations and their quantile."""
+        with the peak limit widened), the realisations and their quantile, the sensors'
+        noise (``sensors``, where ``sensor_noise``)."""
         return JudgeSettings(judged_scenarios(scenarios, self), self.criteria(),
                              self.criteria().widened(self.stress_band_factor), self.seed,
-                             self.realisations, self.quantile, self.average_s)
+                             self.realisations, self.quantile, self.average_s,
+                             sensors if self.sensor_noise else None)
 
 
 def judged_scenarios(sc: ScenarioConfig, s: ValidateSettings) -> dict[str, tuple[Scenario, float]]:
@@ -117,9 +121,9 @@ def _draws(doc: dict, n: int, seed: int) -> list[dict[str, float]]:
 def validate_gains(gains: dict, rig: RigConfig, identified: dict | None,
                    controller: ControllerConfig, scenarios: ScenarioConfig,
                    simulator: SimSettings, s: ValidateSettings, limits: MarginLimits,
-                   stress: StressSettings) -> tuple[dict, dict]:
+                   stress: StressSettings, sensors: SensorModel) -> tuple[dict, dict]:
     """The lowg-validation/3 document and the traces (key -> array, docs/nightly.md)."""
-    runner = Judge(s.judge(scenarios), simulator)
+    runner = Judge(s.judge(scenarios, sensors), simulator)
     cases, improvement, margins, corners, traces = [], [], [], [], {}
     relative_ci = relative_half_widths(identified)
     ts = controller.sample_time_s
@@ -247,11 +251,11 @@ def _margins(plant: RigParams, tuned: Controller, sample_time_s: float, limits: 
     """The row's starting PID's margins on its nominal loop, the worst over the box its
     learned gains may reach, and the sensitivity |S| over frequency (into ``traces``)."""
     model = LoopModel(plant, sample_time_s)
-    start = model.margins(tuned.gains)
-    worst = worst_margins(model, tuned.gains, tuned.learning, sample_time_s)
+    start = model.margins(tuned.gains, tuned.observer)
+    worst = worst_margins(model, tuned.gains, tuned.learning, sample_time_s, tuned.observer)
     key = f"{plant.mass_kg:g}kg/margins"
     traces[f"{key}/frequency_hz"] = model.w_rad_s / (2 * np.pi)
-    traces[f"{key}/sensitivity"] = model.sensitivity(tuned.gains)
+    traces[f"{key}/sensitivity"] = model.sensitivity(tuned.gains, tuned.observer)
     fails = start.failures(limits)
     if not worst["stable"]:
         fails.append("unstable where the learned gains may go")

@@ -21,6 +21,7 @@ from .criteria import SCENARIOS, Criteria, case_metrics, case_statistics, realis
 from .metrics import moving_average
 from .params import RigParams
 from .scenarios import Scenario
+from .sensors import SensorModel
 from .simulator import SimResult, SimSettings, simulate
 
 __all__ = ["BANDED", "Judge", "JudgeSettings", "box_corners", "frozen"]
@@ -34,7 +35,8 @@ _GAINS = {"kp": "kp_v_per_nm", "ki": "ki_v_per_nm_s", "kd": "kd_v_s_per_nm"}
 class JudgeSettings:
     """How a case is judged: the scenarios with the time their metrics start (s), the
     criteria (nominal, and the stress set's with the peak limit widened), the noise
-    realisations and the quantile that makes a case's figure, the averaging window (s)."""
+    realisations and the quantile that makes a case's figure, the averaging window (s),
+    and the sensors whose noise the controller reads in each realisation (None: ideal)."""
 
     scenarios: Mapping[str, tuple[Scenario, float]]
     criteria: Criteria
@@ -43,6 +45,7 @@ class JudgeSettings:
     realisations: int
     quantile: float
     average_s: float
+    sensors: SensorModel | None = None
 
     def criteria_of(self, stress: bool) -> Criteria:
         """The criteria of a nominal case, or of the stress set's."""
@@ -70,8 +73,8 @@ class Judge:
         k, n = len(seeds), len(controllers)
         ps = list(plants) if isinstance(plants, Sequence) else [plants] * n
         r = simulate([p for p in ps for _ in seeds], [c for c in controllers for _ in seeds],
-                     sc, seeds * n, signals=["tension_n", "reference_n", *signals],
-                     settings=self.simulator)
+                     sc, seeds * n, sensors=self.s.sensors,
+                     signals=["tension_n", "reference_n", *signals], settings=self.simulator)
         ts = controllers[0].sample_time_s
         e = moving_average(r.tension_error_n, max(1, round(self.s.average_s / ts)))
         fraction = self.s.criteria.fluctuation_fraction_at_max_load

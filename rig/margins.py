@@ -123,6 +123,8 @@ class LoopModel:
         drive = self.b1 * z ** -(n + 1) + self.b2 * z ** -n
         x = np.linalg.solve(z[:, :, None] * np.eye(len(keep)) - phi, drive[:, :, None])
         self.g = x[:, :, 0] @ out
+        self._g3 = None
+        self._filters: dict[int, tuple] = {}
 
     def controller_response(self, gains: PIDGains) -> np.ndarray:
         """C(e^{j w T}) of the incremental PID on the grid, V per N m."""
@@ -136,9 +138,12 @@ class LoopModel:
         """L(e^{j w T}) = r C G on the grid (negative feedback)."""
         return self.radius_m * self.controller_response(gains) * self.g
 
-    def sensitivity(self, gains: PIDGains) -> np.ndarray:
-        """|1/(1 + L)| on the grid (for plots)."""
-        return 1.0 / np.abs(1.0 + self.loop_response(gains))
+    def sensitivity(self, gains: PIDGains, observer: ObserverMatrices | None = None
+                    ) -> np.ndarray:
+        """|1/(1 + L)| on the grid (for plots), with ``observer``'s compensation if given."""
+        loop = (self.loop_response(gains) if observer is None
+                else self.observer_loop(gains, observer)[1])
+        return 1.0 / np.abs(1.0 + loop)
 
     def closed_loop(self, gains: PIDGains) -> np.ndarray:
         """z(k+1) = M z(k), z = [x, u(k-1) .. u(k-n-1), e(k-1), e_f(k-1), e_f(k-2)]."""
@@ -164,9 +169,12 @@ class LoopModel:
         m[ie], m[ie + 1], m[ie + 2] = e_row, ef_row, unit[ie + 1]
         return m
 
-    def stable(self, gains: PIDGains) -> bool:
-        """Whether the closed loop's eigenvalues lie within STABLE_RADIUS."""
-        return bool(np.max(np.abs(np.linalg.eigvals(self.closed_loop(gains)))) < STABLE_RADIUS)
+    def stable(self, gains: PIDGains, observer: ObserverMatrices | None = None) -> bool:
+        """Whether the closed loop's eigenvalues lie within STABLE_RADIUS (with
+        ``observer``'s compensation if given)."""
+        m = (self.closed_loop(gains) if observer is None
+             else self.observer_closed_loop(gains, observer))
+        return bool(np.max(np.abs(np.linalg.eigvals(m))) < STABLE_RADIUS)
 
     def margins(self, gains: PIDGains, observer: ObserverMatrices | None = None) -> Margins:
         """Gain, phase and delay margins and M_s of the loop closed by ``gains`` (and the
@@ -184,12 +192,23 @@ class LoopModel:
         L(e^{j w T}) broken at the voltage, L = -K(z) G(z) with K the controller from the
         three measurements (tension, current, drum angle) to the voltage and G the plant
         from the voltage to them. The controller reads its own voltages (the observer's
-        input): K is what it is with that inner loop closed."""
+        input): with d = T_y y + T_u u the observer's estimate and H(z) the compensation,
+        K = (-r C_pid e_F + H T_y) / (1 - H T_u)."""
+        m = self.observer_closed_loop(gains, observer)
+        t_y, t_u = self._estimate_response(observer)
+        q = np.exp(-1j * self.w_rad_s * self.sample_time_s)
+        h = -observer.gain * observer.volt_per_nm * (1.0 + observer.current_lead * (1.0 - q))
+        k = h[:, None] * t_y
+        k[:, 0] -= self.radius_m * self.controller_response(gains)
+        k /= (1.0 - h * t_u)[:, None]
+        return m, -np.sum(k * self._plant_outputs(), axis=1)
+
+    def observer_closed_loop(self, gains: PIDGains, observer: ObserverMatrices) -> np.ndarray:
+        """The step matrix of the loop with the observer's compensation, state [x, u(k-1) ..
+        u(k-n-1), the controller's (:func:`_controller_lti`)]: y = C3 x, u = Cc s + Dc y."""
         ac, bc, cc, dc = _controller_lti(gains, observer, self.sample_time_s, self.radius_m)
         nx, n = len(self.c), self.n_delay
-        c3 = np.zeros((3, nx))
-        c3[0], c3[1, 0], c3[2, 2] = self.c, 1.0, 1.0  # tension, current, drum angle
-        # Closed loop, state [x, u(k-1) .. u(k-n-1), controller]: y = C3 x, u = Cc s + Dc y.
+        c3 = self._outputs()
         nc = len(ac)
         size = nx + n + 1 + nc
         iu, ic = nx, nx + n + 1
@@ -205,16 +224,49 @@ class LoopModel:
             m[iu + i] = unit[iu + i - 1]
         m[ic:, :nx] = bc @ c3
         m[ic:, ic:] = ac
-        z = np.exp(1j * self.w_rad_s * self.sample_time_s)
-        resolvent = np.linalg.solve(z[:, None, None] * np.eye(nc) - ac, bc)  # (w, nc, 3)
-        k = np.einsum("i,wij->wj", cc, resolvent) + dc
-        drive = self.b1 * z[:, None] ** -(n + 1) + self.b2 * z[:, None] ** -n
-        x = np.linalg.solve(z[:, None, None] * np.eye(nx) - self.phi, drive[:, :, None])
-        g = x[:, :, 0] @ c3.T  # (w, 3)
-        return m, -np.sum(k * g, axis=1)
+        return m
 
-    def margins_of(self, many: Sequence[PIDGains]) -> list[Margins]:
+    def _outputs(self) -> np.ndarray:
+        """C3: the tension (as the sensor reads it), the current and the drum angle."""
+        c3 = np.zeros((3, len(self.c)))
+        c3[0], c3[1, 0], c3[2, 2] = self.c, 1.0, 1.0
+        return c3
+
+    def _plant_outputs(self) -> np.ndarray:
+        """G(e^{j w T}): the three measurements per computed voltage, (w, 3)."""
+        if self._g3 is None:
+            n = self.n_delay
+            z = np.exp(1j * self.w_rad_s * self.sample_time_s)[:, None]
+            drive = self.b1 * z ** -(n + 1) + self.b2 * z ** -n
+            x = np.linalg.solve(z[:, :, None] * np.eye(len(self.c)) - self.phi,
+                                drive[:, :, None])
+            self._g3 = x[:, :, 0] @ self._outputs().T
+        return self._g3
+
+    def _estimate_response(self, ob: ObserverMatrices) -> tuple[np.ndarray, np.ndarray]:
+        """T_y (w, 3) and T_u (w,): the observer's estimate d per measurement and per the
+        voltage it is fed, on the grid (kept per filter: observers that differ only in the
+        compensation share it)."""
+        key = (id(ob.a), id(ob.k), id(ob.c), id(ob.b_voltage), ob.delay_periods)
+        if key not in self._filters:
+            no = len(ob.a)
+            z = np.exp(1j * self.w_rad_s * self.sample_time_s)
+            n = ob.delay_periods
+            ikc = np.eye(no) - ob.k @ ob.c
+            resolvent = np.linalg.inv(z[:, None, None] * np.eye(no) - ob.a @ ikc)
+            row = (ikc[-1] @ resolvent)  # e_d (I - K C) (zI - A (I - K C))^-1, (w, no)
+            t_y = row @ (ob.a @ ob.k) + ob.k[-1]
+            drive = (ob.b_voltage[:, 0] * z[:, None] ** -(n + 1)
+                     + ob.b_voltage[:, 1] * z[:, None] ** -n)
+            t_u = np.einsum("wi,wi->w", row, drive)
+            self._filters[key] = (ob, t_y, t_u)  # ob kept: its arrays' ids stay their own
+        return self._filters[key][1:]
+
+    def margins_of(self, many: Sequence[PIDGains], observer: ObserverMatrices | None = None
+                   ) -> list[Margins]:
         """:meth:`margins` of each of many gains (the eigenvalues in one batch)."""
+        if observer is not None:
+            return [self.margins(g, observer) for g in many]
         if not many:
             return []
         radius = np.max(np.abs(np.linalg.eigvals(np.stack([self.closed_loop(g)

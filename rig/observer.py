@@ -52,7 +52,7 @@ from .params import RigParams
 from .sensors import SensorModel
 
 __all__ = ["COLUMNS", "N_MEASURED", "N_OBSERVER", "ObserverMatrices", "ObserverSettings",
-           "design", "from_columns", "to_columns"]
+           "design", "from_columns", "to_columns", "whole_delay_periods"]
 
 N_OBSERVER = 7  # drum states (5), the force sensor's lag, the disturbance d
 N_MEASURED = 3  # tension minus reference, current, drum angle
@@ -157,6 +157,11 @@ def from_columns(row: dict, delay_periods: int) -> ObserverMatrices:
                             **{name: float(row[col]) for name, (col, _) in SCALARS.items()})
 
 
+def whole_delay_periods(delay_periods: float) -> int:
+    """The whole control periods n of a loop's delay n + f (f in [0, 1))."""
+    return math.floor(delay_periods + 1e-12)
+
+
 def _model(plant: RigParams, ts: float):
     """Continuous (A, B) of the observer's state with inputs [U, a, tau], (C, D), and
     whether the force sensor lags."""
@@ -208,7 +213,7 @@ def design(plant: RigParams, sample_time_s: float, settings: ObserverSettings,
     ts = sample_time_s
     ac, bc, c, dfull, lags = _model(plant, ts)
     delay = plant.loop.delay_periods
-    n = math.floor(delay + 1e-12)
+    n = whole_delay_periods(delay)
     f = delay - n
     if f < 1e-12:
         f = 0.0

@@ -1,7 +1,8 @@
 """Sensor models for recordings: noise on force, acceleration and current, quantised angles.
 
-Off (``None``) for validation. The force and acceleration noise act inside the loop (the
-controller sees them); the rest is applied to the recorded traces.
+The force, acceleration and current noise and the encoder's step act inside the loop (the
+controller and its observer see them; in the judged runs where ``[validate] sensor_noise``);
+the rest is applied to the recorded traces.
 """
 
 import math

@@ -112,3 +112,26 @@ def test_the_observer_starts_at_rest_where_the_first_sample_says(cfg, loop, mass
     assert np.abs(r["disturbance_estimate_nm"][0, :static]).max() < 1e-9
     assert np.ptp(r["controller_voltage_v"][0, :static]) < 1e-9
     assert np.abs(r["disturbance_estimate_nm"][0, static:]).max() > 0.1  # then it works
+
+
+@pytest.mark.parametrize("loop", [LoopParams.ideal(), LOOP, LoopParams(1.5, 0.002, 0.0, 72.0)])
+@pytest.mark.parametrize("settings", [ObserverSettings(3.0, 0.4, 5.0),
+                                      ObserverSettings(100.0, 0.8, 1.0)])
+def test_the_loop_is_the_law_stepped_from_unit_states(cfg, loop, settings):
+    # Two constructions of the controller with compensation: the margins' closed forms
+    # (the observer's responses T_y, T_u and the compensation H) and the state space of
+    # the law stepped once from each unit state and input, whose frequency response
+    # Cc (zI - Ac)^-1 Bc + Dc times the plant's is the loop; equal to 1e-9.
+    from lowg.rig.margins import _controller_lti
+
+    p = cfg.rig.at_mass(30.0).replace(loop=loop)
+    gains = PIDGains(3.0, 300.0, 0.001, 0.0003)
+    _, ob = _observed(cfg, p, gains, settings)
+    model = LoopModel(p, cfg.controller.sample_time_s)
+    _, ours = model.observer_loop(gains, ob)
+    ac, bc, cc, dc = _controller_lti(gains, ob, model.sample_time_s, model.radius_m)
+    z = np.exp(1j * model.w_rad_s * model.sample_time_s)
+    k = np.einsum("i,wij->wj", cc, np.linalg.solve(z[:, None, None] * np.eye(len(ac)) - ac,
+                                                   bc)) + dc
+    g = model._plant_outputs()
+    np.testing.assert_allclose(ours, -np.sum(k * g, axis=1), rtol=1e-9)

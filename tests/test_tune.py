@@ -26,7 +26,8 @@ def small(cfg):
 
 def _tune(cfg, s, **kwargs):
     return tune_loads(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, s, cfg.margins,
-                      cfg.stress, cfg.validate.judge(cfg.scenarios), **kwargs)
+                      cfg.stress, cfg.validate.judge(cfg.scenarios, cfg.sensors),
+                      sensors=cfg.sensors, **kwargs)
 
 
 @pytest.fixture(scope="module")

@@ -59,7 +59,7 @@ def test_a_case_whose_seeded_run_passes_and_whose_percentile_fails_is_failed(cfg
     # The paper's PID with feed-forward on the default 30 kg plant, the paper's case: the
     # first realisation (the one seed a single-draw validation judged) peaks lower than
     # the 95th percentile over 32; with the limit between them, the case fails.
-    settings = cfg.validate.judge(cfg.scenarios)
+    settings = cfg.validate.judge(cfg.scenarios, cfg.sensors)
     judge = Judge(settings, cfg.simulator)
     plant = cfg.rig.at_mass(30.0)
     pid_ff = cfg.controller.pid_controller(FeedForward.from_motor(plant.motor))
@@ -100,7 +100,7 @@ def test_a_learning_box_whose_corner_breaks_a_criterion_is_shrunk_or_fixed(cfg):
     wide = GridPoint(gains, with_box(learning, {"kp": (box["kp_min_v_per_nm"],
                                                        box["kp_max_v_per_nm"]),
                                                 "ki": (300.0, 300.0), "kd": (6e-4, 6e-4)}, ts))
-    judge = dataclasses.replace(cfg.validate.judge(cfg.scenarios), realisations=4)
+    judge = dataclasses.replace(cfg.validate.judge(cfg.scenarios, cfg.sensors), realisations=4)
     load = run._Load(plant, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
                      cfg.margins, judge, np.random.SeedSequence(0),
                      (("nominal", plant),))

@@ -46,7 +46,7 @@ from lowg.rig.atomic import atomic_write
 from lowg.rig.controllers import HIDDEN, INPUTS
 from lowg.rig.jsonio import dumps
 from lowg.rig.observer import COLUMNS as OBSERVER_COLUMNS
-from lowg.rig.observer import from_columns
+from lowg.rig.observer import from_columns, whole_delay_periods
 
 from .schedule import GainSchedule
 
@@ -198,7 +198,7 @@ def gain_table(schedule: GainSchedule, rig: RigConfig, controller: ControllerCon
     ls = controller.rbf_pid
     if ls is None:
         raise ConfigError("[controller.rbf_pid] missing table")
-    observer = ({"observer_delay_periods": math.floor(rig.loop.delay_periods + 1e-12)}
+    observer = ({"observer_delay_periods": whole_delay_periods(rig.loop.delay_periods)}
                 if family == OBSERVER_FAMILY else {})
     doc = {"format": FORMAT, "rig_id": rig.rig_id, "run_id": run_id,
            "controller": {"family": family, **observer,

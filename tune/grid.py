@@ -14,6 +14,11 @@ their start, then shrunk toward the start until every corner of the box keeps th
 Learning rates may be 0: a candidate that learns nothing is the PID it starts from (its
 start net and dead zone then change nothing, so it is one point, not one per net and
 dead zone), and it competes on the same footing.
+
+The observer family's points (:func:`observer_points`): fixed PIDs at fractions of the same
+k_p,lim with a disturbance observer (rig.observer) designed on the load's model for each
+noise intensity, its compensation's gain and lead from the axes; only those whose loop,
+compensation included, keeps every margin limit.
 """
 
 import dataclasses
@@ -27,14 +32,16 @@ import numpy as np
 from lowg.rig import Controller, ControllerConfig, FeedForward, LearningSettings, PIDGains, RBFNet
 from lowg.rig.errors import ConfigError
 from lowg.rig.margins import LoopModel, MarginLimits
+from lowg.rig.observer import ObserverMatrices, ObserverSettings, design
 from lowg.rig.params import RigParams
+from lowg.rig.sensors import SensorModel
 from lowg.rig.simulator import SimSettings
 
 from .objective import Objective
 
 __all__ = ["GridPoint", "box_columns", "box_of", "finalists", "fixed", "grid_points",
-           "learned_bounds", "learned_ranges", "margin_limited_kp", "row_box",
-           "score_candidates", "shrunk", "with_box", "worst_margins"]
+           "learned_bounds", "learned_ranges", "margin_limited_kp", "observer_points",
+           "row_box", "score_candidates", "shrunk", "with_box", "worst_margins"]
 
 LEARNED = ("kp", "ki", "kd")  # the gains, in the order of the rates eta_p, eta_i, eta_d
 _SEARCH_STEPS = 14  # bisection steps: 1/16000 of the searched range
@@ -43,10 +50,12 @@ _SEARCH_STEPS = 14  # bisection steps: 1/16000 of the searched range
 @dataclass(frozen=True)
 class GridPoint:
     """A starting PID with its learning settings (rates, dead zone, the box of the learned
-    gains, in the kernel's incremental units) and whether the start net matters."""
+    gains, in the kernel's incremental units) and whether the start net matters; with a
+    disturbance observer's compensation in the observer family."""
 
     gains: PIDGains
     learning: LearningSettings
+    observer: ObserverMatrices | None = None
 
     @property
     def adaptive(self) -> bool:
@@ -55,8 +64,9 @@ class GridPoint:
 
     def controller(self, config: ControllerConfig, net: RBFNet,
                    ff: FeedForward | None) -> Controller:
-        return dataclasses.replace(config, pid=self.gains).rbf_pid_controller(
+        tuned = dataclasses.replace(config, pid=self.gains).rbf_pid_controller(
             net, ff, self.learning)
+        return dataclasses.replace(tuned, observer=self.observer)
 
 
 def _pid(kp: float, corner_rad_s: float, derivative_time_s: float, filter_s: float) -> PIDGains:
@@ -149,13 +159,14 @@ def learned_bounds(model: LoopModel, gains: PIDGains, learned: Sequence[bool],
 
 
 def worst_margins(model: LoopModel, gains: PIDGains, learning: LearningSettings,
-                  sample_time_s: float):
+                  sample_time_s: float, observer: ObserverMatrices | None = None):
     """The smallest margins over the corners of the learned gains' box (the start's own
-    where nothing learns): gain, phase, delay margin and the largest M_s."""
+    where nothing learns), with ``observer``'s compensation if given: gain, phase, delay
+    margin and the largest M_s."""
     box = box_of(learning, sample_time_s)
     points = [_with(gains, dict(zip(LEARNED, values, strict=True)))
               for values in itertools.product(*(sorted(set(box[n])) for n in LEARNED))]
-    ms = model.margins_of(points)
+    ms = model.margins_of(points, observer)
     return {"gain_margin": min(m.gain_margin for m in ms),
             "phase_margin_deg": min(m.phase_margin_deg for m in ms),
             "delay_margin_periods": min(m.delay_margin_periods for m in ms),
@@ -177,13 +188,13 @@ def row_box(model: LoopModel, gains: PIDGains, learning: LearningSettings,
     return box_columns(model, gains, with_box(learning, box, model.sample_time_s))
 
 
-def box_columns(model: LoopModel, gains: PIDGains, learning: LearningSettings
-                ) -> dict[str, float]:
+def box_columns(model: LoopModel, gains: PIDGains, learning: LearningSettings,
+                observer: ObserverMatrices | None = None) -> dict[str, float]:
     """The columns of a table row for the box ``learning`` holds (continuous units), the
-    start's margins and the worst over the box."""
+    start's margins and the worst over the box (``observer``'s compensation in the loop)."""
     box = box_of(learning, model.sample_time_s)
-    start = model.margins(gains)
-    worst = worst_margins(model, gains, learning, model.sample_time_s)
+    start = model.margins(gains, observer)
+    worst = worst_margins(model, gains, learning, model.sample_time_s, observer)
     return {"kp_min_v_per_nm": box["kp"][0], "kp_max_v_per_nm": box["kp"][1],
             "ki_min_v_per_nm_s": box["ki"][0], "ki_max_v_per_nm_s": box["ki"][1],
             "kd_min_v_s_per_nm": box["kd"][0], "kd_max_v_s_per_nm": box["kd"][1],
@@ -265,6 +276,42 @@ def grid_points(model: LoopModel, config: ControllerConfig, axes: Mapping[str, S
                 boxes[learned] = learned_bounds(model, gains, learned, rng, limits)
             points.append(GridPoint(gains, _learning_with_box(config.rbf_pid, rates,
                                                               boxes[learned], ts)))
+    return points
+
+
+def observer_points(model: LoopModel, plant: RigParams, config: ControllerConfig,
+                    axes: Mapping[str, Sequence[float]], limits: MarginLimits,
+                    sensors: SensorModel, others: Sequence[RigParams] = ()) -> list[GridPoint]:
+    """The observer family's points for one plant: fixed PIDs at ``observer_kp_fraction``
+    of k_p,lim (the PID alone's) for each integral corner and derivative time, each with
+    the observer of every noise intensity, gain and lead of the axes; those whose loop keeps
+    the margin limits and is stable on each of the ``others`` plants (the stress set's:
+    the observer keeps its model of ``plant`` where the plant is another, and a model that
+    leads where the sensor does not lag, or the like, can turn the loop unstable)."""
+    ts = config.sample_time_s
+    filter_s = config.pid.derivative_filter_s
+    pairs = list(itertools.product(axes["integral_corner_rad_s"], axes["derivative_time_s"]))
+    kp_lim = margin_limited_kp(model, [p[0] for p in pairs], [p[1] for p in pairs], limits,
+                               filter_s)
+    starts = [_pid(frac * lim, wi, td, filter_s) for (wi, td), lim in zip(pairs, kp_lim,
+                                                                        strict=True)
+              if math.isfinite(lim) for frac in axes["observer_kp_fraction"]]
+    rates = {"eta_p": 0.0, "eta_i": 0.0, "eta_d": 0.0}
+
+    def fixed_learning(gains: PIDGains) -> LearningSettings:  # the box: the start itself
+        return _learning_with_box(config.rbf_pid, rates,
+                                  {n: (v, v) for n, v in _start(gains).items()}, ts)
+
+    stressed = [LoopModel(p, ts) for p in others]
+    points = []
+    for rate in axes["observer_rate_nm_per_sqrt_s"]:
+        filt = design(plant, ts, ObserverSettings(rate, 0.0, 0.0), sensors)
+        for gain, lead in itertools.product(axes["observer_gain"], axes["observer_lead"]):
+            ob = dataclasses.replace(filt, gain=gain, current_lead=lead)
+            for gains in starts:
+                if model.margins(gains, ob).meets(limits) and all(
+                        m.stable(gains, ob) for m in stressed):
+                    points.append(GridPoint(gains, fixed_learning(gains), ob))
     return points
 
 

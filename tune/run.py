@@ -40,10 +40,12 @@ from lowg.rig.controllers import HIDDEN, INPUTS
 from lowg.rig.criteria import SCENARIOS, failures
 from lowg.rig.judge import Judge, JudgeSettings, box_corners, frozen
 from lowg.rig.margins import LoopModel, MarginLimits
+from lowg.rig.observer import from_columns, to_columns, whole_delay_periods
+from lowg.rig.sensors import SensorModel
 from lowg.rig.simulator import SimSettings
 from lowg.rig.stress import StressSettings, halfway_masses, stress_cases
 
-from .export import ROW_UNITS, net_of_row
+from .export import FAMILIES, OBSERVER_FAMILY, net_of_row, row_units
 from .grid import (
     GridPoint,
     box_columns,
@@ -51,6 +53,7 @@ from .grid import (
     finalists,
     fixed,
     grid_points,
+    observer_points,
     row_box,
     score_candidates,
     shrunk,
@@ -89,6 +92,12 @@ class TuneSettings:
     grid_eta_i: tuple[float, ...] = param(lo=0.0, hi=1e6)
     grid_eta_d: tuple[float, ...] = param(lo=0.0, hi=1e6)
     grid_dead_zone_n: tuple[float, ...] = param(lo=0.0, hi=100.0, unit="N")
+    families: tuple[str, ...]  # the controller families searched (tune.export.FAMILIES)
+    grid_observer_kp_fraction: tuple[float, ...] = param(lo=0.0, lo_open=True, hi=1.0)
+    grid_observer_rate_nm_per_sqrt_s: tuple[float, ...] = param(lo=0.0, lo_open=True,
+                                                                hi=1e6, unit="N m/sqrt(s)")
+    grid_observer_gain: tuple[float, ...] = param(lo=0.0, lo_open=True, hi=1.0)
+    grid_observer_lead: tuple[float, ...] = param(lo=0.0, hi=100.0, unit="periods")
     screen_keep: int = param(lo=1, hi=10**6)
     final_checks: int = param(lo=1, hi=10**4)
     check_realisations: int = param(lo=1, hi=10**4)
@@ -97,9 +106,15 @@ class TuneSettings:
     def __post_init__(self) -> None:
         validate(self, "tune")
         for name in ("grid_kp_fraction", "grid_integral_corner_rad_s", "grid_derivative_time_s",
-                     "grid_eta_p", "grid_eta_i", "grid_eta_d", "grid_dead_zone_n"):
+                     "grid_eta_p", "grid_eta_i", "grid_eta_d", "grid_dead_zone_n", "families",
+                     "grid_observer_kp_fraction", "grid_observer_rate_nm_per_sqrt_s",
+                     "grid_observer_gain", "grid_observer_lead"):
             if not getattr(self, name):
                 raise ConfigError(f"[tune] {name} is empty")
+        unknown = [f for f in self.families if f not in FAMILIES]
+        if unknown or len(set(self.families)) != len(self.families):
+            raise ConfigError(f"[tune] families = {list(self.families)}: each of "
+                              f"{', '.join(FAMILIES)} at most once")
 
     def axes(self) -> dict[str, tuple[float, ...]]:
         """The grid's axes (tune.grid.grid_points)."""
@@ -107,11 +122,22 @@ class TuneSettings:
                 "integral_corner_rad_s": self.grid_integral_corner_rad_s,
                 "derivative_time_s": self.grid_derivative_time_s,
                 "eta_p": self.grid_eta_p, "eta_i": self.grid_eta_i, "eta_d": self.grid_eta_d,
-                "dead_zone_n": self.grid_dead_zone_n}
+                "dead_zone_n": self.grid_dead_zone_n,
+                "observer_kp_fraction": self.grid_observer_kp_fraction,
+                "observer_rate_nm_per_sqrt_s": self.grid_observer_rate_nm_per_sqrt_s,
+                "observer_gain": self.grid_observer_gain,
+                "observer_lead": self.grid_observer_lead}
 
 
 FAILURE_PENALTY_N_S = 100.0  # per validation criterion a finalist breaks in a case
-UNITS = {k: u for k, u in ROW_UNITS.items() if k != "mass_kg"}  # the table's schema
+
+
+def units_of(family: str) -> dict[str, str]:
+    """The table's schema of a family's row, the load aside."""
+    return {k: u for k, u in row_units(family).items() if k != "mass_kg"}
+
+
+UNITS = units_of(FAMILIES[0])  # the paper's family
 SMOOTHED = {"kp_v_per_nm": {"lower": 0.0}, "ki_v_per_nm_s": {"lower": 0.0},
             "kd_v_s_per_nm": {"lower": 0.0}}
 
@@ -129,11 +155,17 @@ class _Load:
     judge: JudgeSettings
     seq: np.random.SeedSequence
     stress: tuple  # (name, plant) of each case the finalists are scored on
+    family: str  # the controller family searched (tune.export.FAMILIES)
+    sensors: SensorModel  # the noise the observer family's filters are designed for
     points: tuple[GridPoint, ...] = ()  # the grid (after the first round)
 
     @property
+    def observed(self) -> bool:
+        return self.family == OBSERVER_FAMILY
+
+    @property
     def name(self) -> str:
-        return f"load {self.plant.mass_kg:g} kg"
+        return f"load {self.plant.mass_kg:g} kg" + (", observer" if self.observed else "")
 
     def draws(self) -> tuple[np.random.Generator, list[int]]:
         """The load's generator and its simulation seeds: excitation, then objective."""
@@ -209,8 +241,13 @@ def _is_stress(case: str) -> bool:
 
 
 def _prepare(load: _Load) -> tuple[GridPoint, ...]:
-    """The load's grid on its nominal loop's margins."""
+    """The load's grid of its family on its nominal loop's margins (the observer family's
+    may be empty: no observer of the axes keeps the margins)."""
     model = LoopModel(load.plant, load.controller.sample_time_s)
+    if load.observed:
+        others = [plant for case, plant in load.stress if _is_stress(case)]
+        return tuple(observer_points(model, load.plant, load.controller, load.s.axes(),
+                                     load.limits, load.sensors, others))
     return tuple(grid_points(model, load.controller, load.s.axes(), load.limits))
 
 
@@ -339,20 +376,23 @@ def _finish(load: _Load, nets: Sequence[RBFNet], screened: np.ndarray
 
 
 def _judged(load: _Load, nets: Sequence[RBFNet], row: Mapping[str, float],
-            kept: _Finalists) -> dict:
-    """The load's row as the validation will judge it: ``row`` (the best finalist, as the
-    schedule smoothed it) if the judge passes it; else the finalists, best score first,
-    each as it is, with its box shrunk or fixed (:func:`_checked`), the first that passes;
-    else the one whose nominal band comes nearest to the limit (what the validation's
-    "what the rig can reach" then reports)."""
-    if _verdict(load, _point_of(load, row), net_of_row(row)).passed:
-        return dict(row)
+            kept: _Finalists) -> tuple[dict, bool, float]:
+    """The load's row as the validation will judge it, whether the judge passes it and its
+    nominal band over the limit: ``row`` (the best finalist, as the schedule smoothed it) if
+    the judge passes it; else the finalists, best score first, each as it is, with its box
+    shrunk or fixed (:func:`_checked`), the first that passes; else the one whose nominal
+    band comes nearest to the limit (what the validation's "what the rig can reach" then
+    reports)."""
+    point = _point_of(load, row)
+    if _verdict(load, point, net_of_row(row)).passed:
+        return dict(row), True, _nominal_band(load, point, net_of_row(row))
     for k, (i, n) in enumerate(kept.which):
         point, v = _checked(load, load.points[i], nets[n])
         if v.passed:
-            return kept.row(load, nets, k, point)
-    return kept.row(load, nets, int(np.argmin([_nominal_band(load, load.points[i], nets[n])
-                                                for i, n in kept.which])))
+            return kept.row(load, nets, k, point), True, _nominal_band(load, point, nets[n])
+    bands = [_nominal_band(load, load.points[i], nets[n]) for i, n in kept.which]
+    best = int(np.argmin(bands))
+    return kept.row(load, nets, best), False, bands[best]
 
 
 def _nominal_band(load: _Load, point: GridPoint, net: RBFNet) -> float:
@@ -372,7 +412,10 @@ def _point_of(load: _Load, row: Mapping[str, float]) -> GridPoint:
     box = {"kp": (row["kp_min_v_per_nm"], row["kp_max_v_per_nm"]),
            "ki": (row["ki_min_v_per_nm_s"], row["ki_max_v_per_nm_s"]),
            "kd": (row["kd_min_v_s_per_nm"], row["kd_max_v_s_per_nm"])}
-    return GridPoint(_start_gains(row), with_box(learning, box, load.controller.sample_time_s))
+    observer = (from_columns(row, whole_delay_periods(load.plant.loop.delay_periods))
+                if load.observed else None)
+    return GridPoint(_start_gains(row), with_box(learning, box, load.controller.sample_time_s),
+                     observer)
 
 
 def _row(load: _Load, point: GridPoint, net: RBFNet, model_net: RBFNet, robust: dict,
@@ -388,7 +431,8 @@ def _row(load: _Load, point: GridPoint, net: RBFNet, model_net: RBFNet, robust: 
            "ki_v_per_nm_s": gains.ki_v_per_nm_s, "kd_v_s_per_nm": gains.kd_v_s_per_nm,
            "derivative_filter_s": gains.derivative_filter_s, "eta_p": learning.eta_p,
            "eta_i": learning.eta_i, "eta_d": learning.eta_d, "dead_zone_n": learning.dead_zone_n,
-           **box_columns(LoopModel(load.plant, cfg.sample_time_s), gains, learning),
+           **box_columns(LoopModel(load.plant, cfg.sample_time_s), gains, learning,
+                         point.observer),
            "ff_accel_v_s2_per_m": ff.accel_gain_v_s2_per_m,
            "ff_velocity_v_s_per_m": ff.velocity_gain_v_s_per_m,
            "score_n_s": float(robust["score"][best]),
@@ -400,7 +444,7 @@ def _row(load: _Load, point: GridPoint, net: RBFNet, model_net: RBFNet, robust: 
     for j in range(HIDDEN):
         row |= {f"rbf_centre_{j}_{i}": float(net.centres[j, i]) for i in range(INPUTS)}
         row |= {f"rbf_width_{j}": float(net.widths[j]), f"rbf_weight_{j}": float(net.weights[j])}
-    return row
+    return row | (to_columns(point.observer) if point.observer is not None else {})
 
 
 def _screen_tasks(load: _Load, nets: Sequence[RBFNet]) -> list[Task]:
@@ -413,39 +457,54 @@ def _screen_tasks(load: _Load, nets: Sequence[RBFNet]) -> list[Task]:
 
 def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: ScenarioConfig,
                simulator: SimSettings, s: TuneSettings, limits: MarginLimits,
-               stress: StressSettings, judge: JudgeSettings, *,
+               stress: StressSettings, judge: JudgeSettings, *, sensors: SensorModel,
                relative_ci: Mapping[str, float] | None = None, n_jobs: int | None = None,
                scheduler: str | None = None, progress: Progress | None = None,
                loads_kg: Sequence[float] | None = None) -> GainSchedule:
-    """Tune every load and smooth the schedule, in three rounds of parallel tasks: the
-    grid on the margins and the colony per load, the screen of both start nets, the
-    finalists over the stress set per load. ``relative_ci``: the identified intervals'
-    relative half widths (friction, damping), widening the stress set's spreads.
+    """Tune every load for each controller family of ``s.families`` and keep the family
+    whose table the judge passes (:func:`_best_family`), in rounds of parallel tasks: the
+    grid on the margins per load and family and the colony per load (the paper's family:
+    the observer family's rows learn nothing, so its start net does not matter), the
+    screen, the finalists over the stress set, the rows judged as the validation judges
+    (the paper's family's smoothed over load first). ``relative_ci``: the identified
+    intervals' relative half widths (friction, damping), widening the stress set's spreads;
+    ``sensors``: the noise the observers are designed for.
 
     A task that kills its worker or exceeds ``task_timeout_s`` ends the run with a
     :class:`TaskError` naming it (load and part).
     """
     masses = sorted(loads_kg if loads_kg is not None else s.loads_kg)
     judge = dataclasses.replace(judge, realisations=s.check_realisations)
-    loads = []
+    per_mass = []
     for i, (m, seq) in enumerate(zip(masses, np.random.SeedSequence(s.seed).spawn(len(masses)),
                                      strict=True)):
         plant = rig.at_mass(m)
         cases = [(c.name, c.plant) for c in stress_cases(plant, stress, relative_ci)]
         cases += [(f"load {h:g} kg", rig.at_mass(h)) for h in halfway_masses(masses, i)]
-        loads.append(_Load(plant, controller, scenarios, simulator, s, limits, judge, seq,
-                           tuple(cases)))
-    model_nets = [RBFNet.for_plant(d.plant, controller.sample_time_s) for d in loads]
+        per_mass.append((plant, seq, tuple(cases)))
+    loads = [_Load(plant, controller, scenarios, simulator, s, limits, judge, seq, cases,
+                   family, sensors) for family in s.families for plant, seq, cases in per_mass]
+    model_nets = {d.plant.mass_kg: RBFNet.for_plant(d.plant, controller.sample_time_s)
+                  for d in loads}
+    colony = [d for d in loads if not d.observed]
     if progress is not None:
-        progress.add(3 * len(loads))
+        progress.add(3 * len(loads) + len(colony))
     with Workers(n_jobs if n_jobs is not None else s.n_jobs, s.task_timeout_s,
                  scheduler=scheduler, progress=progress) as workers:
         out = workers.run([Task(f"{d.name}: grid on the margins", _prepare, (d,)) for d in loads]
                           + [Task(f"{d.name}: RBF start by the ant colony", _colony_net, (d,))
-                             for d in loads])
+                             for d in colony])
+        colony_nets = {d.plant.mass_kg: net for d, net in zip(colony, out[len(loads):],
+                                                              strict=True)}
         loads = [dataclasses.replace(d, points=p) for d, p in zip(loads, out[:len(loads)],
                                                                   strict=True)]
-        nets = [(model_nets[i], out[len(loads) + i]) for i in range(len(loads))]
+        empty = {d.family for d in loads if not d.points}  # no point keeps the margins
+        if empty == set(s.families):
+            raise ConfigError(f"[tune] no point of the grid of {', '.join(sorted(empty))} "
+                              "keeps the [margins] limits at some load")
+        loads = [d for d in loads if d.family not in empty]
+        nets = [(model_nets[d.plant.mass_kg],) if d.observed
+                else (model_nets[d.plant.mass_kg], colony_nets[d.plant.mass_kg]) for d in loads]
         screens = [_screen_tasks(d, n) for d, n in zip(loads, nets, strict=True)]
         if progress is not None:
             progress.add(sum(map(len, screens)))
@@ -455,16 +514,34 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
             Task(f"{d.name}: finalists over the stress set", _finish,
                  (d, nets[i], np.concatenate(scores[cuts[i]:cuts[i + 1]])))
             for i, d in enumerate(loads)]), strict=True)
-        smoothed = GainSchedule.from_rows(rows, UNITS, SMOOTHED, s.smoothness)
-        if _schedule_keeps_margins(rig, controller, limits, smoothed):
-            rows = [_reboxed(rig, controller, limits, smoothed, d.plant.mass_kg) for d in loads]
-        if progress is not None:
-            progress.add(len(loads))
+        rows = list(rows)
+        paper = [i for i, d in enumerate(loads) if not d.observed]
+        if paper:  # the paper's family's schedule smoothed over load
+            smoothed = GainSchedule.from_rows([rows[i] for i in paper], UNITS, SMOOTHED,
+                                              s.smoothness)
+            if _schedule_keeps_margins(rig, controller, limits, smoothed):
+                for i in paper:
+                    rows[i] = _reboxed(rig, controller, limits, smoothed, loads[i].plant.mass_kg)
         # Each row as the validation will judge it (the smoothing moved them).
-        rows = workers.run([Task(f"{d.name}: the row judged as the validation judges",
-                                 _judged, (d, nets[i], rows[i], kept[i]))
-                            for i, d in enumerate(loads)])
-    return GainSchedule.from_rows(list(rows), UNITS, {}, 0.0)
+        judged = workers.run([Task(f"{d.name}: the row judged as the validation judges",
+                                   _judged, (d, nets[i], rows[i], kept[i]))
+                              for i, d in enumerate(loads)])
+    family = _best_family(loads, judged, s.families)
+    return GainSchedule.from_rows([row for d, (row, _, _) in zip(loads, judged, strict=True)
+                                   if d.family == family], units_of(family), {}, 0.0)
+
+
+def _best_family(loads: Sequence[_Load], judged: Sequence[tuple[dict, bool, float]],
+                 families: Sequence[str]) -> str:
+    """The family whose rows the judge passes at every load, the one whose worst nominal
+    band over its limit is the narrowest among those (or among all when none passes),
+    the first of ``families`` on a tie."""
+    def key(family: str) -> tuple[bool, float, int]:
+        mine = [j for d, j in zip(loads, judged, strict=True) if d.family == family]
+        return (not all(p for _, p, _ in mine), max(b for _, _, b in mine),
+                families.index(family))
+
+    return min({d.family for d in loads}, key=key)
 
 
 def _start_gains(row: Mapping[str, float]) -> PIDGains:

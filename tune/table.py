@@ -16,6 +16,7 @@ from pathlib import Path
 from lowg.rig.errors import LowgError, shown
 from lowg.rig.ids import RIG_ID_RULE, is_rig_id, is_run_id
 from lowg.rig.jsonio import is_number, read_json
+from lowg.rig.observer import whole_delay_periods
 
 from .export import (
     CONTENT_KEYS,
@@ -107,7 +108,7 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
     if family == OBSERVER_FAMILY:
         n = ctrl.get("observer_delay_periods")
         if not (isinstance(n, int) and not isinstance(n, bool)
-                and n == math.floor(loop["delay_periods"] + 1e-12)):
+                and n == whole_delay_periods(loop["delay_periods"])):
             raise fail(f"controller.observer_delay_periods {shown(n)} is not the whole periods "
                        f"of loop.delay_periods {loop['delay_periods']:g}")
     if not isinstance(units, dict):
