@@ -19,11 +19,21 @@ the smallest ratio in the ideal loop, the smallest with the delay and lag, and t
 the one PID that is best against both targets at once (max of ratio/target), none
 diverging in any of the three loops.
 
+With ``--verdicts`` (issue 21, must-show 1), judged as the validation judges, on the rig's
+truth (its plant in its own loop, the validation's criteria, realisations and sensors'
+noise): per load, whether the oracle meets the criteria (a fixed PID + FF within the margin
+limits on the true loop whose every nominal and stress case passes: the PIDs of the oracle's
+grid screened on 4 realisations of the paper's case and the sweep, the best 3 judged over
+the validation's 32), and, for a deployed table, the share of 64 realisations in which its
+row breaks a nominal criterion (paper's case, sweep, step). Printed per rig: deployed or
+not, the family, and "oracle meets" at every load or not; then the two counts of the issue.
+
     .venv/bin/python bench/unseen_rigs.py [--rigs N] [--seeds N] [--seed S] [--delays D ...]
-        [--oracle] [--json]
+        [--oracle] [--verdicts] [--json]
 """
 
 import argparse
+import dataclasses
 import json
 import tempfile
 import time
@@ -34,10 +44,13 @@ import numpy as np
 from lowg.pipeline.config import load_config
 from lowg.pipeline.nightly import run_nightly
 from lowg.rig import Controller, FeedForward, LoopParams, PIDGains, simulate
+from lowg.rig.criteria import SCENARIOS, case_metrics, failures
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
+from lowg.rig.judge import BANDED, Judge
 from lowg.rig.margins import LoopModel
 from lowg.rig.metrics import averaged_peaks
-from lowg.tune.export import controller_of_row
+from lowg.rig.stress import stress_cases
+from lowg.tune.export import controller_of_row, family_of
 from lowg.tune.grid import margin_limited_kp
 from lowg.tune.table import read_gains
 
@@ -79,6 +92,9 @@ def main() -> None:
                     help="the delays (control periods) a rig is drawn with")
     ap.add_argument("--oracle", action="store_true",
                     help="also the best fixed PID + FF within the margins, knowing the truth")
+    ap.add_argument("--verdicts", action="store_true",
+                    help="judged as the validation judges: the oracle meets the criteria or not, "
+                         "the deployed table's nominal failure share over 64 realisations")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
@@ -96,7 +112,8 @@ def main() -> None:
             code, run = run_nightly(Path(tmp) / f"runs{k}", logs=day)
             wall = time.perf_counter() - t0
             gains = read_gains(run / "tune" / "gains.json")
-            entry = {"rig": overrides, "nightly_exit": code, "nightly_s": wall, "loads": []}
+            entry = {"rig": overrides, "nightly_exit": code, "nightly_s": wall,
+                     "family": family_of(gains), "loads": []}
             for row in gains["rows"]:
                 plant = truth.rig.at_mass(row["mass_kg"])
                 tuned = controller_of_row(gains, row)
@@ -107,10 +124,16 @@ def main() -> None:
                                               [tuned, pid_ff], args.seeds))
                 if args.oracle:
                     res["oracle"] = oracle(truth, plant, pid_ff, args.seeds)
+                if args.verdicts:
+                    res["oracle_meets"] = oracle_meets(truth, plant, pid_ff)
+                    res["nominal_failure_share"] = failure_share(truth, plant, tuned)
                 entry["loads"].append(res)
             out.append(entry)
     if args.json:
         print(json.dumps(out, indent=2))
+        return
+    if args.verdicts:
+        _print_verdicts(out)
         return
     for k, e in enumerate(out):
         print(f"rig {k}: " + " ".join(o.split(".", 1)[1] for o in e["rig"]))
@@ -126,6 +149,101 @@ def main() -> None:
                       f"{o['best_ideal']:.2f}, best delay + lag {o['best_delay_lag']:.2f}; "
                       f"best at both: {o['joint'][0]:.2f} / {o['joint'][1]:.2f} "
                       f"({o['joint_gains']})")
+
+
+def oracle_meets(truth, plant, pid_ff: Controller) -> dict:
+    """Whether some fixed PID + FF of the oracle's grid (within the margin limits on the
+    true loop) passes every nominal and stress case of the validation on the truth."""
+    judge = Judge(truth.validate.judge(truth.scenarios, truth.sensors), truth.simulator)
+    quick = Judge(dataclasses.replace(judge.s, realisations=4), truth.simulator)
+    pids = _oracle_pids(truth, plant, pid_ff)
+    band = np.zeros(len(pids))
+    for name in BANDED:
+        ms = quick.run(plant, pids, name)[0]
+        band = np.maximum(band, [np.inf if m["peak_error_n"] is None else m["peak_error_n"]
+                                 for m in ms])
+    best = None
+    for i in np.argsort(band)[:3]:
+        if _passes(judge, truth, plant, pids[i]):
+            best = pids[i].gains
+            break
+    limit = truth.validate.criteria().peak_limit_n(plant.mass_kg, plant.weight_n)
+    return {"meets": best is not None, "screen_band_n": float(band.min()), "limit_n": limit,
+            "gains": None if best is None else (f"kp {best.kp_v_per_nm:.3g}, ki "
+                                                f"{best.ki_v_per_nm_s:.3g}, kd "
+                                                f"{best.kd_v_s_per_nm:.2g}")}
+
+
+def _passes(judge: Judge, truth, plant, ctrl: Controller) -> bool:
+    """Whether ``ctrl`` passes every case of the validation's stress set on ``plant``."""
+    for case in stress_cases(plant, truth.stress):
+        stress = case.name != "nominal"
+        for name in SCENARIOS:
+            m = judge.run(case.plant, [ctrl], name, stress=stress)[0][0]
+            if failures(m, name, plant.mass_kg, plant.weight_n, judge.s.criteria_of(stress)):
+                return False
+    return True
+
+
+def failure_share(truth, plant, tuned: Controller, n: int = 64) -> float:
+    """The share of ``n`` realisations in which ``tuned`` breaks a nominal criterion on the
+    true plant in any of the judged scenarios (a realisation fails if any of its runs does)."""
+    judge = Judge(dataclasses.replace(truth.validate.judge(truth.scenarios, truth.sensors),
+                                      realisations=n), truth.simulator)
+    crit = judge.s.criteria
+    broken = np.zeros(n, bool)
+    for name in SCENARIOS:
+        _, r, e, _ = judge.run(plant, [tuned], name)
+        start = judge.s.scenarios[name][1]
+        for k in range(n):
+            m = case_metrics(e[k], r.time_s, name, start, plant.weight_n,
+                             crit.fluctuation_fraction_at_max_load, crit.fluctuation_n)
+            broken[k] |= bool(failures(m, name, plant.mass_kg, plant.weight_n, crit))
+    return float(broken.mean())
+
+
+def _print_verdicts(out: list[dict]) -> None:
+    feasible = deployed_feasible = deployed = breaking = 0
+    for k, e in enumerate(out):
+        meets = all(res["oracle_meets"]["meets"] for res in e["loads"])
+        dep = e["nightly_exit"] == 0
+        worst = max(res["nominal_failure_share"] for res in e["loads"])
+        feasible += meets
+        deployed_feasible += meets and dep
+        deployed += dep
+        breaking += dep and worst > 0.05
+        print(f"rig {k} (delay {_delay(e):g}): {'deployed' if dep else 'not deployed'} "
+              f"({e['family']}, {e['nightly_s']:.0f} s); oracle meets the criteria at every "
+              f"load: {'yes' if meets else 'no'}; worst nominal failure share of the table "
+              f"over 64 realisations {worst:.0%}")
+        for res in e["loads"]:
+            o = res["oracle_meets"]
+            print(f"    {res['mass_kg']:4g} kg: oracle {'meets' if o['meets'] else 'fails'} "
+                  f"(screen band {o['screen_band_n']:.3f} N against {o['limit_n']:.3g} N"
+                  f"{'; ' + o['gains'] if o['gains'] else ''}); table breaks a nominal "
+                  f"criterion in {res['nominal_failure_share']:.0%}")
+    print(f"{deployed_feasible} of {feasible} rigs where the oracle meets the criteria deployed; "
+          f"{deployed} of {len(out)} rigs deployed, {breaking} of them breaking a nominal "
+          "criterion in more than 5 % of 64 realisations")
+
+
+def _delay(e: dict) -> float:
+    return float(next(o.split("=")[1] for o in e["rig"] if o.startswith("loop.delay_periods")))
+
+
+def _oracle_pids(truth, plant, pid_ff: Controller) -> list[Controller]:
+    """The oracle's fixed PIDs + FF within the margin limits on the plant's own loop."""
+    model = LoopModel(plant, pid_ff.sample_time_s)
+    gains = []
+    for f in ORACLE_FILTERS_S:  # a derivative filter only where there is a derivative
+        ws = [(w, t) for w in ORACLE_CORNERS_RAD_S for t in ORACLE_DERIVATIVE_TIMES_S
+              if t > 0 or f == 0]
+        kp_lim = margin_limited_kp(model, [w for w, _ in ws], [t for _, t in ws],
+                                   truth.margins, filter_s=f)
+        gains += [PIDGains(q * k, q * k * w, q * k * t, f)
+                  for (w, t), k in zip(ws, kp_lim, strict=True) if np.isfinite(k)
+                  for q in ORACLE_KP_FRACTIONS]
+    return [Controller("pid", g, pid_ff.sample_time_s, pid_ff.feedforward) for g in gains]
 
 
 def _peaks(truth, plant, controllers: list, n_seeds: int) -> tuple[np.ndarray, np.ndarray]:
@@ -150,17 +268,8 @@ def _ratio(peaks_diverged) -> dict:
 
 def oracle(truth, plant, pid_ff: Controller, n_seeds: int) -> dict:
     """The best ratios of fixed PID + FF within the margin limits on the rig's own loop."""
-    model = LoopModel(plant, pid_ff.sample_time_s)
-    gains = []
-    for f in ORACLE_FILTERS_S:  # a derivative filter only where there is a derivative
-        ws = [(w, t) for w in ORACLE_CORNERS_RAD_S for t in ORACLE_DERIVATIVE_TIMES_S
-              if t > 0 or f == 0]
-        kp_lim = margin_limited_kp(model, [w for w, _ in ws], [t for _, t in ws],
-                                   truth.margins, filter_s=f)
-        gains += [PIDGains(q * k, q * k * w, q * k * t, f)
-                  for (w, t), k in zip(ws, kp_lim, strict=True) if np.isfinite(k)
-                  for q in ORACLE_KP_FRACTIONS]
-    pids = [Controller("pid", g, pid_ff.sample_time_s, pid_ff.feedforward) for g in gains]
+    pids = _oracle_pids(truth, plant, pid_ff)
+    gains = [p.gains for p in pids]
     ratios, diverged = {}, np.zeros(len(pids), bool)
     for name, loop in loops(plant.loop).items():
         peaks, div = _peaks(truth, plant.replace(loop=loop), [*pids, pid_ff], n_seeds)

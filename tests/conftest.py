@@ -109,7 +109,8 @@ def small(lab_criteria):
             "tune.grid_derivative_time_s=[0.00015]", "tune.grid_eta_p=[0.0, 30.0]",
             "tune.grid_eta_i=[0.0]", "tune.grid_eta_d=[0.0]", "tune.grid_dead_zone_n=[0.3]",
             "tune.check_realisations=4", "tune.final_checks=2", "validate.realisations=8",
-            *lab_criteria]
+            "tune.grid_observer_kp_fraction=[0.5]", "tune.grid_observer_gain=[0.3]",
+            "tune.grid_observer_lead=[0.0]", *lab_criteria]
 
 
 @pytest.fixture(scope="session")
