@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 import scipy.signal
+from checks import delay_margin_holds, grows
 
-from lowg.rig import FrictionParams, LoopParams, PIDGains, RippleParams, simulate
+from lowg.rig import FrictionParams, LoopParams, PIDGains, RippleParams
 from lowg.rig.linear import tf_torque_over_voltage_minimal
 from lowg.rig.margins import LoopModel
 
@@ -66,13 +67,8 @@ def test_gain_margin_is_the_factor_that_destabilises_the_closed_loop(cfg, loop, 
         assert model.stable(scaled) == stable, (factor, m)
 
 
-def _grows(cfg, plant, gains) -> bool:
-    """Whether the simulated loop's error grows after the step to m g (linear plant)."""
-    ctrl = dataclasses.replace(cfg.controller, pid=gains).pid_controller()
-    r = simulate(plant, ctrl, cfg.scenarios.reference_step(3.0), settings=cfg.simulator)
-    e = np.abs(r.tension_error_n[0])
-    late, early = np.nanmax(e[-500:]), np.nanmax(e[500:1000])
-    return bool(not np.isfinite(late) or late > 10 * early)
+def _pid(cfg, gains):
+    return dataclasses.replace(cfg.controller, pid=gains).pid_controller()
 
 
 @pytest.mark.parametrize(("mass", "gains"), [
@@ -83,15 +79,10 @@ def test_delay_margin_predicts_where_the_simulated_loop_diverges(cfg, mass, gain
     # margin is where the compiled simulator's loop (no friction, no ripple, no voltage
     # limit) turns unstable, within one control period: one period short of it the step
     # settles, one period past it the error grows. Delays on the simulator's plant step.
-    base = LOOPS["delay 1, lag 1 ms"]
-    p = _linear(cfg, mass, base)
+    p = _linear(cfg, mass, LOOPS["delay 1, lag 1 ms"])
     dm = LoopModel(p, cfg.controller.sample_time_s).margins(gains).delay_margin_periods
     assert 1.0 < dm < 4.0
-    quarter = cfg.simulator.plant_substeps
-    for extra, grows in ((math.floor((dm - 1) * quarter) / quarter, False),
-                         (math.ceil((dm + 1) * quarter) / quarter, True)):
-        delayed = p.replace(loop=base.replace(delay_periods=base.delay_periods + extra))
-        assert _grows(cfg, delayed, gains) == grows, (dm, extra)
+    delay_margin_holds(cfg, p, _pid(cfg, gains), dm)
 
 
 @pytest.mark.parametrize(("mass", "kd", "ki"), [(10.0, 0.0, 100.0), (50.0, 0.001, 900.0),
@@ -105,8 +96,8 @@ def test_stability_is_decided_exactly_where_the_simulated_loop_diverges(cfg, mas
     for _ in range(40):
         mid = (lo + hi) / 2
         lo, hi = (mid, hi) if model.stable(PIDGains(mid, ki, kd)) else (lo, mid)
-    for factor, grows in ((0.95, False), (1.05, True)):
-        assert _grows(cfg, p, PIDGains(lo * factor, ki, kd)) == grows, factor
+    for factor, unstable in ((0.95, False), (1.05, True)):
+        assert grows(cfg, p, _pid(cfg, PIDGains(lo * factor, ki, kd))) == unstable, factor
 
 
 def test_the_delay_costs_the_paper_era_table_its_margins(cfg):
@@ -123,5 +114,5 @@ def test_the_delay_costs_the_paper_era_table_its_margins(cfg):
         assert one.margins(gains).sensitivity_peak > 4.0
         assert not two.stable(gains)
     gains = PIDGains(3.5, 2700.0, 0.0)
-    assert _grows(cfg, _linear(cfg, 30.0, LoopParams(2.0, 0.0, 0.0, math.inf)), gains)
-    assert not _grows(cfg, _linear(cfg, 30.0, LOOPS["ideal"]), gains)
+    assert grows(cfg, _linear(cfg, 30.0, LoopParams(2.0, 0.0, 0.0, math.inf)), _pid(cfg, gains))
+    assert not grows(cfg, _linear(cfg, 30.0, LOOPS["ideal"]), _pid(cfg, gains))

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from checks import delay_margin_holds
 
 from lowg.rig import FrictionParams, LoopParams, PIDGains, RippleParams, SensorModel, simulate
 from lowg.rig.margins import LoopModel
@@ -67,14 +68,6 @@ def test_without_compensation_the_loop_is_the_pids(cfg, loop):
         assert getattr(ours, name) == pytest.approx(getattr(pid, name), rel=1e-9), name
 
 
-def _grows(cfg, plant, ctrl) -> bool:
-    """Whether the simulated loop's error grows after the step to m g (linear plant)."""
-    r = simulate(plant, ctrl, cfg.scenarios.reference_step(3.0), settings=cfg.simulator)
-    e = np.abs(r.tension_error_n[0])
-    late, early = np.nanmax(e[-500:]), np.nanmax(e[500:1000])
-    return bool(not np.isfinite(late) or late > 10 * early)
-
-
 @pytest.mark.parametrize(("mass", "gains", "settings"), [
     (50.0, PIDGains(1.5, 300.0, 0.0005), ObserverSettings(100.0, 0.4, 4.0)),
     (10.0, PIDGains(3.0, 300.0, 0.001), ObserverSettings(3.0, 0.3, 2.0)),
@@ -91,11 +84,7 @@ def test_observer_delay_margin_predicts_where_the_simulated_loop_diverges(cfg, m
     ctrl = dataclasses.replace(pid, observer=ob)
     dm = LoopModel(p, cfg.controller.sample_time_s).margins(gains, ob).delay_margin_periods
     assert 1.0 < dm < 6.0
-    quarter = cfg.simulator.plant_substeps
-    for extra, grows in ((math.floor((dm - 1) * quarter) / quarter, False),
-                         (math.ceil((dm + 1) * quarter) / quarter, True)):
-        delayed = p.replace(loop=LOOP.replace(delay_periods=LOOP.delay_periods + extra))
-        assert _grows(cfg, delayed, ctrl) == grows, (dm, extra)
+    delay_margin_holds(cfg, p, ctrl, dm)
 
 
 @pytest.mark.parametrize("loop", [LoopParams.ideal(), LOOP, LoopParams(2.0, 0.002, 0.0, 72.0)])
