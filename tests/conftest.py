@@ -102,15 +102,15 @@ def lab_criteria():
 
 @pytest.fixture(scope="session")
 def small(lab_criteria):
-    """--set overrides of a small nightly that still runs every stage (seconds)."""
+    """--set overrides of a small nightly that still runs every stage (seconds); the paper's
+    family alone (test_tune searches the observer's)."""
     return ["tune.loads_kg=[10.0, 50.0]", "tune.aco_ants=6", "tune.aco_iterations=2",
             "tune.excitation_s=2.0", "tune.objective_seeds=1", "tune.screen_keep=2",
             "tune.grid_kp_fraction=[0.75, 1.0]", "tune.grid_integral_corner_rad_s=[50.0, 100.0]",
             "tune.grid_derivative_time_s=[0.00015]", "tune.grid_eta_p=[0.0, 30.0]",
             "tune.grid_eta_i=[0.0]", "tune.grid_eta_d=[0.0]", "tune.grid_dead_zone_n=[0.3]",
             "tune.check_realisations=4", "tune.final_checks=2", "validate.realisations=8",
-            "tune.grid_observer_kp_fraction=[0.5]", "tune.grid_observer_gain=[0.3]",
-            "tune.grid_observer_lead=[0.0]", *lab_criteria]
+            'tune.families=["rbf_pid"]', *lab_criteria]
 
 
 @pytest.fixture(scope="session")

@@ -35,7 +35,8 @@ SMALL = ["tune.loads_kg=[10.0, 50.0]", "tune.aco_ants=6", "tune.aco_iterations=2
          "tune.n_jobs=1", "tune.grid_integral_corner_rad_s=[50.0, 100.0]",
          "tune.grid_derivative_time_s=[0.0]", "tune.grid_eta_p=[0.0, 30.0]",
          "tune.grid_eta_i=[5.0]", "tune.grid_eta_d=[100.0]", "tune.grid_dead_zone_n=[0.3]",
-         "tune.check_realisations=4", "tune.final_checks=2", "validate.realisations=8"]
+         "tune.check_realisations=4", "tune.final_checks=2", "validate.realisations=8",
+         'tune.families=["rbf_pid"]']  # the paper's family: its k_p follows the grid's fraction
 
 
 def _write_json(path: Path, doc) -> None:

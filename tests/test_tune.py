@@ -15,13 +15,16 @@ from lowg.tune.schedule import GainSchedule, smooth
 
 @pytest.fixture(scope="module")
 def small(cfg):
-    """A small tuning: two loads, a short colony and an eight-point grid."""
+    """A small tuning: two loads, a short colony, an eight-point grid and an observer grid
+    of eight points."""
     return dataclasses.replace(
         cfg.tune, loads_kg=(10.0, 50.0), aco_ants=6, aco_iterations=2, excitation_s=2.0,
         validation_s=4.0, objective_seeds=1, grid_kp_fraction=(0.5, 1.0),
         grid_integral_corner_rad_s=(50.0, 200.0), grid_derivative_time_s=(0.0,),
         grid_eta_p=(0.0, 10.0), grid_eta_i=(0.0,), grid_eta_d=(0.0,), grid_dead_zone_n=(0.3,),
-        screen_keep=4, final_checks=2, check_realisations=4)
+        screen_keep=4, final_checks=2, check_realisations=4,
+        grid_observer_kp_fraction=(0.25, 0.5), grid_observer_gain=(0.3, 0.6),
+        grid_observer_lead=(0.0,))
 
 
 def _tune(cfg, s, **kwargs):
@@ -55,7 +58,6 @@ def test_gains_header_compiles_and_reads_back_the_50kg_row(exported, tmp_path):
     # Issue 5, item 4 (issue 12: one struct per row): gcc -Wall -Werror compiles gains.h,
     # and a C program built against it prints the 50 kg row, equal to gains.json to the
     # last bit.
-    from lowg.tune.export import ROW_UNITS
     from lowg.tune.firmware.header import ROW_SCALARS
 
     d, doc = exported[1]
@@ -74,7 +76,7 @@ def test_gains_header_compiles_and_reads_back_the_50kg_row(exported, tmp_path):
     assert [float(v) for v in printed] == [row[n] for n in names]
     assert json.loads((d / "gains.json").read_text())["content_sha256"] == doc["content_sha256"]
     assert (d / "gains.csv").read_text().splitlines()[1].startswith(
-        ",".join(f"{n} [{u}]" for n, u in ROW_UNITS.items()))
+        ",".join(f"{n} [{u}]" for n, u in doc["units"].items()))
 
 
 def test_tuned_beats_the_paper_baselines_on_the_objective(exported):
@@ -130,3 +132,48 @@ def test_a_task_past_its_time_limit_is_named_not_waited_for(cfg, small):
     with pytest.raises(TuneError, match=r"the task load [15]0 kg: grid part 1/1.* ran past "
                                         r"task_timeout_s = 1 s"):
         _tune(cfg, slow, n_jobs=2)
+
+
+def test_an_observer_table_keeps_its_margins_with_the_compensation(cfg, small):
+    # The observer family alone: every row is a fixed PID with an observer designed on the
+    # rig's model at its load; the row's margins columns are those of the loop with the
+    # compensation in it (1e-9), they meet the [margins] limits, and the loop is stable on
+    # every plant of the stress set.
+    from lowg.rig.margins import LoopModel
+    from lowg.rig.stress import stress_cases
+    from lowg.tune.export import controller_of_row, gain_table
+
+    schedule = _tune(cfg, dataclasses.replace(small, families=("rbf_pid_observer",)), n_jobs=1)
+    doc = gain_table(schedule, cfg.rig, cfg.controller, run_id=None)
+    assert doc["controller"]["family"] == "rbf_pid_observer"
+    for row in doc["rows"]:
+        assert row["learning"] == "fixed"
+        ctrl = controller_of_row(doc, row)
+        plant = cfg.rig.at_mass(row["mass_kg"])
+        m = LoopModel(plant, cfg.controller.sample_time_s).margins(ctrl.gains, ctrl.observer)
+        assert m.meets(cfg.margins)
+        for name in ("gain_margin", "delay_margin_periods", "sensitivity_peak"):
+            assert row[name] == pytest.approx(getattr(m, name), rel=1e-9)
+        for case in stress_cases(plant, cfg.stress):
+            assert LoopModel(case.plant, cfg.controller.sample_time_s).stable(
+                ctrl.gains, ctrl.observer), case.name
+
+
+def test_the_family_kept_is_the_one_the_judge_passes_then_the_narrowest():
+    # tune.run._best_family on judged rows (row, passed, nominal band over its limit).
+    from types import SimpleNamespace
+
+    from lowg.tune.run import _best_family
+
+    families = ("rbf_pid", "rbf_pid_observer")
+    loads = [SimpleNamespace(family=f) for f in families for _ in range(2)]
+
+    def best(pid, obs):
+        return _best_family(loads, [({}, *pid[0]), ({}, *pid[1]), ({}, *obs[0]),
+                                    ({}, *obs[1])], families)
+
+    passing, failing = (True, 0.9), (False, 0.8)
+    assert best([passing, passing], [passing, failing]) == "rbf_pid"  # one row fails
+    assert best([passing, (True, 0.95)], [passing, (True, 0.7)]) == "rbf_pid_observer"
+    assert best([failing, (False, 1.2)], [failing, (False, 1.1)]) == "rbf_pid_observer"
+    assert best([passing, passing], [passing, passing]) == "rbf_pid"  # a tie: the first

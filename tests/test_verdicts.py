@@ -103,7 +103,7 @@ def test_a_learning_box_whose_corner_breaks_a_criterion_is_shrunk_or_fixed(cfg):
     judge = dataclasses.replace(cfg.validate.judge(cfg.scenarios, cfg.sensors), realisations=4)
     load = run._Load(plant, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
                      cfg.margins, judge, np.random.SeedSequence(0),
-                     (("nominal", plant),))
+                     (("nominal", plant),), "rbf_pid", cfg.sensors)
     net = RBFNet.for_plant(plant, ts)
     first = run._verdict(load, wide, net, stop=False)
     assert box["kp_min_v_per_nm"] < 0.5 * gains.kp_v_per_nm
