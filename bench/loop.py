@@ -69,7 +69,7 @@ def main() -> None:
         for delay, lag in itertools.product(DELAYS, LAGS_S):
             plant = base.replace(loop=base.loop.replace(delay_periods=delay,
                                                         force_sensor_lag_s=lag))
-            m = LoopModel(plant, CFG.controller.sample_time_s).margins(tuned.gains)
+            m = LoopModel(plant, CFG.controller.sample_time_s).margins(tuned.gains, tuned.observer)
             entry = {"mass_kg": row["mass_kg"], "delay_periods": delay,
                      "force_lag_ms": lag * 1e3, "margins": m.as_dict()}
             for name, sc, start in (("paper", CFG.scenarios.paper_validation(6.0), 3.0),

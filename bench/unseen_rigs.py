@@ -129,6 +129,8 @@ def main() -> None:
                     res["nominal_failure_share"] = failure_share(truth, plant, tuned)
                 entry["loads"].append(res)
             out.append(entry)
+            if args.verdicts and not args.json:
+                _print_rig(k, entry)
     if args.json:
         print(json.dumps(out, indent=2))
         return
@@ -202,9 +204,25 @@ def failure_share(truth, plant, tuned: Controller, n: int = 64) -> float:
     return float(broken.mean())
 
 
+def _print_rig(k: int, e: dict) -> None:
+    meets = all(res["oracle_meets"]["meets"] for res in e["loads"])
+    worst = max(res["nominal_failure_share"] for res in e["loads"])
+    print(f"rig {k} (delay {_delay(e):g}): "
+          f"{'deployed' if e['nightly_exit'] == 0 else 'not deployed'} "
+          f"({e['family']}, {e['nightly_s']:.0f} s); oracle meets the criteria at every "
+          f"load: {'yes' if meets else 'no'}; worst nominal failure share of the table "
+          f"over 64 realisations {worst:.0%}", flush=True)
+    for res in e["loads"]:
+        o = res["oracle_meets"]
+        print(f"    {res['mass_kg']:4g} kg: oracle {'meets' if o['meets'] else 'fails'} "
+              f"(screen band {o['screen_band_n']:.3f} N against {o['limit_n']:.3g} N"
+              f"{'; ' + o['gains'] if o['gains'] else ''}); table breaks a nominal "
+              f"criterion in {res['nominal_failure_share']:.0%}", flush=True)
+
+
 def _print_verdicts(out: list[dict]) -> None:
     feasible = deployed_feasible = deployed = breaking = 0
-    for k, e in enumerate(out):
+    for e in out:
         meets = all(res["oracle_meets"]["meets"] for res in e["loads"])
         dep = e["nightly_exit"] == 0
         worst = max(res["nominal_failure_share"] for res in e["loads"])
@@ -212,16 +230,6 @@ def _print_verdicts(out: list[dict]) -> None:
         deployed_feasible += meets and dep
         deployed += dep
         breaking += dep and worst > 0.05
-        print(f"rig {k} (delay {_delay(e):g}): {'deployed' if dep else 'not deployed'} "
-              f"({e['family']}, {e['nightly_s']:.0f} s); oracle meets the criteria at every "
-              f"load: {'yes' if meets else 'no'}; worst nominal failure share of the table "
-              f"over 64 realisations {worst:.0%}")
-        for res in e["loads"]:
-            o = res["oracle_meets"]
-            print(f"    {res['mass_kg']:4g} kg: oracle {'meets' if o['meets'] else 'fails'} "
-                  f"(screen band {o['screen_band_n']:.3f} N against {o['limit_n']:.3g} N"
-                  f"{'; ' + o['gains'] if o['gains'] else ''}); table breaks a nominal "
-                  f"criterion in {res['nominal_failure_share']:.0%}")
     print(f"{deployed_feasible} of {feasible} rigs where the oracle meets the criteria deployed; "
           f"{deployed} of {len(out)} rigs deployed, {breaking} of them breaking a nominal "
           "criterion in more than 5 % of 64 realisations")

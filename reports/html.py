@@ -45,7 +45,10 @@ SHOWN = ("pid", JUDGED)  # drawn at first; the others one legend click away
 GAINS = {"kp_v_per_nm": "k_p (V/(N m))", "ki_v_per_nm_s": "k_i (V/(N m s))",
          "kd_v_s_per_nm": "k_d (V s/(N m))"}
 SCHEDULE = ("kp_v_per_nm", "ki_v_per_nm_s", "kd_v_s_per_nm", "eta_p", "eta_i", "eta_d",
-            "dead_zone_n")
+            "dead_zone_n", "obs_gain", "obs_current_lead")  # those the table has
+FAMILIES = {"rbf_pid": "the paper's RBF-PID with feed-forward",
+            "rbf_pid_observer": "a PID with feed-forward and a disturbance observer's "
+                                "compensation (docs/model.md)"}
 CSS = """
 body { font-family: sans-serif; margin: 1em auto; max-width: 1240px; padding: 0 1em;
        color: #222; line-height: 1.35; }
@@ -492,15 +495,18 @@ class _Report:
             return NA
         df, units = pd.DataFrame(rows), self.gains.get("units", {})
         keys = [k for k in SCHEDULE if k in df]
-        fig = make_subplots(rows=2, cols=4, subplot_titles=[f"{k} ({units.get(k, '?')})"
-                                                            for k in keys])
+        fig = make_subplots(rows=-(-len(keys) // 4), cols=4,
+                            subplot_titles=[f"{k} ({units.get(k, '?')})" for k in keys])
         for i, key in enumerate(keys):
             at = {"row": i // 4 + 1, "col": i % 4 + 1}
             fig.add_trace(go.Scatter(x=df["mass_kg"], y=df[key], mode="lines+markers",
                                      name=key, showlegend=False), **at)
             _sensible(fig, df[key].to_numpy(), **at)
         fig.update_xaxes(title_text="load (kg)")
-        return self.plot(fig, "schedule", 560)
+        family = self.gains.get("controller", {}).get("family", "rbf_pid")
+        return (f"<p>Controller family: <b>{e(family)}</b>, "
+                f"{e(FAMILIES.get(family, 'unknown'))}.</p>"
+                + self.plot(fig, "schedule", 280 * -(-len(keys) // 4)))
 
     # -- details -----------------------------------------------------------------------
 
