@@ -41,7 +41,7 @@ int main(int argc, char **argv)
         char line[1024];
         FILE *f = fopen(argv[v], "r");
         long cap = 1 << 14;
-        in[v - 1] = malloc(3 * cap * sizeof(double));
+        in[v - 1] = malloc(5 * cap * sizeof(double));
         n[v - 1] = 0;
         while (fgets(line, sizeof line, f)) {
             char *p = line;
@@ -55,10 +55,10 @@ int main(int argc, char **argv)
             if (line[0] < '-' || line[0] > '9') continue;  /* the column names */
             if (n[v - 1] == cap) {
                 cap *= 2;
-                in[v - 1] = realloc(in[v - 1], 3 * cap * sizeof(double));
+                in[v - 1] = realloc(in[v - 1], 5 * cap * sizeof(double));
             }
-            for (k = 0; k < 3; k++) {
-                in[v - 1][3 * n[v - 1] + k] = strtod(p, &p);
+            for (k = 0; k < 5; k++) {  /* the inputs: the first five columns */
+                in[v - 1][5 * n[v - 1] + k] = strtod(p, &p);
                 p++;
             }
             n[v - 1]++;
@@ -74,10 +74,10 @@ int main(int argc, char **argv)
             lowg_state st;
             lowg_reset(&st, (LOWG_REAL)mass[v], (LOWG_REAL)u0[v]);
             for (k = 0; k < n[v]; k++) {
-                const double *x = &in[v][3 * k];
+                const double *x = &in[v][5 * k];
                 if (k == learn[v]) lowg_start_learning(&st);
                 sink += (double)lowg_step(&st, (LOWG_REAL)x[0], (LOWG_REAL)x[1],
-                                          (LOWG_REAL)x[2]);
+                                          (LOWG_REAL)x[2], (LOWG_REAL)x[3], (LOWG_REAL)x[4]);
             }
         }
         clock_gettime(CLOCK_MONOTONIC, &t1);
