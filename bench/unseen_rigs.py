@@ -23,9 +23,10 @@ With ``--verdicts`` (issue 21, must-show 1), judged as the validation judges, on
 truth (its plant in its own loop, the validation's criteria, realisations and sensors'
 noise): per load, whether the oracle meets the criteria (a fixed PID + FF within the margin
 limits on the true loop whose every nominal and stress case passes: the PIDs of the oracle's
-grid screened on 4 realisations of the paper's case and the sweep, the best 3 judged over
-the validation's 32), and, for a deployed table, the share of 64 realisations in which its
-row breaks a nominal criterion (paper's case, sweep, step). Printed per rig: deployed or
+grid screened on 4 realisations of the paper's case and the sweep, the best 10 judged in
+turn over the validation's 32, each until a case fails), and, for a deployed table, the
+share of 64 realisations in which its row breaks a nominal criterion (paper's case, sweep,
+step). Printed per rig: deployed or
 not, the family, and "oracle meets" at every load or not; then the two counts of the issue.
 
     .venv/bin/python bench/unseen_rigs.py [--rigs N] [--seeds N] [--seed S] [--delays D ...]
@@ -61,6 +62,7 @@ ORACLE_CORNERS_RAD_S = (25.0, 50.0, 100.0, 200.0, 400.0, 800.0)
 ORACLE_DERIVATIVE_TIMES_S = (0.0, 0.00015, 0.0003, 0.0005, 0.0008, 0.0012, 0.002)
 ORACLE_FILTERS_S = (0.0, 0.0005)
 ORACLE_KP_FRACTIONS = (0.6, 0.8, 1.0)
+ORACLE_TRIES = 10  # --verdicts: the best nominal PIDs judged on the stress set, in turn
 
 
 def draw_rig(rng: np.random.Generator, delays: list[float]) -> list[str]:
@@ -165,7 +167,7 @@ def oracle_meets(truth, plant, pid_ff: Controller) -> dict:
         band = np.maximum(band, [np.inf if m["peak_error_n"] is None else m["peak_error_n"]
                                  for m in ms])
     best = None
-    for i in np.argsort(band)[:3]:
+    for i in np.argsort(band)[:ORACLE_TRIES]:
         if _passes(judge, truth, plant, pids[i]):
             best = pids[i].gains
             break
