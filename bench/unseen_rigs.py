@@ -94,6 +94,8 @@ def main() -> None:
                     help="the delays (control periods) a rig is drawn with")
     ap.add_argument("--oracle", action="store_true",
                     help="also the best fixed PID + FF within the margins, knowing the truth")
+    ap.add_argument("--skip", type=int, default=0,
+                    help="draw the first N rigs but do not run them (a run in parts)")
     ap.add_argument("--verdicts", action="store_true",
                     help="judged as the validation judges: the oracle meets the criteria or not, "
                          "the deployed table's nominal failure share over 64 realisations")
@@ -105,6 +107,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="lowg-unseen-") as tmp:
         for k in range(args.rigs):
             overrides = draw_rig(rng, args.delays)
+            if k < args.skip:
+                continue
             truth = load_config(overrides=overrides)
             day = Path(tmp) / f"day{k}"
             for j, exp in enumerate(DEFAULT_DURATIONS_S):
