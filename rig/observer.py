@@ -23,7 +23,7 @@ with the drum angle counted from its value at the first sample. The observer sta
 where the first sample says, z(0) = Z0 [F_m - F_ref, i, F_ref]: the drum and load still,
 the rod at the angle the measured tension holds, d the torque that balances the drum there.
 The filter's gain K is the steady-state Kalman gain of the current estimate (the Riccati
-equation solved offline, here: the table carries A, the b's, C, D and K only):
+equation solved offline, here: the table carries A, the b's, C, D, K and Z0 only):
 
     z(k|k) = z(k|k-1) + K (y(k) - C z(k|k-1) - D w(k)),   z(k+1|k) = A z(k|k) + ...
 
