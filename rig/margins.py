@@ -123,8 +123,8 @@ class LoopModel:
         drive = self.b1 * z ** -(n + 1) + self.b2 * z ** -n
         x = np.linalg.solve(z[:, :, None] * np.eye(len(keep)) - phi, drive[:, :, None])
         self.g = x[:, :, 0] @ out
-        self._g3 = None
-        self._filters: dict[int, tuple] = {}
+        self._g3 = x[:, :, 0] @ self._outputs().T  # the three measurements (observer loops)
+        self._filters: dict[tuple, tuple] = {}
 
     def controller_response(self, gains: PIDGains) -> np.ndarray:
         """C(e^{j w T}) of the incremental PID on the grid, V per N m."""
@@ -159,6 +159,17 @@ class LoopModel:
         ef_row = (1 - beta) * unit[ie + 1] + beta * e_row
         u_row = (unit[iu] + kp * (e_row - unit[ie]) + ki_s * e_row
                  + kd_s * (ef_row - 2 * unit[ie + 1] + unit[ie + 2]))
+        m = self._plant_rows(u_row)
+        m[ie], m[ie + 1], m[ie + 2] = e_row, ef_row, unit[ie + 1]
+        return m
+
+    def _plant_rows(self, u_row: np.ndarray) -> np.ndarray:
+        """A closed loop's step matrix with the rows of the plant and of the voltages kept
+        for the delay filled in, state [x, u(k-1) .. u(k-n-1), the controller's]: u(k) =
+        u_row . state, x(k+1) = Phi x + B1 u(k-n-1) + B2 u(k-n)."""
+        size, nx, n = len(u_row), len(self.c), self.n_delay
+        iu = nx
+        unit = np.eye(size)
         m = np.zeros((size, size))
         m[:nx, :nx] = self.phi
         m[:nx] += np.outer(self.b1, unit[iu + n])  # u(k - n - 1)
@@ -166,7 +177,6 @@ class LoopModel:
         m[iu] = u_row
         for i in range(1, n + 1):
             m[iu + i] = unit[iu + i - 1]
-        m[ie], m[ie + 1], m[ie + 2] = e_row, ef_row, unit[ie + 1]
         return m
 
     def stable(self, gains: PIDGains, observer: ObserverMatrices | None = None) -> bool:
@@ -201,7 +211,7 @@ class LoopModel:
         k = h[:, None] * t_y
         k[:, 0] -= self.radius_m * self.controller_response(gains)
         k /= (1.0 - h * t_u)[:, None]
-        return m, -np.sum(k * self._plant_outputs(), axis=1)
+        return m, -np.sum(k * self._g3, axis=1)
 
     def observer_closed_loop(self, gains: PIDGains, observer: ObserverMatrices) -> np.ndarray:
         """The step matrix of the loop with the observer's compensation, state [x, u(k-1) ..
@@ -209,19 +219,10 @@ class LoopModel:
         ac, bc, cc, dc = _controller_lti(gains, observer, self.sample_time_s, self.radius_m)
         nx, n = len(self.c), self.n_delay
         c3 = self._outputs()
-        nc = len(ac)
-        size = nx + n + 1 + nc
-        iu, ic = nx, nx + n + 1
-        u_row = np.zeros(size)
+        ic = nx + n + 1
+        u_row = np.zeros(ic + len(ac))
         u_row[:nx], u_row[ic:] = dc @ c3, cc
-        unit = np.eye(size)
-        past = [u_row] + [unit[iu + i] for i in range(n + 1)]  # u(k), u(k-1), ..
-        m = np.zeros((size, size))
-        m[:nx, :nx] = self.phi
-        m[:nx] += np.outer(self.b1, past[n + 1]) + np.outer(self.b2, past[n])
-        m[iu] = u_row
-        for i in range(1, n + 1):
-            m[iu + i] = unit[iu + i - 1]
+        m = self._plant_rows(u_row)
         m[ic:, :nx] = bc @ c3
         m[ic:, ic:] = ac
         return m
@@ -231,17 +232,6 @@ class LoopModel:
         c3 = np.zeros((3, len(self.c)))
         c3[0], c3[1, 0], c3[2, 2] = self.c, 1.0, 1.0
         return c3
-
-    def _plant_outputs(self) -> np.ndarray:
-        """G(e^{j w T}): the three measurements per computed voltage, (w, 3)."""
-        if self._g3 is None:
-            n = self.n_delay
-            z = np.exp(1j * self.w_rad_s * self.sample_time_s)[:, None]
-            drive = self.b1 * z ** -(n + 1) + self.b2 * z ** -n
-            x = np.linalg.solve(z[:, :, None] * np.eye(len(self.c)) - self.phi,
-                                drive[:, :, None])
-            self._g3 = x[:, :, 0] @ self._outputs().T
-        return self._g3
 
     def _estimate_response(self, ob: ObserverMatrices) -> tuple[np.ndarray, np.ndarray]:
         """T_y (w, 3) and T_u (w,): the observer's estimate d per measurement and per the

@@ -122,5 +122,5 @@ def test_the_loop_is_the_law_stepped_from_unit_states(cfg, loop, settings):
     z = np.exp(1j * model.w_rad_s * model.sample_time_s)
     k = np.einsum("i,wij->wj", cc, np.linalg.solve(z[:, None, None] * np.eye(len(ac)) - ac,
                                                    bc)) + dc
-    g = model._plant_outputs()
+    g = model._g3
     np.testing.assert_allclose(ours, -np.sum(k * g, axis=1), rtol=1e-9)

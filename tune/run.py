@@ -38,7 +38,7 @@ from lowg.rig import (
 from lowg.rig._fields import param, validate
 from lowg.rig.controllers import HIDDEN, INPUTS
 from lowg.rig.criteria import SCENARIOS, failures
-from lowg.rig.judge import Judge, JudgeSettings, box_corners, frozen
+from lowg.rig.judge import BANDED, Judge, JudgeSettings, box_corners, frozen
 from lowg.rig.margins import LoopModel, MarginLimits
 from lowg.rig.observer import from_columns, to_columns, whole_delay_periods
 from lowg.rig.sensors import SensorModel
@@ -278,11 +278,13 @@ class _Verdict:
     controller breaks over the load's cases (nominal, stress, halfway loads), what it breaks
     with its learned gains pinned at a corner of its box, the judged cases where learning
     makes it worse than its frozen self (the frozen figure below the learning one's
-    interval)."""
+    interval), and the band it holds on the nominal plant over its limit (inf: diverged, or
+    a check stopped before it)."""
 
     failures: tuple[str, ...]
     corner_failures: tuple[str, ...]
     worse_than_frozen: tuple[str, ...]
+    nominal_band: float = np.inf
 
     @property
     def passed(self) -> bool:
@@ -298,7 +300,8 @@ def _verdict(load: _Load, point: GridPoint, net: RBFNet, *, stop: bool = True) -
     corners = (box_corners(tuned, box_of(point.learning, load.controller.sample_time_s))
                if point.adaptive else {})
     ctrls = [tuned, frozen(tuned), *corners.values()] if point.adaptive else [tuned]
-    fails, at_corners, worse = [], [], []
+    fails, at_corners, worse, peaks = [], [], [], []
+    limit = load.judge.criteria.peak_limit_n(load.plant.mass_kg, load.plant.weight_n)
     for case, plant in load.stress:
         stress, own = _is_stress(case), not _is_halfway(case)
         crit = load.judge.criteria_of(stress)
@@ -310,6 +313,8 @@ def _verdict(load: _Load, point: GridPoint, net: RBFNet, *, stop: bool = True) -
                 return failures(m, name, plant.mass_kg, plant.weight_n, crit)
 
             fails += [f"{where}: {f}" for f in broken(ms[0])]
+            if case == "nominal" and name in BANDED:  # Judge.band_n's figures
+                peaks.append(ms[0]["peak_error_n"])
             if len(ms) > 1:
                 lo = ms[0]["ci95"]["peak_error_n"][0] if ms[0].get("ci95") else None
                 if name != "step" and ms[1]["peak_error_n"] is not None and (
@@ -320,7 +325,8 @@ def _verdict(load: _Load, point: GridPoint, net: RBFNet, *, stop: bool = True) -
                     corners, ms[2:], strict=True) for f in broken(m)]
             if stop and (fails or at_corners or worse):
                 return _Verdict(tuple(fails), tuple(at_corners), tuple(worse))
-    return _Verdict(tuple(fails), tuple(at_corners), tuple(worse))
+    band = np.inf if None in peaks or len(peaks) < len(BANDED) else max(peaks) / limit
+    return _Verdict(tuple(fails), tuple(at_corners), tuple(worse), band)
 
 
 SHRINK = (0.5, 0.25)  # the box's fractions tried when a corner of it breaks a criterion
@@ -383,13 +389,13 @@ def _judged(load: _Load, nets: Sequence[RBFNet], row: Mapping[str, float],
     shrunk or fixed (:func:`_checked`), the first that passes; else the one whose nominal
     band comes nearest to the limit (what the validation's "what the rig can reach" then
     reports)."""
-    point = _point_of(load, row)
-    if _verdict(load, point, net_of_row(row)).passed:
-        return dict(row), True, _nominal_band(load, point, net_of_row(row))
+    v = _verdict(load, _point_of(load, row), net_of_row(row))
+    if v.passed:
+        return dict(row), True, v.nominal_band
     for k, (i, n) in enumerate(kept.which):
         point, v = _checked(load, load.points[i], nets[n])
         if v.passed:
-            return kept.row(load, nets, k, point), True, _nominal_band(load, point, nets[n])
+            return kept.row(load, nets, k, point), True, v.nominal_band
     bands = [_nominal_band(load, load.points[i], nets[n]) for i, n in kept.which]
     best = int(np.argmin(bands))
     return kept.row(load, nets, best), False, bands[best]
