@@ -29,10 +29,13 @@ class SensorModel:
         validate(self, "sensors")
 
     def in_loop_noise(self, n: int, rng_force: np.random.Generator,
-                      rng_accel: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Force and acceleration noise for n samples, as the controller sees them."""
+                      rng_accel: np.random.Generator, rng_current: np.random.Generator
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Force, acceleration and current noise for n samples, as the controller sees
+        them (each from its own stream)."""
         return (rng_force.standard_normal(n) * self.force_noise_std_n,
-                rng_accel.standard_normal(n) * self.accel_noise_std_m_s2)
+                rng_accel.standard_normal(n) * self.accel_noise_std_m_s2,
+                rng_current.standard_normal(n) * self.current_noise_std_a)
 
     def measure(self, traces: dict[str, np.ndarray], rng: np.random.Generator) -> dict:
         """Measured copies of the recorded traces: quantised angles, noisy current."""

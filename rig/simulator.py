@@ -245,8 +245,8 @@ def simulate(plants: RigParams | Sequence[RigParams],
         jerk[j] = scenario.load_jerk(t_mid)
         fref[j] = scenario.reference(t, p.weight_n)
         if noisy:
-            fnoise[j], anoise[j] = sensors.in_loop_noise(n, rng_force, rng_accel)
-            inoise[j] = rng["current_sensor"].standard_normal(n) * sensors.current_noise_std_a
+            fnoise[j], anoise[j], inoise[j] = sensors.in_loop_noise(n, rng_force, rng_accel,
+                                                                    rng["current_sensor"])
 
     out = np.empty((n_cand, len(names), n))
     diverged = np.full(n_cand, -1, dtype=np.int64)

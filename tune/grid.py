@@ -244,6 +244,20 @@ def _learning_with_box(base: LearningSettings, rates: Mapping[str, float],
         kd_min=box["kd"][0] / ts, kd_max=box["kd"][1] / ts)
 
 
+def _margin_starts(model: LoopModel, config: ControllerConfig,
+                   axes: Mapping[str, Sequence[float]], limits: MarginLimits,
+                   fractions: Sequence[float]) -> list[PIDGains]:
+    """Starting PIDs at ``fractions`` of k_p,lim for each integral corner and derivative
+    time of the axes (none for a pair no k_p holds)."""
+    filter_s = config.pid.derivative_filter_s
+    pairs = list(itertools.product(axes["integral_corner_rad_s"], axes["derivative_time_s"]))
+    kp_lim = margin_limited_kp(model, [p[0] for p in pairs], [p[1] for p in pairs], limits,
+                               filter_s)
+    return [_pid(frac * lim, wi, td, filter_s) for (wi, td), lim in zip(pairs, kp_lim,
+                                                                      strict=True)
+            if math.isfinite(lim) for frac in fractions]
+
+
 def grid_points(model: LoopModel, config: ControllerConfig, axes: Mapping[str, Sequence[float]],
                 limits: MarginLimits) -> list[GridPoint]:
     """The grid's points for one plant: starting PIDs at fractions of k_p,lim for each
@@ -251,16 +265,10 @@ def grid_points(model: LoopModel, config: ControllerConfig, axes: Mapping[str, S
     axes (``eta_p``, ``eta_i``, ``eta_d``) and, where k_i learns, every dead zone. A
     ConfigError when no corner and derivative time of the axes keeps the margins."""
     ts = config.sample_time_s
-    filter_s = config.pid.derivative_filter_s
-    pairs = list(itertools.product(axes["integral_corner_rad_s"], axes["derivative_time_s"]))
-    kp_lim = margin_limited_kp(model, [p[0] for p in pairs], [p[1] for p in pairs], limits,
-                               filter_s)
-    if np.all(np.isnan(kp_lim)):
+    starts = _margin_starts(model, config, axes, limits, axes["kp_fraction"])
+    if not starts:
         raise ConfigError("[tune] grid: no integral corner and derivative time of the grid "
                           "keeps the [margins] limits at any k_p")
-    starts = [_pid(frac * lim, wi, td, filter_s) for (wi, td), lim in zip(pairs, kp_lim,
-                                                                        strict=True)
-              if math.isfinite(lim) for frac in axes["kp_fraction"]]
     patterns = []
     for ep, ei, ed in itertools.product(axes["eta_p"], axes["eta_i"], axes["eta_d"]):
         zones = axes["dead_zone_n"] if ei > 0 else axes["dead_zone_n"][:1]
@@ -289,13 +297,7 @@ def observer_points(model: LoopModel, plant: RigParams, config: ControllerConfig
     the observer keeps its model of ``plant`` where the plant is another, and a model that
     leads where the sensor does not lag, or the like, can turn the loop unstable)."""
     ts = config.sample_time_s
-    filter_s = config.pid.derivative_filter_s
-    pairs = list(itertools.product(axes["integral_corner_rad_s"], axes["derivative_time_s"]))
-    kp_lim = margin_limited_kp(model, [p[0] for p in pairs], [p[1] for p in pairs], limits,
-                               filter_s)
-    starts = [_pid(frac * lim, wi, td, filter_s) for (wi, td), lim in zip(pairs, kp_lim,
-                                                                        strict=True)
-              if math.isfinite(lim) for frac in axes["observer_kp_fraction"]]
+    starts = _margin_starts(model, config, axes, limits, axes["observer_kp_fraction"])
     rates = {"eta_p": 0.0, "eta_i": 0.0, "eta_d": 0.0}
 
     def fixed_learning(gains: PIDGains) -> LearningSettings:  # the box: the start itself
