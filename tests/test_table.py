@@ -38,6 +38,32 @@ def test_the_exported_table_reads_back_whole(table):
     assert list(doc["units"]) == list(COLUMNS)
 
 
+def _as_v2(doc: dict) -> dict:
+    """The table as lowg-gains/2 wrote it: no family (nor the observer's rule)."""
+    doc = copy.deepcopy(doc)
+    doc["format"] = "lowg-gains/2"
+    del doc["controller"]["family"], doc["rules"]["observer"]
+    return doc
+
+
+def test_a_lowg_gains_2_table_still_reads_as_the_papers_law(table, tmp_path):
+    # A deployed table of the format before (no family) reads and runs the RBF-PID, the
+    # same controller as its lowg-gains/3 twin; one that names a family is refused.
+    from lowg.tune.export import controller_of_row, family_of
+
+    _, doc = table
+    old = read_gains(_write(tmp_path, _as_v2(doc)), loads_kg=LOADS, sample_time_s=TS)
+    assert family_of(old) == "rbf_pid"
+    for row_old, row in zip(old["rows"], doc["rows"], strict=True):
+        a, b = controller_of_row(old, row_old), controller_of_row(doc, row)
+        assert a.observer is None
+        assert (a.gains, a.learning) == (b.gains, b.learning)
+    named = _as_v2(doc)
+    named["controller"]["family"] = "rbf_pid_observer"
+    with pytest.raises(GainsError, match="controller.family is not a key of a lowg-gains/2"):
+        read_gains(_write(tmp_path, named))
+
+
 def _rows(doc, keep):
     doc["rows"] = [r for r in doc["rows"] if r["mass_kg"] in keep]
 

@@ -97,7 +97,10 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
     for key, legal in RULE_VALUES.items():
         if ctrl.get(key) not in legal:
             raise fail(f"controller.{key} {shown(ctrl.get(key))} is not one of {', '.join(legal)}")
-    if doc["format"] != FORMATS_READ[0] and ctrl.get("family") not in FAMILIES:
+    if doc["format"] == FORMATS_READ[0]:
+        if "family" in ctrl:  # a /2 table is the paper's law: family_of reads it so
+            raise fail("controller.family is not a key of a lowg-gains/2 table")
+    elif ctrl.get("family") not in FAMILIES:
         raise fail(f"controller.family {shown(ctrl.get('family'))} is not one of "
                    f"{', '.join(FAMILIES)}")
     for key in LOOP_KEYS:
