@@ -60,7 +60,7 @@ def test_a_lowg_gains_2_table_still_reads_as_the_papers_law(table, tmp_path):
         assert (a.gains, a.learning) == (b.gains, b.learning)
     named = _as_v2(doc)
     named["controller"]["family"] = "rbf_pid_observer"
-    with pytest.raises(GainsError, match="controller.family is not a key of a lowg-gains/2"):
+    with pytest.raises(GainsError, match=r"controller\.family is not a key of a lowg-gains/2"):
         read_gains(_write(tmp_path, named))
 
 
