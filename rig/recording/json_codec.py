@@ -101,6 +101,8 @@ def _tree(leaves: list[tuple[FieldPath, bool, str | None]]) -> dict:
 
 def _getter(path: FieldPath):
     """obj -> the value at path (attributes and indexes), IndexError if out of range."""
+    if not any(isinstance(s, int) for s in path):  # attributes only: one C call
+        return operator.attrgetter(".".join(path))
     getters = [operator.itemgetter(s) if isinstance(s, int) else operator.attrgetter(s)
                for s in path]
 
@@ -156,17 +158,10 @@ class JsonDecoder:
         n = len(msgs)
         out = {}
         for text, get in self.getters.items():
-            values = np.empty(n)
-            for k, m in enumerate(msgs):
-                try:
-                    values[k] = get(m)
-                except IndexError:
-                    if text in self.want.required:
-                        raise fail(path, f"{self.topic} field {text} is out of range in the "
-                                   f"message at log time {times[k]} ns") from None
-                    values[k] = math.nan
-                except (AttributeError, TypeError):  # an optional struct left out
-                    values[k] = math.nan
+            try:  # every message has the field as a number: at C speed
+                values = np.fromiter(map(get, msgs), float, n)
+            except (IndexError, AttributeError, TypeError):  # which message, below
+                values = self._one_by_one(path, text, get, msgs, times)
             if text in self.want.required and np.isnan(values).any():
                 k = int(np.argmax(np.isnan(values)))
                 raise fail(path, f"{self.topic} field {text} is missing in the message at log "
@@ -177,6 +172,23 @@ class JsonDecoder:
         if self.stamp is not None:
             times = self._stamps(path, msgs, times)
         return times, out
+
+    def _one_by_one(self, path: Path, text: str, get, msgs: Sequence, times: np.ndarray
+                    ) -> np.ndarray:
+        """The values at ``text`` of ``msgs`` one by one: NaN where an optional field is left
+        out; a required one out of range named with its message's log time."""
+        values = np.empty(len(msgs))
+        for k, m in enumerate(msgs):
+            try:
+                values[k] = get(m)
+            except IndexError:
+                if text in self.want.required:
+                    raise fail(path, f"{self.topic} field {text} is out of range in the "
+                               f"message at log time {times[k]} ns") from None
+                values[k] = math.nan
+            except (AttributeError, TypeError):  # an optional struct left out
+                values[k] = math.nan
+        return values
 
     def _stamps(self, path: Path, msgs: Sequence, times: np.ndarray) -> np.ndarray:
         out = np.empty(len(msgs), np.int64)
