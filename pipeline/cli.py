@@ -17,7 +17,7 @@ from pathlib import Path
 import psutil
 
 from lowg.rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
-from lowg.rig.errors import ConfigError, LowgError
+from lowg.rig.errors import ConfigError, LowgError, cannot_write, write_error
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS
 from lowg.rig.jsonio import dumps
 
@@ -673,7 +673,8 @@ def _sigterm_ends_the_workers() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand. A LowgError becomes one line on stderr and its exit code (2 bad
-    input, 3 internal failure, 75 runs folder busy); SIGINT one line and 130; a closed
+    input, 3 internal failure, 74 cannot write, 75 runs folder busy); a write the file
+    system refuses (full, read-only) one line and 74; SIGINT one line and 130; a closed
     stdout 141, silently; anything else is a bug: its traceback, then one line, and 3."""
     args = _parser().parse_args(argv)
     _sigint_to_main_thread()
@@ -696,7 +697,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("lowg: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except Exception as exc:  # a bug: say so, and not with the exit status of a verdict
+    except Exception as exc:
+        if cannot_write(exc):  # a full disk, a read-only folder: the place, not lowg
+            error = write_error(exc)
+            print(f"lowg: error: {error}", file=sys.stderr)
+            return error.exit_code
+        # a bug: say so, and not with the exit status of a verdict
         traceback.print_exc()
         print(f"lowg: internal error (a bug in lowg): {type(exc).__name__}: {exc}",
               file=sys.stderr)

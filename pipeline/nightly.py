@@ -21,7 +21,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib.metadata import version
@@ -34,7 +34,7 @@ from lowg.identify.result import describe_plant, read_identified, relative_half_
 from lowg.identify.run import IdentifyError, identify, write_outputs
 from lowg.reports.validate import reach_lines, validate_gains
 from lowg.rig.atomic import atomic_write
-from lowg.rig.errors import LowgError
+from lowg.rig.errors import LowgError, cannot_write, write_error
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
 from lowg.rig.jsonio import write_json
 from lowg.rig.recording import content_sha256, find_recordings, read_recording
@@ -259,11 +259,20 @@ def _intervals(identified: dict | None) -> dict[str, list[float]]:
             if v.get("identified") and v.get("ci95")}
 
 
+class _LogFile(logging.FileHandler):
+    """The run's log.txt. A line the disk refuses is lost, not a traceback on the terminal:
+    the error that follows names the write and what the night had done."""
+
+    def handleError(self, record: logging.LogRecord) -> None:
+        if not cannot_write(sys.exc_info()[1]):
+            super().handleError(record)
+
+
 def _logger(path: Path) -> logging.Logger:
     log = logging.getLogger(f"lowg.nightly.{path.parent.name}")
     log.setLevel(logging.INFO)
     log.propagate = False
-    handler = logging.FileHandler(path)
+    handler = _LogFile(path)
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
     log.addHandler(handler)
     return log
@@ -294,16 +303,20 @@ def run_nightly(runs_dir: Path, *, logs: Path | None = None,
         except BaseException as exc:
             if isinstance(exc, LowgError):
                 log.error("%s", exc)
+            elif cannot_write(exc):  # open_runs names it with what the night had done
+                log.error("%s", write_error(exc, runs.done))
             elif isinstance(exc, KeyboardInterrupt):
                 log.error("interrupted (SIGINT)")
             else:
                 log.exception("internal error")
-            if work.exists():  # not yet committed
-                runs.fail(work)
+            if work.exists():  # not yet committed; on a read-only store the next night
+                with suppress(OSError):  # closes it
+                    runs.fail(work)
             raise
         finally:
             for h in list(log.handlers):
-                h.close()
+                with suppress(OSError):  # its last lines on a full disk: lost, not raised
+                    h.close()
                 log.removeHandler(h)
 
 

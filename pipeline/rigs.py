@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from lowg.rig.errors import ConfigError, LowgError
+from lowg.rig.errors import ConfigError, LowgError, WriteError
 from lowg.rig.ids import is_rig_id
 from lowg.rig.recording import read_topics
 from lowg.rig.recording.identity import rig_facts
@@ -31,8 +31,8 @@ __all__ = ["SEVERITY", "RigNight", "rig_configs", "rig_of", "rig_stores",
            "rollback", "run_rigs", "worst"]
 
 # Exit statuses, the worst first: a night's status is the worst of its rigs' (interrupted,
-# internal failure, bad input, validation failed, needs review, busy, deployed).
-SEVERITY = (130, 3, 2, 1, 4, 75, 0)
+# internal failure, cannot write, bad input, validation failed, needs review, busy, deployed).
+SEVERITY = (130, 3, WriteError.exit_code, 2, 1, 4, 75, 0)
 _LOCK = "nightly.lock"  # every runs folder a nightly or rollback opened has it
 
 

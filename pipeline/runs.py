@@ -42,7 +42,8 @@ from pathlib import Path
 
 from lowg.identify.result import read_identified
 from lowg.reports.validate import FORMATS_READ as VALIDATION_FORMATS
-from lowg.rig.errors import LowgError, shown
+from lowg.rig.atomic import writing
+from lowg.rig.errors import LowgError, WriteError, cannot_write, shown, write_error
 from lowg.rig.ids import is_run_id
 from lowg.rig.jsonio import read_json, write_json
 from lowg.tune.table import read_gains
@@ -63,6 +64,9 @@ MARK = "deployed.json"  # beside a deployed table: the run and verdict that let 
 # failed, needs review (passed validation, stopped by a review gate).
 EXIT_STATUS = {"passed": 0, "validation failed": 1, "needs review": 4}
 _WORK = re.compile(r"\d{8}T\d{6}Z-\d+(-\d+)?\.partial")  # a nightly's work folder
+# SQLite's primary result codes of a write the file system refused.
+_SQLITE_CANNOT_WRITE = frozenset({sqlite3.SQLITE_READONLY, sqlite3.SQLITE_IOERR,
+                                  sqlite3.SQLITE_FULL, sqlite3.SQLITE_CANTOPEN})
 _SCHEMA_VERSION = 2  # PRAGMA user_version of history.sqlite; another is rebuilt from the runs
 _SCHEMA = ("CREATE TABLE IF NOT EXISTS runs (run_id TEXT PRIMARY KEY, created_at TEXT NOT "
            "NULL, passed INTEGER NOT NULL, deployed INTEGER NOT NULL, status TEXT NOT NULL, "
@@ -228,6 +232,8 @@ class Runs:
         self.path, self.rig_id = path, rig_id
         self.recovered: list[str] = []  # what was found and done on opening, one line each
         self.deployed_table: dict | None = None  # the deployed gains.json, when intact
+        self.done = "the deployed table unchanged"  # what this night changed so far: an
+        # error that stops it says so (a full disk after the link's swap, say)
         self._now = datetime.now(UTC)
         self._stamp = self._now.strftime("%Y%m%dT%H%M%SZ")
 
@@ -267,6 +273,7 @@ class Runs:
         with _sigint_deferred():
             final = self.path / run["run_id"]
             os.replace(work, final)
+            self.done = f"run {final.name} kept, the deployed table unchanged"
             kill_point("finished")
             deploy = run["verdict"]["status"] == "passed"
             if deploy:
@@ -353,9 +360,10 @@ class Runs:
         tmp_dir = self.path / f".deployed-{folder.name}.tmp"
         tmp_dir.mkdir()
         for name in TABLE_FILES:
-            shutil.copy2(folder / "tune" / name, tmp_dir / name)
-            with (tmp_dir / name).open("rb") as fh:
-                os.fsync(fh.fileno())
+            with writing(target / name):
+                shutil.copy2(folder / "tune" / name, tmp_dir / name)
+                with (tmp_dir / name).open("rb") as fh:
+                    os.fsync(fh.fileno())
         write_json(tmp_dir / MARK, deployment_mark(run, table))
         os.replace(tmp_dir, target)
         return target
@@ -371,6 +379,7 @@ class Runs:
         tmp_link = self.path / f".{target.name}.link"
         tmp_link.symlink_to(target.name)
         os.replace(tmp_link, self.link)
+        self.done = f"the table of run {target.name.removeprefix('deployed-')} deployed"
         return before
 
     def _deploy(self, folder: Path) -> None:
@@ -397,12 +406,21 @@ class Runs:
         self._record(history_row(self.path / run_id))
 
     def _record(self, row: dict) -> None:
-        with closing(sqlite3.connect(self.path / "history.sqlite")) as con, con:
-            con.execute(_SCHEMA)
-            con.execute(f"PRAGMA user_version = {_SCHEMA_VERSION}")
-            con.execute(f"INSERT OR REPLACE INTO runs VALUES ({', '.join('?' * len(_COLUMNS))})",
-                        [json.dumps(row[k], allow_nan=False) if k in _JSON else
-                         int(row[k]) if k in _FLAGS else row[k] for k in _COLUMNS])
+        """The run's row into history.sqlite; a WriteError naming it if the disk refuses
+        (SQLite's "database or disk is full", a read-only file system)."""
+        db = self.path / "history.sqlite"
+        try:
+            with closing(sqlite3.connect(db)) as con, con:
+                con.execute(_SCHEMA)
+                con.execute(f"PRAGMA user_version = {_SCHEMA_VERSION}")
+                con.execute(f"INSERT OR REPLACE INTO runs VALUES "
+                            f"({', '.join('?' * len(_COLUMNS))})",
+                            [json.dumps(row[k], allow_nan=False) if k in _JSON else
+                             int(row[k]) if k in _FLAGS else row[k] for k in _COLUMNS])
+        except sqlite3.OperationalError as exc:
+            if exc.sqlite_errorcode & 0xFF not in _SQLITE_CANNOT_WRITE:
+                raise
+            raise WriteError(f"{db}: cannot write ({exc}); {self.done}") from None
 
     # -- recovery on opening ---------------------------------------------------------
 
@@ -597,7 +615,8 @@ def _sigint_deferred() -> Iterator[None]:
 def _locked(path: Path) -> Iterator[None]:
     """Hold ``path`` with flock for the block: released when the block ends or the process
     dies, so a killed run never blocks the next."""
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    with writing(path):
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -605,9 +624,10 @@ def _locked(path: Path) -> Iterator[None]:
             holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "starting"
             raise RunsBusyError(f"{path.parent}: another nightly is running on this runs "
                                 f"folder ({holder}); try again when it has ended") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()} since "
-                      f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}\n".encode(), 0)
+        with writing(path):
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()} since "
+                          f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}\n".encode(), 0)
         yield
     finally:
         os.close(fd)
@@ -616,14 +636,23 @@ def _locked(path: Path) -> Iterator[None]:
 @contextlib.contextmanager
 def open_runs(path: str | Path, rig_id: str) -> Iterator[Runs]:
     """The runs folder of rig ``rig_id`` at ``path`` (made if absent), locked and recovered,
-    for one nightly or rollback."""
+    for one nightly or rollback. A write the file system refuses, there or in the block (a
+    full disk, a read-only store), ends it with a WriteError naming the file and what the
+    night had changed (:attr:`Runs.done`)."""
     path = out_folder(path)
+    runs = Runs(path, rig_id)
     try:
-        path.mkdir(parents=True, exist_ok=True)
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            if cannot_write(exc):
+                raise
+            raise LowgError(f"{path}: cannot be made ({exc.strerror})") from None
+        with _locked(path / "nightly.lock"):
+            runs._refuse_another_rig()
+            runs._recover()
+            yield runs
     except OSError as exc:
-        raise LowgError(f"{path}: cannot be made ({exc.strerror})") from None
-    with _locked(path / "nightly.lock"):
-        runs = Runs(path, rig_id)
-        runs._refuse_another_rig()
-        runs._recover()
-        yield runs
+        if not cannot_write(exc):
+            raise
+        raise write_error(exc, runs.done) from None

@@ -7,21 +7,37 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_write"]
+from .errors import cannot_write
+
+__all__ = ["atomic_write", "writing"]
+
+
+@contextlib.contextmanager
+def writing(path: Path) -> Iterator[None]:
+    """A write the file system refuses (:func:`cannot_write`) raised as an OSError naming
+    ``path``: a write's own error names no file, mkstemp's the temporary one."""
+    try:
+        yield
+    except OSError as exc:
+        if not cannot_write(exc):
+            raise
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
 
 
 @contextlib.contextmanager
 def atomic_write(path: str | Path) -> Iterator[BinaryIO]:
     """Open a temporary file for writing; on success it replaces ``path`` in one rename.
 
-    On any error the temporary file is removed and ``path`` is left as it was. The file
-    gets the usual permissions (0666 less the umask), not mkstemp's 0600.
+    On any error the temporary file is removed and ``path`` is left as it was; a write the
+    file system refuses (full, read-only) is an OSError naming ``path``, not the temporary
+    file. The file gets the usual permissions (0666 less the umask), not mkstemp's 0600.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    with writing(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with writing(path), os.fdopen(fd, "wb") as fh:
             yield fh
             fh.flush()
             os.fsync(fh.fileno())

@@ -1,6 +1,9 @@
 """The error hierarchy of lowg: one root, subclasses that also refine a builtin."""
 
-__all__ = ["ConfigError", "LowgError", "SimulationError", "shown"]
+import errno
+
+__all__ = ["CANNOT_WRITE", "ConfigError", "LowgError", "SimulationError", "WriteError",
+           "cannot_write", "shown", "write_error"]
 
 
 class LowgError(Exception):
@@ -15,6 +18,31 @@ class ConfigError(LowgError, ValueError):
 
 class SimulationError(LowgError, ValueError):
     """A simulation was asked for with inputs that do not fit together."""
+
+
+class WriteError(LowgError):
+    """A file or folder lowg must write could not be written: a full disk or quota, a
+    read-only file system, no permission. Exit status 74 (EX_IOERR of sysexits.h): the
+    input is not at fault, the place it goes is (docs/nightly.md, exit statuses)."""
+
+    exit_code = 74
+
+
+# The errno values that say the place is at fault, not the data: full, read-only, refused.
+CANNOT_WRITE = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM,
+                          errno.EFBIG})
+
+
+def cannot_write(exc: BaseException) -> bool:
+    """Whether ``exc`` is a write the file system refused (:data:`CANNOT_WRITE`)."""
+    return isinstance(exc, OSError) and exc.errno in CANNOT_WRITE
+
+
+def write_error(exc: OSError, done: str = "") -> WriteError:
+    """The one line of a refused write: the path, the cause, and ``done``, what the
+    command had changed before it (the deployed table, say)."""
+    where = exc.filename if exc.filename is not None else "a file"
+    return WriteError(f"{where}: cannot write ({exc.strerror})" + (f"; {done}" if done else ""))
 
 
 def shown(value: object, limit: int = 60) -> str:

@@ -650,3 +650,105 @@ def test_an_identified_value_the_rig_cannot_have_names_its_file(runs, tmp_path):
     one_line(done, 2, f"lowg: error: {identified}: a value the rig cannot have: [loop] "
                        "delay_periods = 1e+308 is outside 0..10")
     assert not (tmp_path / "validated").exists()
+
+
+# -- a full disk, a read-only store (issue 23 item 8) ----------------------------------------
+
+def _namespaces() -> bool:
+    try:
+        return subprocess.run(["unshare", "-rm", "true"], capture_output=True,
+                              timeout=30).returncode == 0
+    except (OSError, subprocess.SubprocessError):
+        return False
+
+
+needs_namespaces = pytest.mark.skipif(not _namespaces(), reason="no user namespaces here "
+                                      "(unshare -rm): no tmpfs or read-only mount to test on")
+
+
+def _lowg_in(setup: str, *args: str, after: str = "true") -> subprocess.CompletedProcess:
+    """``lowg ARGS`` after the shell commands ``setup``, then ``after``, in a user and mount
+    namespace of its own (unshare -rm), where ``setup`` may mount a tmpfs or a read-only
+    bind that nothing outside sees; lowg's exit status and output."""
+    script = f'{setup} || exit 99; "$@"; code=$?; {after}; exit $code'
+    done = subprocess.run(["unshare", "-rm", "sh", "-c", script, "sh", sys.executable, "-m",
+                           "lowg", *args], capture_output=True, text=True, timeout=900)
+    assert done.returncode != 99, done.stderr
+    return done
+
+
+@needs_namespaces
+def test_a_read_only_runs_folder_is_one_line_exit_74_for_nightly_and_rollback(runs, base, tiny,
+                                                                              capsys):
+    before = _tree_bytes(runs / "deployed")
+    ro = f'mount --bind "{runs}" "{runs}" && mount -o remount,bind,ro "{runs}"'
+    for args in (_nightly(runs, base[1], tiny), ["rollback", "--runs", str(runs.parent)]):
+        one_line(_lowg_in(ro, *args), 74, f"lowg: error: {runs / 'nightly.lock'}: cannot write "
+                 "(Read-only file system); the deployed table unchanged")
+    assert _tree_bytes(runs / "deployed") == before
+    _night(runs, base[1], tiny, capsys)
+    _consistent(runs)
+
+
+@needs_namespaces
+def test_a_full_disk_is_one_line_exit_74_and_nothing_deployed(runs, base, tiny, capsys,
+                                                              tmp_path):
+    # The runs folder on a tmpfs filled to its last byte: the night stops at its first
+    # write, says which and that nothing was deployed; with the space back (the folder
+    # copied out), the next night succeeds.
+    before = _tree_bytes(runs / "deployed")
+    disk, out = tmp_path / "disk", tmp_path / "out"
+    disk.mkdir()
+    out.mkdir()
+    fill = (f'mount -t tmpfs -o size=96m tmpfs "{disk}" && cp -a "{runs}" "{disk}/" && '
+            f'{{ dd if=/dev/zero of="{disk}/filler" bs=1M 2>/dev/null; true; }}')
+    done = _lowg_in(fill, *_nightly(disk / RIG, base[1], tiny),
+                    after=f'rm "{disk}/filler"; cp -a "{disk}/{RIG}" "{out}/"')
+    one_line(done, 74, "lowg: error: ")
+    assert re.fullmatch(rf"lowg: error: {re.escape(str(disk))}/\S+: cannot write \(No space "
+                        r"left on device\); the deployed table unchanged\n", done.stderr)
+    assert _tree_bytes(out / RIG / "deployed") == before
+    _night(out / RIG, base[1], tiny, capsys)
+    _consistent(out / RIG)
+
+
+def test_a_file_too_large_at_the_report_says_the_table_was_deployed(runs, base, tiny, capsys):
+    # The report's first write of the runs folder's plotly.js (4.8 MB) beyond a 3 MiB file
+    # size limit (EFBIG, as a quota would refuse it): after the deploy and its record, so
+    # the line says the table is deployed; the next night renders the missing report.
+    shutil.rmtree(runs / ASSETS)
+
+    def limited() -> None:
+        import resource
+        resource.setrlimit(resource.RLIMIT_FSIZE, (3 << 20, 3 << 20))
+
+    started = subprocess.run([sys.executable, "-m", "lowg", *_nightly(runs, base[1], tiny)],
+                             capture_output=True, text=True, timeout=900, preexec_fn=limited)
+    history = read_history(runs)
+    one_line(started, 74, f"lowg: error: {runs / ASSETS}/plotly-")
+    assert started.stderr.endswith(f": cannot write (File too large); the table of run "
+                                   f"{history[-1]['run_id']} deployed\n")
+    assert history[-1]["deployed"]
+    assert os.readlink(runs / "deployed") == f"deployed-{history[-1]['run_id']}"
+    _, warnings = _night(runs, base[1], tiny, capsys)
+    assert any("no report.html" in w for w in warnings), warnings
+    _consistent(runs)
+
+
+@needs_namespaces
+def test_a_read_only_history_is_named_and_the_next_night_records_the_deploy(runs, base, tiny,
+                                                                            capsys):
+    # SQLite's "attempt to write a readonly database" (its "database or disk is full"
+    # alike) after the link's swap: one line, exit 74, the deployed run named; the next
+    # night completes the record.
+    db = runs / "history.sqlite"
+    done = _lowg_in(f'mount --bind "{db}" "{db}" && mount -o remount,bind,ro "{db}"',
+                    *_nightly(runs, base[1], tiny))
+    one_line(done, 74, f"lowg: error: {db}: cannot write (attempt to write a readonly "
+                       "database); the table of run ")
+    deployed = os.readlink(runs / "deployed").removeprefix("deployed-")
+    assert done.stderr.endswith(f"the table of run {deployed} deployed\n")
+    assert deployed not in {h["run_id"] for h in read_history(runs)}
+    _, warnings = _night(runs, base[1], tiny, capsys)
+    assert any(deployed in w and "recorded now" in w for w in warnings), warnings
+    _consistent(runs)
