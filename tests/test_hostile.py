@@ -6,7 +6,6 @@ import json
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -29,21 +28,22 @@ def _lowg(*args: str, cwd: Path) -> subprocess.CompletedProcess:
                           text=True, cwd=cwd, check=False)
 
 
-# Runs lowg as its child and writes that child's peak memory (kB) to a file: the peak of
-# this lowg alone (this process's own children's peak would count every earlier test's).
+# Runs lowg as its child and writes that child's peak memory (kB) and processor time (s)
+# to a file: this lowg's alone (this process's own children's would count every earlier
+# test's). Processor time, not wall time: what the input costs, whatever else the machine
+# runs beside the test (the suite runs on two workers).
 _MEASURED = ("import resource, subprocess, sys; done = subprocess.run(sys.argv[2:]); "
-             "open(sys.argv[1], 'w').write(str(resource.getrusage("
-             "resource.RUSAGE_CHILDREN).ru_maxrss)); sys.exit(done.returncode)")
+             "u = resource.getrusage(resource.RUSAGE_CHILDREN); "
+             "open(sys.argv[1], 'w').write(f'{u.ru_maxrss} {u.ru_utime + u.ru_stime}'); "
+             "sys.exit(done.returncode)")
 
 
 def _measured(*args: str, cwd: Path) -> tuple[subprocess.CompletedProcess, float, float]:
-    """``lowg ARGS``: its result, wall time (s) and peak resident memory (MB)."""
+    """``lowg ARGS``: its result, processor time (s) and peak resident memory (MB)."""
     peak = cwd / "peak_kb.txt"
-    t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", _MEASURED, str(peak), sys.executable, "-m",
                            "lowg", *args], capture_output=True, text=True, cwd=cwd, check=False)
-    seconds = time.perf_counter() - t0
-    kb = float(peak.read_text())
+    kb, seconds = map(float, peak.read_text().split())
     peak.unlink()
     return done, seconds, kb / 1024
 
@@ -214,8 +214,8 @@ def test_a_table_of_thousands_of_rows_is_refused_at_once(table, tmp_path):
     many["content_sha256"] = content_sha256(many)
     gains = tmp_path / "gains.json"
     gains.write_text(json.dumps(many))
-    t0 = time.perf_counter()
-    done = _lowg("firmware", "--gains", str(gains), "--out", str(tmp_path / "fw"), cwd=tmp_path)
-    assert time.perf_counter() - t0 < 5.0
+    done, seconds, _ = _measured("firmware", "--gains", str(gains), "--out",
+                                 str(tmp_path / "fw"), cwd=tmp_path)
+    assert seconds < 5.0
     one_line(done, 2, f"lowg: error: {gains}: rows holds 2000 rows, more than a table of at "
                        "most 100 loads")
