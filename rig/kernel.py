@@ -360,9 +360,11 @@ def run_batch(ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs, 
     plant step). obs: each candidate's observer, (N, NO + NM, NO + 10) (zeros where it has
     none); inoise: the current sensor's noise (N, 0) without sensors."""
     for j in numba.prange(pp.shape[0]):
-        _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs, x0,
-                 stuck0, u0, accel, jerk, fref, uplay, ripple, fnoise, anoise, inoise, ts,
-                 n_sub, k_static, braked, div_n, slot, out, diverged)
+        # j as int64: the parallel loop's own index is unsigned, and a second signature of
+        # _run_one would be compiled for it (15 s of a first run's 52)
+        _run_one(np.int64(j), ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w,
+                 obs, x0, stuck0, u0, accel, jerk, fref, uplay, ripple, fnoise, anoise, inoise,
+                 ts, n_sub, k_static, braked, div_n, slot, out, diverged)
 
 
 @numba.njit(cache=True, parallel=True)

@@ -31,12 +31,13 @@ def test_a_task_that_kills_its_worker_is_named():
 def test_on_dask_a_task_that_kills_its_worker_is_named_by_the_time_limit(dask_cluster):
     # Dask retries the task on other workers until it gives up, and joblib's dask backend
     # then waits forever: the time limit ends it, with the task named.
-    with Workers(1, 3.0, scheduler=dask_cluster.scheduler_address) as workers:
-        assert workers.n_jobs == 2
+    with Workers(1, 60.0, scheduler=dask_cluster.scheduler_address) as workers:
+        assert workers.n_jobs == 2  # a generous limit: the workers' first tasks import lowg
         assert workers.run(_tasks()) == [k * k for k in range(6)]
-        with pytest.raises(TaskError, match=r"load 20 kg: part 2/6.* killed its worker or ran "
-                                            r"past task_timeout_s = 3 s"):
-            workers.run(_tasks(crash_at=1))
+    with Workers(1, 3.0, scheduler=dask_cluster.scheduler_address) as workers, \
+            pytest.raises(TaskError, match=r"load 20 kg: part 2/6.* killed its worker or ran "
+                                           r"past task_timeout_s = 3 s"):
+        workers.run(_tasks(crash_at=1))
 
 
 def test_an_unreachable_scheduler_is_one_clear_error():
