@@ -18,7 +18,6 @@ slope, unless the day disagrees with it (then held at the nearest load seen).
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.signal
 
 from lowg.rig._fields import param, validate
 from lowg.rig.recording import Recording
@@ -97,6 +96,7 @@ def _filtered(r: Recording, s: BufferSettings, force_lag_s: float
     """[(L G th)'', (L G th)', L G th], L F_m and the time of one excitation, filter
     start-up cut; G the force sensor's lag, through which F_m = G F shows the buffer's
     F = T_p + J_h th'' + eta_h th' + K_h th (so L F_m = T_p + J_h (L G th)'' + ...)."""
+    import scipy.signal  # 1 s to import: only where it is used
     ts = r.sample_time_s
     sos = scipy.signal.butter(4, s.filter_hz, fs=1 / ts, output="sos")
     th = scipy.signal.sosfiltfilt(sos, first_order_lag(r.data["rod_angle_rad"].to_numpy(),

@@ -17,7 +17,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.stats
 
 from .result import Estimate
 
@@ -53,6 +52,7 @@ def fit_line(knots_kg: Sequence[float], values: np.ndarray, cov: np.ndarray
              ) -> tuple[float, float, float | None]:
     """The weighted line through per-load estimates: its slope per kg, the slope's
     variance, and the p-value of the line holding them (None for two loads)."""
+    import scipy.stats  # 0.6 s to import: only where it is used
     m = np.asarray(knots_kg, float)
     coef, c_cov, chi = _gls(np.column_stack([np.ones(len(m)), m]), values, cov)
     p = float(scipy.stats.chi2.sf(chi, len(m) - 2)) if len(m) > 2 else None
@@ -63,6 +63,7 @@ def choose_kind(knots_kg: Sequence[float], values: np.ndarray, cov: np.ndarray, 
                 allow_linear: bool = True) -> tuple[str, dict]:
     """pooled, linear or per_load, from per-load estimates and their covariance; and the
     tests' p-values (``equal_p``: the loads agree; ``linear_p``: a line holds them)."""
+    import scipy.stats  # 0.6 s to import: only where it is used
     m = np.asarray(knots_kg, float)
     k = len(m)
     if k < 2:

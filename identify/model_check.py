@@ -33,7 +33,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-import scipy.stats
 
 from lowg.rig import Controller, PIDGains, RigConfig, simulate
 from lowg.rig._fields import param, validate
@@ -130,6 +129,7 @@ def _blocks(x: np.ndarray, size: int) -> np.ndarray:
 def residual_tests(trace: dict, s: CheckSettings, sample_time_s: float) -> dict:
     """Ljung-Box whiteness of the drum speed's error and its correlation with the voltage's
     increments, over ``max_lag`` lags of the ``decimate_s`` averages: p-values."""
+    import scipy.stats  # 0.6 s to import: only where it is used
     size = max(1, round(s.decimate_s / sample_time_s))
     e = _blocks(trace["speed_recorded_rad_s"] - trace["speed_predicted_rad_s"], size)
     du = _blocks(np.diff(trace["voltage_v"], prepend=trace["voltage_v"][0]), size)

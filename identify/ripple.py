@@ -21,8 +21,6 @@ import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.signal
-import scipy.stats
 
 from lowg.rig._fields import param, validate
 from lowg.rig.errors import ConfigError
@@ -54,6 +52,7 @@ class RippleSettings:
 def welch_relative_variance(n: int, nperseg: int, bins: np.ndarray) -> float:
     """Relative variance of scipy's Welch estimate (Hann, half overlap) of a white noise
     from n samples, averaged over the frequency bins ``bins`` (indices)."""
+    import scipy.signal  # 1 s to import: only where it is used
     step = nperseg - nperseg // 2
     k = (n - nperseg) // step + 1
     w = scipy.signal.get_window("hann", nperseg)
@@ -83,6 +82,7 @@ class _Band:
 
     def estimates(self, sample_time_s: float, sources: tuple[str, ...]) -> dict[str, Estimate]:
         """Noise power and std with chi-squared 95 % intervals."""
+        import scipy.stats  # 0.6 s to import: only where it is used
         dof = 2.0 / self.relvar
         lo, hi = (self.power * dof / scipy.stats.chi2.ppf(q, dof) for q in (0.975, 0.025))
         std = [float(np.sqrt(v / sample_time_s)) for v in (self.power, lo, hi)]
@@ -98,6 +98,7 @@ UNITS = ("(N m)^2 s", "N m")
 
 def _band(pieces: list[np.ndarray], s: RippleSettings, ts: float) -> _Band | None:
     """The noise power of these stretches of noise (those long enough for a segment)."""
+    import scipy.signal  # 1 s to import: only where it is used
     nper = round(s.welch_segment_s / ts)
     pieces = [x for x in pieces if len(x) >= nper]
     if not pieces:

@@ -19,8 +19,6 @@ coefficients.
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.signal
-import scipy.stats
 
 __all__ = ["Fit", "correlation_window", "derivative", "first_order_lag", "fit_linear",
            "segments"]
@@ -28,6 +26,7 @@ __all__ = ["Fit", "correlation_window", "derivative", "first_order_lag", "fit_li
 
 def derivative(x: np.ndarray, dt_s: float, order: int, window_s: float) -> np.ndarray:
     """The ``order``-th time derivative of x, Savitzky-Golay (cubic) over window_s."""
+    import scipy.signal  # 1 s to import: only where it is used
     n = max(5, round(window_s / dt_s) | 1)
     return scipy.signal.savgol_filter(x, n, 3, deriv=order, delta=dt_s, mode="interp")
 
@@ -35,6 +34,7 @@ def derivative(x: np.ndarray, dt_s: float, order: int, window_s: float) -> np.nd
 def first_order_lag(x: np.ndarray, lag_s: float, dt_s: float) -> np.ndarray:
     """x through T y' = x - y, sampled exactly for x linear between its samples (first-order
     hold): y(k+1) = a y(k) + b0 x(k) + b1 x(k+1), a = e^{-dt/T}. Starts at rest at x(0)."""
+    import scipy.signal  # 1 s to import: only where it is used
     if lag_s == 0:
         return np.asarray(x, dtype=float)
     a = np.exp(-dt_s / lag_s)
@@ -94,6 +94,7 @@ def fit_linear(x: np.ndarray, y: np.ndarray, *, block: int, huber: float | None 
     Solved by the normal equations: z'x once, and per Huber step only the few samples
     whose weight is below 1 change it (z' W x = z'x - z_d' (1 - w_d) x_d).
     """
+    import scipy.stats  # 0.6 s to import: only where it is used
     z = x if instruments is None else instruments
     n, p = x.shape
     ztx, zty = z.T @ x, z.T @ y

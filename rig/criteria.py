@@ -25,7 +25,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.stats
 
 from .metrics import settling_time_s, steady_error
 
@@ -84,6 +83,7 @@ def case_statistics(runs: Sequence[Mapping[str, float | None]], quantile: float
     from the binomial law; None where the realisations cannot bound it: with 32 of them the
     95th percentile has no upper bound below the largest); ``realisations`` and how many
     ``diverged``. Any divergence: every figure None."""
+    import scipy.stats  # 0.6 s to import: only where it is used
     n = len(runs)
     diverged = sum(r["rms_error_n"] is None for r in runs)
     out: dict = {"realisations": n, "diverged": diverged, "quantile": quantile}
