@@ -177,3 +177,9 @@ def test_the_family_kept_is_the_one_the_judge_passes_then_the_narrowest():
     assert best([passing, (True, 0.95)], [passing, (True, 0.7)]) == "rbf_pid_observer"
     assert best([failing, (False, 1.2)], [failing, (False, 1.1)]) == "rbf_pid_observer"
     assert best([passing, passing], [passing, passing]) == "rbf_pid"  # a tie: the first
+
+
+def test_a_first_screen_narrower_than_the_finalists_is_refused(cfg):
+    with pytest.raises(ConfigError, match=r"\[tune\] screen_first_keep = 8 is below "
+                                          r"screen_keep = 16"):
+        dataclasses.replace(cfg.tune, screen_first_keep=8, screen_keep=16)

@@ -14,9 +14,11 @@ Results do not depend on the thread count: candidates are simulated independentl
 """
 
 import contextlib
+import logging
 import multiprocessing
 import os
 import tempfile
+import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +31,8 @@ from joblib.externals.loky.process_executor import TerminatedWorkerError
 from lowg.rig.errors import LowgError
 
 __all__ = ["Progress", "Task", "TaskError", "Workers"]
+
+log = logging.getLogger(__name__)
 
 
 class TaskError(LowgError, RuntimeError):
@@ -55,12 +59,16 @@ class Progress(Protocol):
     def done(self, name: str) -> None: ...
 
 
-def _marked(marks: str, i: int, threads: int, fn: Callable, args: tuple) -> tuple[int, Any]:
-    """Run task i on ``threads`` kernel threads, leaving a mark when it starts."""
+def _marked(marks: str, i: int, threads: int, fn: Callable, args: tuple
+            ) -> tuple[int, Any, float]:
+    """Run task i on ``threads`` kernel threads, leaving a mark when it starts; its result
+    and its time (s)."""
     if os.path.isdir(marks):
         Path(marks, f"{i}.started").touch()
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-    return i, fn(*args)
+    t0 = time.perf_counter()
+    value = fn(*args)
+    return i, value, time.perf_counter() - t0
 
 
 class Workers:
@@ -106,6 +114,8 @@ class Workers:
         cores = os.cpu_count() or 1
         threads = cores if in_process else 1 if self._client else max(1, cores // self.n_jobs)
         results: dict[int, Any] = {}
+        seconds = [0.0] * len(tasks)
+        t0 = time.perf_counter()
         with tempfile.TemporaryDirectory(prefix="lowg-tasks-") as marks:
             calls = (joblib.delayed(_marked)(marks, i, threads, t.fn, t.args)
                      for i, t in enumerate(tasks))
@@ -115,12 +125,17 @@ class Workers:
                     run = joblib.Parallel(n_jobs=-1 if self._client else self.n_jobs,
                                           timeout=None if in_process else self.timeout_s,
                                           return_as="generator_unordered")
-                    for i, value in run(calls):
+                    for i, value, seconds[i] in run(calls):
                         results[i] = value
                         if self.progress is not None:
                             self.progress.done(tasks[i].name)
             except (TerminatedWorkerError, TimeoutError, multiprocessing.TimeoutError) as exc:
                 raise self._error(tasks, results, Path(marks), exc) from None
+        if tasks:  # lowg -v: where the time goes
+            slowest = max(range(len(tasks)), key=seconds.__getitem__)
+            log.info("%d tasks in %.1f s on %d workers (%.1f s of work; the slowest %s, "
+                     "%.1f s)", len(tasks), time.perf_counter() - t0, self.n_jobs,
+                     sum(seconds), tasks[slowest].name, seconds[slowest])
         return [results[i] for i in range(len(tasks))]
 
     def _error(self, tasks: Sequence[Task], results: dict, marks: Path,

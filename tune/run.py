@@ -99,6 +99,7 @@ class TuneSettings:
     grid_observer_gain: tuple[float, ...] = param(lo=0.0, lo_open=True, hi=1.0)
     grid_observer_lead: tuple[float, ...] = param(lo=0.0, hi=100.0, unit="periods")
     screen_keep: int = param(lo=1, hi=10**6)
+    screen_first_keep: int = param(lo=1, hi=10**6)
     final_checks: int = param(lo=1, hi=10**4)
     check_realisations: int = param(lo=1, hi=10**4)
     task_candidates: int = param(lo=1, hi=10**6)
@@ -111,6 +112,10 @@ class TuneSettings:
                      "grid_observer_gain", "grid_observer_lead"):
             if not getattr(self, name):
                 raise ConfigError(f"[tune] {name} is empty")
+        if self.screen_first_keep < self.screen_keep:
+            raise ConfigError(f"[tune] screen_first_keep = {self.screen_first_keep} is below "
+                              f"screen_keep = {self.screen_keep}: the finalists are chosen "
+                              "among the candidates scored on every seed")
         unknown = [f for f in self.families if f not in FAMILIES]
         if unknown or len(set(self.families)) != len(self.families):
             raise ConfigError(f"[tune] families = {list(self.families)}: each of "
@@ -262,14 +267,55 @@ def _colony_net(load: _Load) -> RBFNet:
     return net
 
 
-def _screen(load: _Load, nets: Sequence[RBFNet], which: Sequence[tuple[int, int]]
-            ) -> np.ndarray:
-    """Screening scores of some (point, net) candidates on the nominal plant, every
-    objective seed: the paper's case. (On one seed the ripple's extremes, which set the
-    peaks, ranked PIDs of nearly equal merit by the noise: docs/tune.md.)"""
+def _screen(load: _Load, nets: Sequence[RBFNet], which: Sequence[tuple[int, int]],
+            first: bool) -> np.ndarray:
+    """Screening scores of some (point, net) candidates on the nominal plant in the paper's
+    case: on the first objective seed (``first``), or the mean over the others."""
     _, seeds = load.draws()
-    return load.case_score(load.plant, load.candidates(nets, which), seeds[1:], ("paper",),
-                           judged=False)[0]
+    return load.case_score(load.plant, load.candidates(nets, which),
+                           seeds[1:2] if first else seeds[2:], ("paper",), judged=False)[0]
+
+
+def _screen_scores(workers: Workers, loads: Sequence[_Load], nets: Sequence[Sequence[RBFNet]],
+                   progress: Progress | None) -> list[np.ndarray]:
+    """Each load's screen (:meth:`_Load.screened`), scored over every objective seed (one
+    seed ranked PIDs of nearly equal merit by the noise: docs/tune.md): every candidate on
+    the first seed, the best ``screen_first_keep`` of them on the others too, their mean
+    over all the seeds; the rest keep +inf (out)."""
+    which = [d.screened(n) for d, n in zip(loads, nets, strict=True)]
+    firsts = _scored(workers, loads, nets, which, True, progress)
+    k = loads[0].s.objective_seeds if loads else 1
+    if k == 1:
+        return firsts
+    best = [finalists(f, d.s.screen_first_keep) for d, f in zip(loads, firsts, strict=True)]
+    rest = _scored(workers, loads, nets, [[w[i] for i in b] for w, b in zip(which, best,
+                                                                           strict=True)],
+                   False, progress)
+    out = []
+    for f, b, r in zip(firsts, best, rest, strict=True):
+        mean = np.full_like(f, np.inf)
+        mean[b] = (f[b] + (k - 1) * r) / k
+        out.append(mean)
+    return out
+
+
+def _scored(workers: Workers, loads: Sequence[_Load], nets: Sequence[Sequence[RBFNet]],
+            which: Sequence[Sequence[tuple[int, int]]], first: bool,
+            progress: Progress | None) -> list[np.ndarray]:
+    """:func:`_screen` of each load's ``which``, in tasks of ``task_candidates``."""
+    tasks = []
+    for d, n, w in zip(loads, nets, which, strict=True):
+        parts = range(0, len(w), d.s.task_candidates)
+        tasks.append([Task(f"{d.name}: grid part {k + 1}/{len(parts)}"
+                           + ("" if first else ", every seed"), _screen,
+                           (d, n, w[lo:lo + d.s.task_candidates], first))
+                      for k, lo in enumerate(parts)])
+    if progress is not None:
+        progress.add(sum(map(len, tasks)))
+    scores = workers.run([t for ts in tasks for t in ts])
+    cuts = np.cumsum([0] + [len(ts) for ts in tasks])
+    return [np.concatenate(scores[cuts[i]:cuts[i + 1]]) if cuts[i + 1] > cuts[i]
+            else np.zeros(0) for i in range(len(loads))]
 
 
 @dataclass(frozen=True)
@@ -453,14 +499,6 @@ def _row(load: _Load, point: GridPoint, net: RBFNet, model_net: RBFNet, robust: 
     return row | (to_columns(point.observer) if point.observer is not None else {})
 
 
-def _screen_tasks(load: _Load, nets: Sequence[RBFNet]) -> list[Task]:
-    which = load.screened(nets)
-    parts = range(0, len(which), load.s.task_candidates)
-    return [Task(f"{load.name}: grid part {k + 1}/{len(parts)}", _screen,
-                 (load, nets, which[lo:lo + load.s.task_candidates]))
-            for k, lo in enumerate(parts)]
-
-
 def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: ScenarioConfig,
                simulator: SimSettings, s: TuneSettings, limits: MarginLimits,
                stress: StressSettings, judge: JudgeSettings, *, sensors: SensorModel,
@@ -511,14 +549,9 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
         loads = [d for d in loads if d.family not in empty]
         nets = [(model_nets[d.plant.mass_kg],) if d.observed
                 else (model_nets[d.plant.mass_kg], colony_nets[d.plant.mass_kg]) for d in loads]
-        screens = [_screen_tasks(d, n) for d, n in zip(loads, nets, strict=True)]
-        if progress is not None:
-            progress.add(sum(map(len, screens)))
-        scores = workers.run([t for ts in screens for t in ts])
-        cuts = np.cumsum([0] + [len(ts) for ts in screens])
+        scores = _screen_scores(workers, loads, nets, progress)
         rows, kept = zip(*workers.run([
-            Task(f"{d.name}: finalists over the stress set", _finish,
-                 (d, nets[i], np.concatenate(scores[cuts[i]:cuts[i + 1]])))
+            Task(f"{d.name}: finalists over the stress set", _finish, (d, nets[i], scores[i]))
             for i, d in enumerate(loads)]), strict=True)
         rows = list(rows)
         paper = [i for i, d in enumerate(loads) if not d.observed]
