@@ -387,12 +387,18 @@ def _firmware(args) -> int:
 
 
 def _report(args) -> int:
-    from lowg.reports.html import render_report
+    from lowg.reports.html import ASSETS, render_report
 
     run = Path(args.run_dir)
     if not (run / "run.json").is_file():
         raise LowgError(f"{run}: not a run folder (no run.json)")
+    assets = run.resolve().parent / ASSETS
+    had = assets.exists()
     page = render_report(run, standalone=args.standalone)
+    if not had and assets.exists():  # outside the run folder: say so
+        print(f"lowg: note: wrote {assets}/, beside the run folder: the page's plotly.js, "
+              "shared by the run folders there (--standalone: one page with it inside)",
+              file=sys.stderr)
     if args.json:
         return _print_json({"report": str(page)})
     print(page)

@@ -752,3 +752,18 @@ def test_a_read_only_history_is_named_and_the_next_night_records_the_deploy(runs
     _, warnings = _night(runs, base[1], tiny, capsys)
     assert any(deployed in w and "recorded now" in w for w in warnings), warnings
     _consistent(runs)
+
+
+def test_lowg_report_says_when_it_writes_beside_the_run_folder(runs, tmp_path):
+    # Issue 23 item 10 (the last part): lowg report RUN wrote RUN/../assets/ without a word.
+    (run,) = _finished(runs)
+    alone = tmp_path / "alone" / run.name
+    shutil.copytree(run, alone)
+    done = _lowg("report", str(alone))
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == str(alone / "report.html")
+    assert done.stderr == (f"lowg: note: wrote {alone.parent / ASSETS}/, beside the run "
+                           "folder: the page's plotly.js, shared by the run folders there "
+                           "(--standalone: one page with it inside)\n")
+    again = _lowg("report", str(alone))  # there now: nothing to say
+    assert (again.returncode, again.stderr) == (0, "")
