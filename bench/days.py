@@ -4,10 +4,10 @@ Runs ``lowg nightly`` (the default config, a simulated day) once per seed
 (``nightly.simulated_seed`` 0 to N-1) into one runs folder, as a rig's nights follow each
 other (its history, drift gate and deployment as in the lab), each in a fresh process, and
 prints per night: the exit status and verdict, the family of the table, its worst nominal
-and worst stress 95th-percentile peaks (N; the limit is 1 N, 0.98 N at 50 kg, and 1.5 times
-that in the stress set), and the wall time. Last, how many
-nights deployed. Extra ``--set`` overrides apply to every night (e.g. the loop's delay).
-Run from the repository root::
+and worst stress 95th-percentile 10 ms peaks of the paper's case and the sweep (N; the
+limit is 1 N, 0.98 N at 50 kg, and 1.5 times that in the stress set), and the wall time.
+Last, how many nights deployed. Extra ``--set`` overrides apply to every night (e.g. the
+loop's delay). Run from the repository root::
 
     .venv/bin/python bench/days.py [--days 10] [--set loop.delay_periods=0 ...] [--json]
 """
@@ -22,6 +22,7 @@ from pathlib import Path
 
 from lowg.pipeline.runs import judged_peaks, read_history, read_run
 from lowg.rig.jsonio import read_json
+from lowg.rig.judge import BANDED
 
 
 def _night(runs: Path, seed: int, sets: list[str]) -> dict:
@@ -42,8 +43,9 @@ def _night(runs: Path, seed: int, sets: list[str]) -> dict:
     run = read_run(store / row["run_id"] / "run.json")
     table = json.loads((store / row["run_id"] / "tune" / "gains.json").read_text())
     peaks = judged_peaks(read_json(store / row["run_id"] / "validate" / "validation.json"))
-    nominal = [v for k, v in peaks.items() if not k.endswith("/stress")]
-    stress = [v for k, v in peaks.items() if k.endswith("/stress")]
+    banded = {k: v for k, v in peaks.items() if k.split("/")[1] in BANDED}  # not the step
+    nominal = [v for k, v in banded.items() if not k.endswith("/stress")]
+    stress = [v for k, v in banded.items() if k.endswith("/stress")]
     return {"seed": seed, "code": done.returncode, "status": run["verdict"]["status"],
             "deployed": run["verdict"]["deployed"],
             "family": table.get("controller", {}).get("family", "rbf_pid"),

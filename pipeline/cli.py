@@ -296,7 +296,8 @@ def _history(args) -> int:
     doc = {}
     for rig_id, store in rig_stores(args.runs, args.rig).items():
         now = deployed_run(store)
-        doc[rig_id] = [{**row, "deployed_now": row["run_id"] == now}
+        doc[rig_id] = [{**row, "deployed_now": row["run_id"] == now,
+                        "folder_kept": (store / row["run_id"]).is_dir()}
                        for row in read_history(store)]
     if args.json:
         return _print_json(doc)
@@ -311,6 +312,8 @@ def _history(args) -> int:
                 flags.append(f"rolled back {row['rolled_back']['at']} to "
                              f"{row['rolled_back']['to']}")
             flags += ["deployed now"] * row["deployed_now"]
+            flags += ["its run folder is gone (deleted?): the row is all that is left"] * (
+                not row["folder_kept"])
             print(f"  {row['created_at']}  {row['run_id']}  {row['status']}; {', '.join(flags)}")
             print("    identified: " + (", ".join(f"{k} {v:.4g}" for k, v in
                                                     row["parameters"].items()) or "none"))

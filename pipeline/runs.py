@@ -340,9 +340,12 @@ class Runs:
 
     def _table_of(self, run_id: str) -> Path:
         """``deployed-<run_id>/`` checked, made again from the run folder when a later
-        deploy removed it (the same bytes: copies of tune/ and a mark made from run.json)."""
-        run = read_run(self.path / run_id / "run.json")
+        deploy removed it (the same bytes: copies of tune/ and a mark made from run.json);
+        a kept one whose run folder was deleted, on its own mark (:meth:`_kept_table`)."""
         target = self.path / f"deployed-{run_id}"
+        if not (self.path / run_id).exists() and target.is_dir():
+            return self._kept_table(target, run_id)
+        run = read_run(self.path / run_id / "run.json")
         if target.is_dir():
             table = self._checked_table(target, run)
             if read_json(target / MARK) != deployment_mark(run, table):
@@ -350,6 +353,21 @@ class Runs:
                                 "through")
             return target
         return self._copy_table(self.path / run_id)
+
+    def _kept_table(self, target: Path, run_id: str) -> Path:
+        """A kept ``deployed-<run_id>/`` whose run folder is gone, checked on what it holds:
+        its table whole and of this rig and run, its mark saying that run passed and let
+        this table through (the mark was made from run.json when it was deployed)."""
+        mark = read_json(target / MARK)
+        ok = isinstance(mark, dict) and isinstance(mark.get("verdict"), dict)
+        table = self._checked_table(target, {"run_id": run_id, "table": {
+            "content_sha256": mark.get("content_sha256") if ok else None}})
+        if not (ok and mark.get("format") == DEPLOYED_FORMAT and mark.get("run_id") == run_id
+                and mark.get("rig_id") == self.rig_id and mark["verdict"].get("passed") is True
+                and mark.get("content_sha256") == table["content_sha256"]):
+            raise LowgError(f"{target / MARK}: does not say that {run_id} let this table "
+                            "through (its run folder is gone: the mark is all there is)")
+        return target
 
     def _copy_table(self, folder: Path) -> Path:
         """Copy a finished run's checked table, with its deployed.json, to deployed-<id>/

@@ -767,3 +767,36 @@ def test_lowg_report_says_when_it_writes_beside_the_run_folder(runs, tmp_path):
                            "(--standalone: one page with it inside)\n")
     again = _lowg("report", str(alone))  # there now: nothing to say
     assert (again.returncode, again.stderr) == (0, "")
+
+
+def test_rollback_to_a_kept_table_whose_run_folder_was_deleted(runs, base, tiny, capsys):
+    # Issue 23 item 9: the table deployed before is kept for a rollback, but a rollback
+    # needed its run folder too; now the kept table's own mark vouches for it (checked:
+    # whole, this rig's and run's, passed). lowg history flags the row left without its
+    # folder.
+    (first,) = _finished(runs)
+    kept = _tree_bytes(runs / f"deployed-{first.name}")
+    second, _ = _night(runs, base[1], tiny, capsys)
+    shutil.rmtree(first)
+    done = _lowg("rollback", "--runs", str(runs.parent))
+    assert done.returncode == 0, done.stderr
+    assert f"deployed again: the table of run {first.name}" in done.stdout
+    assert os.readlink(runs / "deployed") == f"deployed-{first.name}"
+    assert _tree_bytes(runs / "deployed") == kept
+    listed = _lowg("history", "--runs", str(runs.parent), "--json")
+    rows = {r["run_id"]: r for r in json.loads(listed.stdout)[RIG]}
+    assert (rows[first.name]["folder_kept"], rows[second.name]["folder_kept"]) == (False, True)
+    assert "its run folder is gone" in _lowg("history", "--runs", str(runs.parent)).stdout
+    # A third night deploys (the first run's table kept beside it, as the one it
+    # replaced); that kept table's mark edited: a rollback to it is refused, the deployed
+    # table unchanged.
+    _night(runs, base[1], tiny, capsys)
+    mark = runs / f"deployed-{first.name}" / MARK
+    doc = json.loads(mark.read_text())
+    doc["verdict"]["passed"] = False
+    mark.write_text(json.dumps(doc))
+    before = os.readlink(runs / "deployed")
+    done = _lowg("rollback", "--runs", str(runs.parent))
+    one_line(done, 2, f"lowg: error: {mark}: does not say that {first.name} let this table "
+                      "through (its run folder is gone: the mark is all there is)")
+    assert os.readlink(runs / "deployed") == before
