@@ -219,3 +219,23 @@ def test_a_table_of_thousands_of_rows_is_refused_at_once(table, tmp_path):
     assert seconds < 5.0
     one_line(done, 2, f"lowg: error: {gains}: rows holds 2000 rows, more than a table of at "
                        "most 100 loads")
+
+
+@pytest.mark.parametrize("case", list(HOSTILE_BAGS))
+def test_a_config_folders_grouping_leaves_a_hostile_bag_out_with_its_line(tmp_path, case):
+    # Item 5 with a config folder: the rigs' grouping caught only LowgError, and no rig
+    # ran; now the bag is named and left out, the others grouped as usual.
+    from lowg.pipeline.config import load_config
+    from lowg.pipeline.rigs import _group
+
+    text, said = HOSTILE_BAGS[case]
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text(text)
+    hold = DEMO_DAY / "hold_30kg.mcap"
+    by_rig, unknown = _group([bag, hold], {"cao2023-sim": load_config()})
+    assert by_rig == {"cao2023-sim": [hold]}
+    ((path, why),) = unknown
+    assert path == bag
+    assert why.startswith(f"{bag / 'metadata.yaml'}: ")
+    assert said in why
