@@ -151,6 +151,7 @@ def test_set_and_config_environment_reach_every_reader(tmp_path, monkeypatch):
     assert run.stderr.strip() == f"lowg: error: {tmp_path / 'missing.toml'}: no such config file"
 
 
+@pytest.mark.slow
 def test_runs_environment_is_the_default_runs_folder(tmp_path, monkeypatch):
     """LOWG_RUNS names the runs folder: a file there is refused before any work (exit 2)."""
     (tmp_path / "file").write_text("")

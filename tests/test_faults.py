@@ -40,6 +40,8 @@ from lowg.pipeline.runs import (
 )
 from lowg.reports.html import ASSETS
 
+pytestmark = pytest.mark.slow  # end to end (scripts/test -m 'not slow': the quick loop)
+
 RIG = "cao2023-sim"  # the default config's rig: its runs folder is RUNS/cao2023-sim
 
 

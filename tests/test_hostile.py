@@ -134,6 +134,7 @@ def test_a_hostile_metadata_yaml_is_one_line_quickly(tmp_path, case):
     assert peak_mb < 500.0
 
 
+@pytest.mark.slow
 def test_a_night_leaves_a_hostile_bag_out_and_runs(tmp_path, tiny, capsys):
     logs = tmp_path / "logs"
     shutil.copytree(DEMO_DAY, logs, ignore=shutil.ignore_patterns("__init__.py", "__pycache__"))

@@ -20,6 +20,8 @@ from lowg.rig import LowgError
 from lowg.rig.experiments import EPOCH_NS, simulate_experiment
 from lowg.rig.recording import read_recording
 
+pytestmark = pytest.mark.slow  # end to end (scripts/test -m 'not slow': the quick loop)
+
 DURATIONS = {"hold": 5.0, "friction_sweep": 60.0, "buffer_excitation": 30.0,
              "disturbance": 10.0}
 DEMO = dict.fromkeys(DURATIONS, 6.0)  # data/day: 6 s each, the staircase ramp at 0.3 m/s^2

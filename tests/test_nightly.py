@@ -21,6 +21,8 @@ from lowg.pipeline.runs import MARK, TABLE_FILES, open_runs, read_history
 from lowg.rig import LowgError
 from lowg.rig.recording import read_topics, write_recording
 
+pytestmark = pytest.mark.slow  # end to end (scripts/test -m 'not slow': the quick loop)
+
 
 def _tree_bytes(folder: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}

@@ -28,6 +28,7 @@ def test_a_task_that_kills_its_worker_is_named():
         Workers(2, 60.0).run(_tasks(crash_at=3))
 
 
+@pytest.mark.slow
 def test_on_dask_a_task_that_kills_its_worker_is_named_by_the_time_limit(dask_cluster):
     # Dask retries the task on other workers until it gives up, and joblib's dask backend
     # then waits forever: the time limit ends it, with the task named.

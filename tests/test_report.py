@@ -20,6 +20,8 @@ from lowg.reports.html import render_report
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
 from lowg.tune.export import content_sha256
 
+pytestmark = pytest.mark.slow  # end to end (scripts/test -m 'not slow': the quick loop)
+
 CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",

@@ -25,6 +25,8 @@ from lowg.rig import LowgError
 from lowg.rig.experiments import EPOCH_NS, simulate_experiment
 from lowg.rig.recording import read_recording
 
+pytestmark = pytest.mark.slow  # end to end (scripts/test -m 'not slow': the quick loop)
+
 # Two rigs unlike the configured one (Coulomb 2 N m, viscous 0.05 N m s/rad, rod damping
 # 0.5 N m s/rad, ripple power 3e-4 (N m)^2 s): their configs keep the configured values,
 # the recordings say the truth.

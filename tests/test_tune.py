@@ -46,6 +46,7 @@ def exported(cfg, small, dask_cluster, tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_one_job_two_jobs_and_dask_give_the_same_gain_table(exported):
     # Issue 5, item 3: the content hash does not depend on where the tasks ran.
     (_, one), (_, two), (_, dask) = exported[1], exported[2], exported["dask"]
@@ -54,6 +55,7 @@ def test_one_job_two_jobs_and_dask_give_the_same_gain_table(exported):
     assert [r["mass_kg"] for r in one["rows"]] == [10.0, 50.0]
 
 
+@pytest.mark.slow
 def test_gains_header_compiles_and_reads_back_the_50kg_row(exported, tmp_path):
     # Issue 5, item 4 (issue 12: one struct per row): gcc -Wall -Werror compiles gains.h,
     # and a C program built against it prints the 50 kg row, equal to gains.json to the
@@ -79,6 +81,7 @@ def test_gains_header_compiles_and_reads_back_the_50kg_row(exported, tmp_path):
         ",".join(f"{n} [{u}]" for n, u in doc["units"].items()))
 
 
+@pytest.mark.slow
 def test_tuned_beats_the_paper_baselines_on_the_objective(exported):
     # Issue 5, item 2, on this small grid: the pick beats the paper's PID and its default
     # RBF-PID at 10 and 50 kg on the nominal plant (the same J, paper's case + sweep); the
@@ -90,6 +93,7 @@ def test_tuned_beats_the_paper_baselines_on_the_objective(exported):
         assert row["score_nominal_n_s"] < row["score_default_rbf_pid_n_s"]
 
 
+@pytest.mark.slow
 def test_each_row_carries_its_margins_and_the_loop_it_was_tuned_for(cfg, exported):
     # Issue 10, item 2: every row's starting PID, and the box its learning may reach, keep
     # the [margins] limits on the configured loop; the table names that loop.
@@ -134,6 +138,7 @@ def test_a_task_past_its_time_limit_is_named_not_waited_for(cfg, small):
         _tune(cfg, slow, n_jobs=2)
 
 
+@pytest.mark.slow
 def test_an_observer_table_keeps_its_margins_with_the_compensation(cfg, small):
     # The observer family alone: every row is a fixed PID with an observer designed on the
     # rig's model at its load; the row's margins columns are those of the loop with the
