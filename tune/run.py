@@ -307,7 +307,7 @@ def _scored(workers: Workers, loads: Sequence[_Load], nets: Sequence[Sequence[RB
     for d, n, w in zip(loads, nets, which, strict=True):
         parts = range(0, len(w), d.s.task_candidates)
         tasks.append([Task(f"{d.name}: grid part {k + 1}/{len(parts)}"
-                           + ("" if first else ", every seed"), _screen,
+                           + ("" if first else ", the other seeds"), _screen,
                            (d, n, w[lo:lo + d.s.task_candidates], first))
                       for k, lo in enumerate(parts)])
     if progress is not None:
