@@ -7,21 +7,22 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-from .errors import cannot_write
+from .errors import REFUSED, RefusedWrite
 
 __all__ = ["atomic_write", "writing"]
 
 
 @contextlib.contextmanager
 def writing(path: Path) -> Iterator[None]:
-    """A write the file system refuses (:func:`cannot_write`) raised as an OSError naming
-    ``path``: a write's own error names no file, mkstemp's the temporary one."""
+    """A write the file system refuses (:data:`REFUSED`) in the block raised as a
+    RefusedWrite naming ``path``: a write's own error names no file, mkstemp's the
+    temporary one."""
     try:
         yield
     except OSError as exc:
-        if not cannot_write(exc):
+        if exc.errno not in REFUSED or isinstance(exc, RefusedWrite):
             raise
-        raise OSError(exc.errno, exc.strerror, str(path)) from None
+        raise RefusedWrite(exc.errno, exc.strerror, str(path)) from None
 
 
 @contextlib.contextmanager

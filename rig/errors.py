@@ -2,8 +2,8 @@
 
 import errno
 
-__all__ = ["CANNOT_WRITE", "ConfigError", "LowgError", "SimulationError", "WriteError",
-           "cannot_write", "shown", "write_error"]
+__all__ = ["CANNOT_WRITE", "REFUSED", "ConfigError", "LowgError", "RefusedWrite",
+           "SimulationError", "WriteError", "cannot_write", "shown", "write_error"]
 
 
 class LowgError(Exception):
@@ -28,14 +28,22 @@ class WriteError(LowgError):
     exit_code = 74
 
 
-# The errno values that say the place is at fault, not the data: full, read-only, refused.
-CANNOT_WRITE = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM,
-                          errno.EFBIG})
+# The errno values that only a write gets: the place is at fault, not the data (full, over
+# quota or the size limit, read-only). No permission is one too where lowg knows it was
+# writing (RefusedWrite), not where it may have been reading.
+CANNOT_WRITE = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG})
+REFUSED = CANNOT_WRITE | {errno.EACCES, errno.EPERM}
+
+
+class RefusedWrite(OSError):
+    """A write of lowg's (an atomic write, the lock, a table's copy) that the file system
+    refused (:data:`REFUSED`), named for the file lowg was writing."""
 
 
 def cannot_write(exc: BaseException) -> bool:
-    """Whether ``exc`` is a write the file system refused (:data:`CANNOT_WRITE`)."""
-    return isinstance(exc, OSError) and exc.errno in CANNOT_WRITE
+    """Whether ``exc`` is a write the file system refused."""
+    return isinstance(exc, RefusedWrite) or (isinstance(exc, OSError)
+                                             and exc.errno in CANNOT_WRITE)
 
 
 def write_error(exc: OSError, done: str = "") -> WriteError:
