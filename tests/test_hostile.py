@@ -121,12 +121,16 @@ HOSTILE_BAGS = {
 }
 
 
+def _hostile_bag(folder: Path, case: str) -> Path:
+    """A rosbag2 folder ``folder`` whose metadata.yaml is the hostile one of ``case``."""
+    folder.mkdir()
+    (folder / "metadata.yaml").write_text(HOSTILE_BAGS[case][0])
+    return folder
+
+
 @pytest.mark.parametrize("case", list(HOSTILE_BAGS))
 def test_a_hostile_metadata_yaml_is_one_line_quickly(tmp_path, case):
-    text, said = HOSTILE_BAGS[case]
-    bag = tmp_path / "bag"
-    bag.mkdir()
-    (bag / "metadata.yaml").write_text(text)
+    bag, said = _hostile_bag(tmp_path / "bag", case), HOSTILE_BAGS[case][1]
     done, seconds, peak_mb = _measured("inspect", str(bag), cwd=tmp_path)
     one_line(done, 2, f"lowg: error: {bag / 'metadata.yaml'}: ")
     assert said in done.stderr
@@ -138,8 +142,7 @@ def test_a_hostile_metadata_yaml_is_one_line_quickly(tmp_path, case):
 def test_a_night_leaves_a_hostile_bag_out_and_runs(tmp_path, tiny, capsys):
     logs = tmp_path / "logs"
     shutil.copytree(DEMO_DAY, logs, ignore=shutil.ignore_patterns("__init__.py", "__pycache__"))
-    (logs / "bomb").mkdir()
-    (logs / "bomb" / "metadata.yaml").write_text(HOSTILE_BAGS["an alias bomb of 9 levels"][0])
+    _hostile_bag(logs / "bomb", "an alias bomb of 9 levels")
     code, _ = run_nightly(tmp_path / "runs" / "cao2023-sim", logs=logs, overrides=tiny)
     assert code == 0
     warnings = capsys.readouterr().err.splitlines()
@@ -229,10 +232,7 @@ def test_a_config_folders_grouping_leaves_a_hostile_bag_out_with_its_line(tmp_pa
     from lowg.pipeline.config import load_config
     from lowg.pipeline.rigs import _group
 
-    text, said = HOSTILE_BAGS[case]
-    bag = tmp_path / "bag"
-    bag.mkdir()
-    (bag / "metadata.yaml").write_text(text)
+    bag, said = _hostile_bag(tmp_path / "bag", case), HOSTILE_BAGS[case][1]
     hold = DEMO_DAY / "hold_30kg.mcap"
     by_rig, unknown = _group([bag, hold], {"cao2023-sim": load_config()})
     assert by_rig == {"cao2023-sim": [hold]}
