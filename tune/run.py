@@ -284,7 +284,7 @@ def _screen_scores(workers: Workers, loads: Sequence[_Load], nets: Sequence[Sequ
     over all the seeds; the rest keep +inf (out)."""
     which = [d.screened(n) for d, n in zip(loads, nets, strict=True)]
     firsts = _scored(workers, loads, nets, which, True, progress)
-    k = loads[0].s.objective_seeds if loads else 1
+    k = loads[0].s.objective_seeds  # one [tune] for all (a family with no points is gone)
     if k == 1:
         return firsts
     best = [finalists(f, d.s.screen_first_keep) for d, f in zip(loads, firsts, strict=True)]
@@ -314,8 +314,7 @@ def _scored(workers: Workers, loads: Sequence[_Load], nets: Sequence[Sequence[RB
         progress.add(sum(map(len, tasks)))
     scores = workers.run([t for ts in tasks for t in ts])
     cuts = np.cumsum([0] + [len(ts) for ts in tasks])
-    return [np.concatenate(scores[cuts[i]:cuts[i + 1]]) if cuts[i + 1] > cuts[i]
-            else np.zeros(0) for i in range(len(loads))]
+    return [np.concatenate(scores[cuts[i]:cuts[i + 1]]) for i in range(len(loads))]
 
 
 @dataclass(frozen=True)
