@@ -333,9 +333,10 @@ def test_rollback_steps_back_through_the_deployed_tables(drifted, tmp_path):
     listed = json.loads(_lowg("history", "--runs", str(runs), "--json").stdout)["B-7"]
     assert [h["deployed_now"] for h in listed] == [True, False, False, False]
     assert [(h["rolled_back"] or {}).get("to") for h in listed] == [None, None, ids[0], ids[2]]
+    assert all(h["folder_kept"] for h in listed)
     for h in listed:
-        assert {k: v for k, v in h.items() if k != "deployed_now"} == history_row(
-            runs / "B-7" / h["run_id"])
+        assert {k: v for k, v in h.items() if k not in ("deployed_now", "folder_kept")} == (
+            history_row(runs / "B-7" / h["run_id"]))
 
 
 def test_history_lists_every_rig_and_rollback_needs_a_rig_among_several(lab):
