@@ -17,7 +17,7 @@ from pathlib import Path
 import psutil
 
 from lowg.rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
-from lowg.rig.errors import ConfigError, LowgError, cannot_write, write_error
+from lowg.rig.errors import ConfigError, ExitStatus, LowgError, cannot_write, worst, write_error
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS
 from lowg.rig.jsonio import dumps
 
@@ -25,12 +25,8 @@ from .config import load_config
 from .outputs import out_file, out_folder
 from .progress import Bar
 
-__all__ = ["CONFIG_ENV", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "EXIT_PIPE", "RUNS_ENV", "main",
-           "runs_default"]
+__all__ = ["CONFIG_ENV", "RUNS_ENV", "main", "runs_default"]
 
-EXIT_INTERNAL = 3  # a killed worker, a task past its limit, a bug (docs/nightly.md)
-EXIT_INTERRUPTED = 130  # SIGINT, as a shell reports it (128 + 2)
-EXIT_PIPE = 141  # stdout closed by the reader (lowg inspect F | head), as a shell reports SIGPIPE
 CONFIG_ENV, RUNS_ENV = "LOWG_CONFIG", "LOWG_RUNS"  # the defaults of --config and --runs
 
 
@@ -47,7 +43,7 @@ def _config(args):
 def _print_json(doc) -> int:
     """A subcommand's results as one JSON document on stdout; exit status 0."""
     print(dumps(doc), end="")
-    return 0
+    return ExitStatus.DONE
 
 
 CANDIDATE = ("a candidate table: not validated, not deployed; lowg validate judges it, "
@@ -81,7 +77,7 @@ def _model(args) -> int:
     for name in ("tf_torque_over_voltage", "tf_torque_over_voltage_minimal", "tf_buffer"):
         tf = doc[name]
         print(f"  {name}:\n    num {_poly(tf['num'])}\n    den {_poly(tf['den'])}")
-    return 0
+    return ExitStatus.DONE
 
 
 def _poly(coeffs) -> str:
@@ -99,7 +95,7 @@ def _reproduce(args) -> int:
     print(f"The paper's figures and ours ({cfg.path}):")
     for r in rows:
         print(f"  [{r.section}] {r.what}\n      paper: {r.paper}\n      ours:  {r.ours}")
-    return 0
+    return ExitStatus.DONE
 
 
 def _simulate(args) -> int:
@@ -159,7 +155,7 @@ def _inspect(args) -> int:
         print(f"  salvaged: {rec.lost}")
     if rec.truth:
         print(f"  truth: {len(rec.truth)} parameters (simulated recording)")
-    return 0
+    return ExitStatus.DONE
 
 
 def _identify(args) -> int:
@@ -186,7 +182,7 @@ def _identify(args) -> int:
         print(f"  ripple harmonic order {h['order']}: {h['amplitude_nm']:.4g} N m, phase "
               f"{h['phase_rad']:.3f} rad")
     print(path)
-    return 0
+    return ExitStatus.DONE
 
 
 def _tune(args) -> int:
@@ -224,11 +220,11 @@ def _tune(args) -> int:
               f"{row['score_default_rbf_pid_n_s']:.3f}), worst stress case "
               f"{row['score_worst_case_n_s']:.3f}")
     print(args.out / "gains.json", doc["content_sha256"], f"({CANDIDATE})")
-    return 0
+    return ExitStatus.DONE
 
 
 def _nightly(args) -> int:
-    from .rigs import run_rigs, worst
+    from .rigs import run_rigs
 
     nights = run_rigs(args.runs, logs=args.logs, config=_config_path(args), overrides=args.set,
                       rig=args.rig, quiet=args.quiet or args.json, accept_drift=args.accept_drift,
@@ -320,7 +316,7 @@ def _history(args) -> int:
             print("    judged peaks (N): " + (", ".join(
                 f"{k} {'-' if v is None else f'{v:.3g}'}" for k, v in row["metrics"].items()
                 if not k.endswith("/stress")) or "none"))
-    return 0
+    return ExitStatus.DONE
 
 
 def _rollback(args) -> int:
@@ -329,7 +325,7 @@ def _rollback(args) -> int:
     rig_id, old, now = rollback(args.runs, args.rig)
     print(f"{rig_id}: rolled back; deployed again: the table of run {now} (that of {old} is "
           "kept beside it)")
-    return 0
+    return ExitStatus.DONE
 
 
 def _identified_rig(rig, path: Path):
@@ -361,13 +357,13 @@ def _validate(args) -> int:
     if args.json:
         _print_json({"validation_json": str(args.out / "validation.json"),
                      "passed": doc["passed"], "failures": doc["failures"]})
-        return 0 if doc["passed"] else 1
+        return ExitStatus.DONE if doc["passed"] else ExitStatus.VALIDATION_FAILED
     for failure in doc["failures"]:
         print(f"  FAILED {failure}")
     for line in reach_lines(doc):
         print(f"  reach {line}")
     print(args.out / "validation.json", "passed" if doc["passed"] else "failed")
-    return 0 if doc["passed"] else 1
+    return ExitStatus.DONE if doc["passed"] else ExitStatus.VALIDATION_FAILED
 
 
 def _firmware(args) -> int:
@@ -386,7 +382,7 @@ def _firmware(args) -> int:
     print(f"{folder.path}: the table of rig {doc['rig_id']}, run {doc['run_id'] or 'none'} "
           f"({doc['content_sha256'][:12]}), {len(doc['rows'])} rows; {len(folder.vectors)} "
           f"golden vectors, {folder.samples} samples; check with: make -C {folder.path} test")
-    return 0
+    return ExitStatus.DONE
 
 
 def _report(args) -> int:
@@ -405,7 +401,7 @@ def _report(args) -> int:
     if args.json:
         return _print_json({"report": str(page)})
     print(page)
-    return 0
+    return ExitStatus.DONE
 
 
 def _positive_int(text: str) -> int:
@@ -446,7 +442,7 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         print(f"lowg: error: {message}", file=sys.stderr)
-        sys.exit(2)
+        sys.exit(ExitStatus.BAD_INPUT)
 
 
 # Each subcommand: its one-line help, a description and examples (``lowg CMD --help``).
@@ -699,13 +695,13 @@ def main(argv: list[str] | None = None) -> int:
         # The reader is gone (lowg inspect F | head): no traceback, and no second error
         # when Python flushes stdout at exit.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return EXIT_PIPE
+        return ExitStatus.PIPE
     except LowgError as exc:
         print(f"lowg: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("lowg: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return ExitStatus.INTERRUPTED
     except Exception as exc:
         if cannot_write(exc):  # a full disk, a read-only folder: the place, not lowg
             error = write_error(exc)
@@ -715,7 +711,7 @@ def main(argv: list[str] | None = None) -> int:
         traceback.print_exc()
         print(f"lowg: internal error (a bug in lowg): {type(exc).__name__}: {exc}",
               file=sys.stderr)
-        return EXIT_INTERNAL
+        return ExitStatus.INTERNAL
 
 
 if __name__ == "__main__":

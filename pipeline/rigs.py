@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from lowg.rig.errors import ConfigError, LowgError, WriteError
+from lowg.rig.errors import ConfigError, LowgError
 from lowg.rig.ids import is_rig_id
 from lowg.rig.recording import read_topics
 from lowg.rig.recording.identity import rig_facts
@@ -27,12 +27,8 @@ from .nightly import day_recordings, run_nightly
 from .outputs import out_folder
 from .runs import open_runs
 
-__all__ = ["SEVERITY", "RigNight", "rig_configs", "rig_of", "rig_stores",
-           "rollback", "run_rigs", "worst"]
+__all__ = ["RigNight", "rig_configs", "rig_of", "rig_stores", "rollback", "run_rigs"]
 
-# Exit statuses, the worst first: a night's status is the worst of its rigs' (interrupted,
-# internal failure, cannot write, bad input, validation failed, needs review, busy, deployed).
-SEVERITY = (130, 3, WriteError.exit_code, 2, 1, 4, 75, 0)
 _LOCK = "nightly.lock"  # every runs folder a nightly or rollback opened has it
 
 
@@ -46,11 +42,6 @@ class RigNight:
     run: Path | None = None
     error: str | None = None
     note: str | None = None
-
-
-def worst(codes: Sequence[int]) -> int:
-    """The worst of some exit statuses (:data:`SEVERITY`; one lowg does not give: worst)."""
-    return min(codes, key=lambda c: SEVERITY.index(c) if c in SEVERITY else -1, default=0)
 
 
 def rig_configs(config: str | Path | None, overrides: Sequence[str] = ()

@@ -43,7 +43,7 @@ from pathlib import Path
 from lowg.identify.result import read_identified
 from lowg.reports.validate import FORMATS_READ as VALIDATION_FORMATS
 from lowg.rig.atomic import writing
-from lowg.rig.errors import LowgError, WriteError, cannot_write, shown, write_error
+from lowg.rig.errors import ExitStatus, LowgError, WriteError, cannot_write, shown, write_error
 from lowg.rig.ids import is_run_id
 from lowg.rig.jsonio import read_json, write_json
 from lowg.tune.table import read_gains
@@ -60,9 +60,10 @@ DEPLOYED_FORMAT = "lowg-deployed/1"
 KILL_ENV = "LOWG_KILL_AT"  # fault injection: the step at which the nightly kills itself
 TABLE_FILES = ("gains.json", "gains.csv", "gains.h")
 MARK = "deployed.json"  # beside a deployed table: the run and verdict that let it through
-# A run's verdict and its exit status (docs/nightly.md): passed (deployed), validation
-# failed, needs review (passed validation, stopped by a review gate).
-EXIT_STATUS = {"passed": 0, "validation failed": 1, "needs review": 4}
+# A run's verdict and its exit status: passed (deployed), validation failed, needs review
+# (passed validation, stopped by a review gate).
+EXIT_STATUS = {"passed": ExitStatus.DONE, "validation failed": ExitStatus.VALIDATION_FAILED,
+               "needs review": ExitStatus.NEEDS_REVIEW}
 _WORK = re.compile(r"\d{8}T\d{6}Z-\d+(-\d+)?\.partial")  # a nightly's work folder
 # SQLite's primary result codes of a write the file system refused.
 _SQLITE_CANNOT_WRITE = frozenset({sqlite3.SQLITE_READONLY, sqlite3.SQLITE_IOERR,
@@ -83,7 +84,7 @@ _OBJECTS = ("parameters", "loads", "metrics")  # JSON objects; rolled_back, harm
 class RunsBusyError(LowgError, RuntimeError):
     """Another nightly holds the runs folder (exit 75, EX_TEMPFAIL: try again later)."""
 
-    exit_code = 75
+    exit_code = ExitStatus.BUSY
 
 
 def kill_point(step: str) -> None:

@@ -1,15 +1,47 @@
-"""The error hierarchy of lowg: one root, subclasses that also refine a builtin."""
+"""The error hierarchy of lowg (one root, subclasses that also refine a builtin) and its
+exit statuses, the one list of them."""
 
+import enum
 import errno
+from collections.abc import Iterable
 
-__all__ = ["CANNOT_WRITE", "REFUSED", "ConfigError", "LowgError", "RefusedWrite",
-           "SimulationError", "WriteError", "cannot_write", "shown", "write_error"]
+__all__ = ["CANNOT_WRITE", "REFUSED", "SEVERITY", "ConfigError", "ExitStatus", "LowgError",
+           "RefusedWrite", "SimulationError", "WriteError", "cannot_write", "shown", "worst",
+           "write_error"]
+
+
+class ExitStatus(enum.IntEnum):
+    """Every status a lowg command ends with (docs/nightly.md, "Exit statuses", is tested
+    against this list)."""
+
+    DONE = 0  # for a nightly: validated, passed the review gates, deployed
+    VALIDATION_FAILED = 1
+    BAD_INPUT = 2  # a LowgError: the line names the file, key or argument
+    INTERNAL = 3  # a killed worker, a task past its limit, a bug
+    NEEDS_REVIEW = 4  # passed validation, stopped by a review gate
+    CANNOT_WRITE = 74  # EX_IOERR of sysexits.h: the file system refused a write
+    BUSY = 75  # EX_TEMPFAIL of sysexits.h: another nightly holds the runs folder
+    INTERRUPTED = 130  # SIGINT, as a shell reports it (128 + 2)
+    PIPE = 141  # stdout closed by its reader, as a shell reports SIGPIPE (128 + 13)
+
+
+# A night of several rigs ends with the worst of their statuses, the worst first: someone
+# must look at lowg, free the disk, fix a file; a table not deployed; a rig that was busy
+# (it runs next time); deployed. (A closed pipe is one command's, never a rig's.)
+SEVERITY = (ExitStatus.INTERRUPTED, ExitStatus.INTERNAL, ExitStatus.CANNOT_WRITE,
+            ExitStatus.BAD_INPUT, ExitStatus.VALIDATION_FAILED, ExitStatus.NEEDS_REVIEW,
+            ExitStatus.BUSY, ExitStatus.DONE)
+
+
+def worst(codes: Iterable[int]) -> int:
+    """The worst of some exit statuses (:data:`SEVERITY`; one lowg does not give: worst)."""
+    return min(codes, key=lambda c: SEVERITY.index(c) if c in SEVERITY else -1, default=0)
 
 
 class LowgError(Exception):
     """Root of every error lowg raises on purpose; the CLI prints it on one line."""
 
-    exit_code = 2
+    exit_code = ExitStatus.BAD_INPUT
 
 
 class ConfigError(LowgError, ValueError):
@@ -25,7 +57,7 @@ class WriteError(LowgError):
     read-only file system, no permission. Exit status 74 (EX_IOERR of sysexits.h): the
     input is not at fault, the place it goes is (docs/nightly.md, exit statuses)."""
 
-    exit_code = 74
+    exit_code = ExitStatus.CANNOT_WRITE
 
 
 # The errno values that only a write gets: the place is at fault, not the data (full, over

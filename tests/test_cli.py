@@ -169,3 +169,21 @@ def test_simulate_json_lists_what_it_wrote(tmp_path):
     assert json.loads(run.stdout) == {"recordings": [str(tmp_path / "h.mcap")]}
     run = lowg("inspect", str(tmp_path / "h.mcap"), "--json")
     assert json.loads(run.stdout)["duration_s"] == pytest.approx(1.0, abs=2e-3)
+
+
+def test_the_docs_list_the_exit_statuses_lowg_has_in_its_order_of_severity():
+    # Issue 24, item 4: one list of exit statuses (rig.errors.ExitStatus); docs/nightly.md's
+    # table has a row for each and no other, and its order of the worst is SEVERITY's.
+    import re
+    from pathlib import Path
+
+    from lowg.rig.errors import SEVERITY, ExitStatus, worst
+
+    text = (Path(__file__).parent.parent / "docs" / "nightly.md").read_text()
+    section = text.split("## Exit statuses", 1)[1].split("\n## ", 1)[0]
+    documented = [int(m) for m in re.findall(r"^\| (\d+) \|", section, flags=re.M)]
+    assert sorted(documented) == sorted(int(s) for s in ExitStatus)
+    order = re.search(r"in this order \(worst\s+first\): ([\d, ]+)\.", section).group(1)
+    assert [int(c) for c in order.split(", ")] == [int(s) for s in SEVERITY]
+    assert set(SEVERITY) == set(ExitStatus) - {ExitStatus.PIPE}
+    assert (worst([0, 75, 4, 1]), worst([0, 74, 2]), worst([])) == (1, 74, 0)

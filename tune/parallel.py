@@ -28,7 +28,7 @@ import joblib
 import numba
 from joblib.externals.loky.process_executor import TerminatedWorkerError
 
-from lowg.rig.errors import LowgError
+from lowg.rig.errors import ExitStatus, LowgError
 
 __all__ = ["Progress", "Task", "TaskError", "Workers"]
 
@@ -38,7 +38,7 @@ log = logging.getLogger(__name__)
 class TaskError(LowgError, RuntimeError):
     """A task killed its worker or ran past its time limit (names the task)."""
 
-    exit_code = 3  # internal failure (docs/nightly.md, exit statuses)
+    exit_code = ExitStatus.INTERNAL
 
 
 @dataclass(frozen=True)
