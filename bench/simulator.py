@@ -10,19 +10,27 @@ load-acceleration step (0.1 m/s^2 at 3 s) from equilibrium, 10 s at 1 kHz. Measu
 - wall seconds of a batch of 64 RBF-PID runs on all numba threads, and per candidate;
 - the same PID loop written with scipy.integrate.solve_ivp (one call per 1 ms period,
   Coulomb friction regularised by tanh), its speed, our speed-up over it, and the largest
-  tension difference between the two (N).
+  tension difference between the two (N);
+- with ``--against REV``: the kernel of git revision REV (rig/kernel.py there, compiled
+  into a temporary folder) beside this one, on the very inputs of the PID and RBF-PID runs
+  above: each kernel call's time alone (best of 15, one core), and whether both fill the
+  same traces to the bit. The two kernels must take the same arguments.
 
 Run from the repository root::
 
-    .venv/bin/python bench/simulator.py [--json]
+    .venv/bin/python bench/simulator.py [--json] [--against REV]
 """
 
 import argparse
+import importlib.util
 import json
 import math
 import os
+import subprocess
+import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -30,12 +38,15 @@ from scipy.integrate import solve_ivp
 
 from lowg import rig
 from lowg.pipeline.config import LowgConfig, load_config
+from lowg.rig import kernel
+from lowg.rig.simulator import kernel_inputs
 
 MASS_KG = 50.0
 DURATION_S = 10.0
 BATCH = 64
 SINGLE_REPEATS = 5
 BATCH_REPEATS = 3
+KERNEL_REPEATS = 15
 SEED = 0
 FRICTION_SMOOTHING_RAD_S = 0.01  # Coulomb ~ tanh(omega / this) in the solve_ivp model
 COLD_COMPILE_THRESHOLD_S = 5.0  # a first call faster than this loaded numba's cache
@@ -49,6 +60,41 @@ def best_wall_s(run: Callable[[], object], repeats: int) -> float:
         run()
         times.append(time.perf_counter() - t0)
     return min(times)
+
+
+def kernel_at(rev: str, folder: Path):
+    """The module rig/kernel.py of git revision ``rev``, imported from ``folder``."""
+    root = Path(__file__).resolve().parent.parent
+    source = subprocess.run(["git", "-C", str(root), "show", f"{rev}:rig/kernel.py"],
+                            capture_output=True, text=True, check=True).stdout
+    path = folder / "kernel_before.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location("kernel_before", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def kernel_against(before, inputs: dict[str, tuple]) -> dict:
+    """Per run (its kernel inputs): the kernel call alone, this kernel and ``before``, one
+    core (best of KERNEL_REPEATS, s), and whether both fill the same traces to the bit."""
+    res = {}
+    kernels = {"now": kernel.run_batch, "before": before.run_batch}
+    for name, args in inputs.items():
+        outs = {which: (*args[:-2], np.empty_like(args[-2]), np.full_like(args[-1], -1))
+                for which in kernels}
+        for which, run_batch in kernels.items():
+            run_batch(*outs[which])  # compile, or load numba's cache
+        times = {which: [] for which in kernels}
+        for _ in range(KERNEL_REPEATS):  # taken in turns: the machine's moods hit both
+            for which, run_batch in kernels.items():
+                times[which].append(best_wall_s(lambda f=run_batch, m=outs[which]: f(*m), 1))
+        for which in kernels:
+            res[f"kernel_{name}_{which}_s"] = min(times[which])
+        res[f"kernel_{name}_bit_identical"] = all(
+            np.array_equal(a, b, equal_nan=True)
+            for a, b in zip(outs["now"][-2:], outs["before"][-2:], strict=True))
+    return res
 
 
 def ripple_draws_nm(p: rig.RigParams, seed: int, n_samples: int, sample_time_s: float
@@ -115,7 +161,7 @@ def solve_ivp_pid(cfg: LowgConfig, p: rig.RigParams, duration_s: float, ripple_n
     return tension_n, time.perf_counter() - t0
 
 
-def measure(ivp_method: str, ivp_duration_s: float) -> dict:
+def measure(ivp_method: str, ivp_duration_s: float, against: str | None) -> dict:
     """Run every measurement; figures keyed by name (units in the names)."""
     cfg = load_config()
     p = cfg.rig.at_mass(MASS_KG)
@@ -140,6 +186,14 @@ def measure(ivp_method: str, ivp_duration_s: float) -> dict:
     rbf_s = best_wall_s(lambda: run(rbf, SEED), SINGLE_REPEATS)
     pid_batch_1core_s = best_wall_s(lambda: run(pid, batch_seeds), BATCH_REPEATS)
     rbf_batch_1core_s = best_wall_s(lambda: run(rbf, batch_seeds), BATCH_REPEATS)
+    before = {}
+    if against is not None:
+        inputs = {name: kernel_inputs(p, ctrl, scenario, SEED, signals=["tension_n"],
+                                      settings=cfg.simulator)[0]
+                  for name, ctrl in (("pid", pid), ("rbf_pid", rbf))}
+        with tempfile.TemporaryDirectory() as folder:
+            before = {"against": against, **kernel_against(kernel_at(against, Path(folder)),
+                                                           inputs)}
     numba.set_num_threads(all_threads)
     rbf_batch_s = best_wall_s(lambda: run(rbf, batch_seeds), BATCH_REPEATS)
 
@@ -187,6 +241,7 @@ def measure(ivp_method: str, ivp_duration_s: float) -> dict:
         "max_tension_diff_vs_solve_ivp_before_step_n": float(diff_n[:k_step].max()),
         "max_tension_diff_vs_solve_ivp_after_step_n":
             float(diff_n[k_step:].max()) if n_ivp > k_step else None,
+        **before,
     }
 
 
@@ -231,6 +286,14 @@ def print_table(res: dict) -> None:
           "(a diverged run stops early, so its batch times are a little short)")
     print("  (tension difference: solve_ivp smooths Coulomb friction with "
           f"tanh(omega/{FRICTION_SMOOTHING_RAD_S:g} rad/s), so it has no stiction)")
+    if "against" in res:
+        print(f"The kernel call alone, 1 core, best of {KERNEL_REPEATS}: this tree against "
+              f"{res['against']} on the same inputs")
+        for name in ("pid", "rbf_pid"):
+            now, was = res[f"kernel_{name}_now_s"], res[f"kernel_{name}_before_s"]
+            same = "bit-identical" if res[f"kernel_{name}_bit_identical"] else "TRACES DIFFER"
+            print(f"  {name:<8} {DURATION_S / was:6.0f} x -> {DURATION_S / now:6.0f} x real time "
+                  f"({was * 1e3:.2f} -> {now * 1e3:.2f} ms), {same}")
 
 
 def main() -> None:
@@ -241,10 +304,12 @@ def main() -> None:
     parser.add_argument("--ivp-duration-s", type=float, default=DURATION_S,
                         help="simulated seconds of the solve_ivp run (default 10); shorter "
                         "runs miss the cheap sliding phase after the step and read slower")
+    parser.add_argument("--against", metavar="REV",
+                        help="also time the kernel of git revision REV on the same inputs")
     args = parser.parse_args()
     if not 0 < args.ivp_duration_s <= DURATION_S:
         parser.error(f"--ivp-duration-s must be in (0, {DURATION_S:g}]")
-    res = measure(args.ivp_method, args.ivp_duration_s)
+    res = measure(args.ivp_method, args.ivp_duration_s, args.against)
     if args.json:
         print(json.dumps(res))
     else:

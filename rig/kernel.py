@@ -61,7 +61,8 @@ def rbf_step(x, y, c, b, w, c1, b1, w1, lr, mom, min_width, h):
     """One online step of the RBF identifier; returns (y_m, dy/du estimate).
 
     x: input (3,), y: target, N m; c, b, w: parameters now (updated in place);
-    c1, b1, w1: their previous values (for momentum, updated in place); h: scratch (6,).
+    c1, b1, w1: their previous values (for momentum, updated in place); h: scratch (2 x
+    hidden: the activations, then the squared distances).
     Gradient descent on (y - y_m)^2 / 2 with momentum, as in section 4.2.1.
     """
     nh, ni = c.shape
@@ -71,14 +72,12 @@ def rbf_step(x, y, c, b, w, c1, b1, w1, lr, mom, min_width, h):
         for i in range(ni):
             d = x[i] - c[j, i]
             d2 += d * d
+        h[nh + j] = d2
         h[j] = math.exp(-d2 / (2.0 * b[j] * b[j]))
         ym += w[j] * h[j]
     err = y - ym
     for j in range(nh):
-        d2 = 0.0
-        for i in range(ni):
-            d = x[i] - c[j, i]
-            d2 += d * d
+        d2 = h[nh + j]
         bj, wj = b[j], w[j]
         g = err * wj * h[j]
         wn = wj + lr * err * h[j] + mom * (wj - w1[j])
@@ -117,9 +116,30 @@ def _dotn(row, x, start, n):
 
 @numba.njit(cache=True, inline="always")
 def _advance(ad, bd, src, dst, volt, a, tau):
-    """One exact step: dst <- Ad src + Bd [U, a, tau]."""
+    """One exact step: dst <- Ad src + Bd [U, a, tau] (src read once: dst may be written
+    while the rows are summed)."""
+    s0, s1, s2, s3, s4, s5, s6 = src[0], src[1], src[2], src[3], src[4], src[5], src[6]
     for q in range(NX):
-        dst[q] = (_dot7(ad[q], src) + bd[q, 0] * volt + bd[q, 1] * a + bd[q, 2] * tau)
+        row = ad[q]
+        dst[q] = (row[0] * s0 + row[1] * s1 + row[2] * s2 + row[3] * s3 + row[4] * s4
+                  + row[5] * s5 + row[6] * s6 + bd[q, 0] * volt + bd[q, 1] * a
+                  + bd[q, 2] * tau)
+
+
+@numba.njit(cache=True, inline="always")
+def _ripple_index(step, h, rip_ts):
+    """The ripple sample a plant step starts in (its time step * h over rip_ts)."""
+    return int(step * h / rip_ts + 1e-9)
+
+
+@numba.njit(cache=True)
+def _next_ripple_step(i_rip, step, h, rip_ts):
+    """The first plant step after ``step`` that starts in a ripple sample after i_rip: from
+    an estimate a little early, stepped on by the exact rule (the index never decreases)."""
+    nxt = max(step + 1, math.ceil((i_rip + 1) * rip_ts / h) - 2)
+    while _ripple_index(nxt, h, rip_ts) <= i_rip:
+        nxt += 1
+    return nxt
 
 
 @numba.njit(cache=True, inline="always")
@@ -147,9 +167,11 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
     force_lag, accel_lag, umax = pp[j, P_FLAG] > 0.0, pp[j, P_ALAG] > 0.0, pp[j, P_UMAX]
     n_rip = ripple.shape[1]
     has_friction = fcp > 0.0 or fcn > 0.0 or sp > 0.0 or sn > 0.0
+    has_stribeck = sp != 0.0 or sn != 0.0
     has_fn, has_an, has_in = fnoise.shape[1] > 0, anoise.shape[1] > 0, inoise.shape[1] > 0
     enc = pp[j, P_ENC]
 
+    adj, bdj, ccj, ddj, ripj = ad[j], bd[j], cc[j], dd[j], ripple[j]
     x = x0[j].copy()
     xn = np.empty(NX)
     stuck = (stuck0[j] and has_friction) or braked
@@ -166,7 +188,7 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
     kp_max, ki_max, kd_max = cp[j, C_KPMAX], cp[j, C_KIMAX], cp[j, C_KDMAX]
     c, b, w = net_c[j].copy(), net_b[j].copy(), net_w[j].copy()
     c1, b1, w1 = c.copy(), b.copy(), w.copy()
-    hbuf = np.empty(c.shape[0])
+    hbuf = np.empty(2 * c.shape[0])
     xin = np.zeros(3)
     u_fb = u0[j]
     u_prev = u_fb  # the voltage computed at the previous sample
@@ -189,21 +211,24 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
     innov = np.zeros(NM)
     uc_hist = np.full(NU_HIST, u_fb)
     tau_c_prev = tau_known = du_obs = th0 = 0.0
+    i_rip = rip_next = 0
 
     for k in range(n):
         a_start = accel[j, k] - 0.5 * ts * jerk[j, k]  # at t_k (the sample), m/s^2
         for s in range(n_sub):
-            t = (k * n_sub + s) * h
+            step = k * n_sub + s
+            if step >= rip_next:  # a new ripple sample (a division per sample, not per step)
+                i_rip = _ripple_index(step, h, rip_ts)
+                rip_next = _next_ripple_step(i_rip, step, h, rip_ts)
             a = a_start + (s + 0.5) * h * jerk[j, k]  # held over the plant step
             if s == delay_s and split == 0.0:  # the voltage of delay_n periods ago arrives
                 volt = u_hist[(k - delay_n) % NU_HIST] if k >= delay_n else u0[j]
-            i_rip = int(t / rip_ts + 1e-9)
-            tau_r = ripple[j, i_rip if i_rip < n_rip else n_rip - 1]
+            tau_r = ripj[i_rip if i_rip < n_rip else n_rip - 1]
             for q in range(harm.shape[1]):
                 tau_r += harm[j, q, 1] * math.sin(harm[j, q, 0] * x[2] + harm[j, q, 2])
             # Stick or slip for this step.
             if stuck and not braked:
-                net = kt * x[0] - r * (tp + _dot5(cc[j, 1], x) + dd[j, 1, 1] * a) + tau_r
+                net = kt * x[0] - r * (tp + _dot5(ccj[1], x) + ddj[1, 1] * a) + tau_r
                 if abs(net) > ((fcp + sp) if net > 0.0 else (fcn + sn)):
                     stuck = False
                     direction = 1.0 if net > 0.0 else -1.0
@@ -214,12 +239,12 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
                 if x[1] != 0.0:
                     direction = 1.0 if x[1] > 0.0 else -1.0
                 if has_friction:
-                    g = math.exp(-(x[1] / ws) ** 2)
+                    g = math.exp(-(x[1] / ws) ** 2) if has_stribeck else 0.0
                     f_sliding = direction * ((fcp + sp * g) if direction > 0 else (fcn + sn * g))
                 tau = -r * tp + tau_r - f_sliding
 
             if s == 0:  # sample, control, record at t_k
-                force = tp + _dot5(cc[j, mode], x) + dd[j, mode, 1] * a + dd[j, mode, 2] * tau
+                force = tp + _dot5(ccj[mode], x) + ddj[mode, 1] * a + ddj[mode, 2] * tau
                 if k > 0:  # inputs step at t_k: the sample sees the mean of both sides
                     force = 0.5 * (force + force_left)
                 force_m = (tp + x[5] if force_lag else force) + (fnoise[j, k] if has_fn else 0.0)
@@ -337,17 +362,17 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
                 _advance(adf[j, 1, mode], bdf[j, 1, mode], xn, x, volt, a, tau)
                 xn[:] = x
             else:
-                _advance(ad[j, mode], bd[j, mode], x, xn, volt, a, tau)
+                _advance(adj[mode], bdj[mode], x, xn, volt, a, tau)
             if not stuck and has_friction and xn[1] * direction < 0.0:
                 xn[1] = 0.0  # the drum stopped within the step
-                net = kt * xn[0] - r * (tp + _dot5(cc[j, 1], xn) + dd[j, 1, 1] * a) + tau_r
+                net = kt * xn[0] - r * (tp + _dot5(ccj[1], xn) + ddj[1, 1] * a) + tau_r
                 if abs(net) <= ((fcp + sp) if net > 0.0 else (fcn + sn)):
                     stuck = True
                 else:
                     direction = 1.0 if net > 0.0 else -1.0
             if s == n_sub - 1:  # the tension just before t_{k+1}, with this step's inputs
-                force_left = (tp + _dot5(cc[j, mode], xn) + dd[j, mode, 1] * a
-                              + dd[j, mode, 2] * tau)
+                force_left = (tp + _dot5(ccj[mode], xn) + ddj[mode, 1] * a
+                              + ddj[mode, 2] * tau)
             x, xn = xn, x
 
 
@@ -376,7 +401,7 @@ def rbf_identification_error(c0, b0, w0, du, y, lr, mom, bmin, err):
     for j in numba.prange(c0.shape[0]):
         c, b, w = c0[j].copy(), b0[j].copy(), w0[j].copy()
         c1, b1, w1 = c.copy(), b.copy(), w.copy()
-        h = np.empty(c.shape[0])
+        h = np.empty(2 * c.shape[0])
         x = np.empty(3)
         x[0], x[1], x[2] = 0.0, y[0], y[0]
         total = 0.0

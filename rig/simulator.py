@@ -20,7 +20,7 @@ from .params import RigParams
 from .scenarios import Scenario, band_limited_noise
 from .sensors import SensorModel
 
-__all__ = ["SIGNALS", "SimResult", "SimSettings", "noise_streams", "simulate",
+__all__ = ["SIGNALS", "SimResult", "SimSettings", "kernel_inputs", "noise_streams", "simulate",
            "start_current_a"]
 
 SIGNALS = kernel.SIGNALS
@@ -156,6 +156,20 @@ def simulate(plants: RigParams | Sequence[RigParams],
     finite, or, after the scenario's static stage, off its reference by more than
     ``settings.divergence_error_n``. ``signals`` selects the traces kept (default all).
     """
+    args, names, t, ts = kernel_inputs(plants, controllers, scenario, seeds, sensors=sensors,
+                                       signals=signals, settings=settings)
+    kernel.run_batch(*args)
+    out, diverged = args[-2], args[-1]
+    traces = {name: out[:, i, :] for i, name in enumerate(names)}
+    return SimResult(t, traces, np.where(diverged >= 0, diverged * ts, np.nan), scenario)
+
+
+def kernel_inputs(plants, controllers, scenario: Scenario, seeds=0, *,
+                  sensors: SensorModel | None = None, signals: Sequence[str] | None = None,
+                  settings: SimSettings) -> tuple[tuple, list[str], np.ndarray, float]:
+    """What :func:`simulate` hands the kernel (``kernel.run_batch(*args)`` fills the last two,
+    the traces and the divergence steps), the signals kept, the sample times and the
+    controller period, s."""
     seeds_list = list(np.atleast_1d(seeds))
     sizes = [len(x) if isinstance(x, Sequence) else 1 for x in (plants, controllers)]
     n_cand = max(*sizes, len(seeds_list))
@@ -251,9 +265,7 @@ def simulate(plants: RigParams | Sequence[RigParams],
     out = np.empty((n_cand, len(names), n))
     diverged = np.full(n_cand, -1, dtype=np.int64)
     k_static = round(scenario.static_until_s / ts)
-    kernel.run_batch(ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs, x0,
-                     stuck0, u0, accel, jerk, fref, uplay, ripple, fnoise, anoise, inoise, ts,
-                     settings.plant_substeps, k_static, scenario.drum_braked,
-                     settings.divergence_error_n, slot, out, diverged)
-    traces = {name: out[:, i, :] for i, name in enumerate(names)}
-    return SimResult(t, traces, np.where(diverged >= 0, diverged * ts, np.nan), scenario)
+    return ((ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs, x0, stuck0, u0,
+             accel, jerk, fref, uplay, ripple, fnoise, anoise, inoise, ts,
+             settings.plant_substeps, k_static, scenario.drum_braked,
+             settings.divergence_error_n, slot, out, diverged), names, t, ts)

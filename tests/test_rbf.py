@@ -29,7 +29,7 @@ def test_rbf_step_is_gradient_descent_with_momentum():
         c, b, w = net.centres.copy(), net.widths.copy(), net.weights.copy()
         c1, b1, w1 = c - 0.01, b - 0.02, w + 0.03
         ym, jac = rbf_step(x, y, c, b, w, c1.copy(), b1.copy(), w1.copy(), 0.2, 0.05, 1e-3,
-                           np.empty(6))
+                           np.empty(12))
         ym_ref, h = _ym(net, x)
         err = y - ym_ref
         assert ym == pytest.approx(ym_ref, rel=1e-12)
@@ -54,7 +54,7 @@ def test_jacobian_is_the_derivative_of_the_net():
     x = np.array([0.3, 10.2, 9.9])
     args = (net.centres.copy(), net.widths.copy(), net.weights.copy())
     _, jac = rbf_step(x, 0.0, *args, net.centres.copy(), net.widths.copy(), net.weights.copy(),
-                      0.0, 0.0, 1e-3, np.empty(6))
+                      0.0, 0.0, 1e-3, np.empty(12))
     dx = 1e-6
     step = np.array([dx, 0.0, 0.0])
     num = (_ym(net, x + step)[0] - _ym(net, x - step)[0]) / (2 * dx)
@@ -68,7 +68,7 @@ def test_slope_matched_net(torque, slope):
     x = np.array([0.0, torque, torque])
     ym, jac = rbf_step(x, torque, net.centres.copy(), net.widths.copy(), net.weights.copy(),
                        net.centres.copy(), net.widths.copy(), net.weights.copy(), 0.0, 0.0,
-                       1e-3, np.empty(6))
+                       1e-3, np.empty(12))
     assert ym == pytest.approx(torque, rel=1e-9)
     assert jac == pytest.approx(slope, rel=1e-9)
     np.testing.assert_array_equal(RBFNet.from_vector(net.as_vector()).centres, net.centres)

@@ -19,7 +19,7 @@ def test_fitness_is_the_online_identification_error(cfg, trajectory):
     learning = cfg.controller.rbf_pid
     net = RBFNet.for_plant(p, cfg.controller.sample_time_s)
     c, b, w = net.centres.copy(), net.widths.copy(), net.weights.copy()
-    c1, b1, w1, h = c.copy(), b.copy(), w.copy(), np.empty(6)
+    c1, b1, w1, h = c.copy(), b.copy(), w.copy(), np.empty(12)
     x, total = np.array([0.0, y[0], y[0]]), 0.0
     for k in range(1, 1000):
         ym, _ = rbf_step(x, y[k], c, b, w, c1, b1, w1, learning.rbf_learning_rate,
