@@ -6,12 +6,14 @@ folders, lock, history and deployed table), so that no night can touch another r
 rig whose ``[rig] rig_id`` is its name. A recording is of the rig its own facts name (the
 ``rig`` record of a lowg-rig-log/1 file; for a rosbag2, the rig_info topic or
 ``[recording.defaults]`` as that rig's config maps them). With one config every recording
-must be of its rig: one of another rig is refused (exit 2) before anything is written. With
+must be of its rig: one of another rig is refused (exit 2) before anything is written (a
+file's rig is read from its MCAP summary where that tells, else by a scan). With
 a folder, each rig runs on its own recordings, one after another in the order of the rig
 ids (each rig's result depends on its config and recordings alone: one after another or
 alone, the same); a rig with recordings but no config is skipped and named.
 """
 
+import logging
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -19,7 +21,7 @@ from pathlib import Path
 
 from lowg.rig.errors import ConfigError, LowgError
 from lowg.rig.ids import is_rig_id
-from lowg.rig.recording import read_topics
+from lowg.rig.recording import RawRead, read_topics, summary_metadata
 from lowg.rig.recording.identity import rig_facts
 
 from .config import LowgConfig, load_config
@@ -28,6 +30,8 @@ from .outputs import out_folder
 from .runs import open_runs
 
 __all__ = ["RigNight", "rig_configs", "rig_of", "rig_stores", "rollback", "run_rigs"]
+
+log = logging.getLogger(__name__)
 
 _LOCK = "nightly.lock"  # every runs folder a nightly or rollback opened has it
 
@@ -68,10 +72,22 @@ def rig_configs(config: str | Path | None, overrides: Sequence[str] = ()
 
 def rig_of(recording: Path, cfg: LowgConfig) -> str:
     """The rig id a recording names, as ``cfg``'s mapping reads its facts (no signal is
-    decoded); a LowgError naming the file when it names none or cannot be read."""
-    raw = read_topics(recording, {}, rig_info=cfg.recording.rig_info,
-                      max_chunk_bytes=cfg.recording.max_chunk_bytes)
-    return rig_facts(raw, cfg.recording)[0]["rig_id"]
+    decoded); a LowgError naming the file when it names none or cannot be read.
+
+    From the MCAP summary's metadata index where that tells (a ``rig`` record, or no
+    rig_info topic to read: the defaults), a time constant in the file's size; else a scan
+    of the file (said in verbose mode)."""
+    rec = cfg.recording
+    metadata = summary_metadata(recording, rec.max_chunk_bytes)
+    if metadata is not None and ("rig" in metadata or rec.rig_info is None):
+        raw = RawRead(recording, {}, metadata, {}, 0, 0, None)
+    else:
+        log.info("%s: %s, its rig read by a scan of the file", recording,
+                 "no MCAP summary with a metadata index" if metadata is None
+                 else f"no 'rig' record, rig_info topic {rec.rig_info.topic}")
+        raw = read_topics(recording, {}, rig_info=rec.rig_info,
+                          max_chunk_bytes=rec.max_chunk_bytes)
+    return rig_facts(raw, rec)[0]["rig_id"]
 
 
 def _group(paths: Sequence[Path], configs: dict[str, LowgConfig]

@@ -399,6 +399,36 @@ def test_file_without_indexes_or_summary_reads(tmp_path, cfg):
     assert rec.start_time_ns == ref.start_time_ns
 
 
+
+def test_a_recordings_rig_is_read_from_its_summary_and_without_one_by_a_scan(tmp_path, cfg,
+                                                                            caplog):
+    # Issue 25, item 5: grouping a day reads each file's rig from the MCAP summary's
+    # metadata index. Shown by a file whose data section is damaged past its start: the
+    # recording no longer reads, its rig still does (nothing but the summary was read). A
+    # file without indexes or summary is scanned (said in verbose mode) to the same rig.
+    import logging
+
+    from lowg.pipeline.rigs import rig_of
+
+    path = write_log(tmp_path / "indexed.mcap", duration_s=2.0, chunk_size=32 * 1024)
+    data = bytearray(path.read_bytes())
+    with path.open("rb") as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
+    middle = chunks[len(chunks) // 2]
+    data[middle.chunk_start_offset + 40:middle.chunk_start_offset + 200] = bytes(160)
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    with pytest.raises(RecordingError):
+        read_recording(damaged, cfg.recording)
+    bare = write_log(tmp_path / "bare.mcap", chunk_size=32 * 1024, index_types=IndexType.NONE,
+                     use_summary_offsets=False, use_statistics=False)
+    with caplog.at_level(logging.INFO, logger="lowg.pipeline.rigs"):
+        assert [rig_of(p, cfg) for p in (path, damaged, bare)] == ["test-rig"] * 3
+    scanned = [r.getMessage() for r in caplog.records]
+    assert scanned == [f"{bare}: no MCAP summary with a metadata index, its rig read by a "
+                       "scan of the file"]
+
+
 # ---------------------------------------------------------------------------------------
 # 11. What follows the file's end, and the load mass (issue 15, items 8 and 9)
 

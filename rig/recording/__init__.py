@@ -22,7 +22,7 @@ from .mapping import (
     SignalMap,
     TopicWant,
 )
-from .read import read_recording, read_topics
+from .read import read_recording, read_topics, summary_metadata
 from .result import RawRead, Recording, RecordingError, Repair, TopicData
 from .write import TOPICS, write_recording
 
@@ -46,5 +46,6 @@ __all__ = [
     "read_recording",
     "read_topics",
     "read_topics_generic",
+    "summary_metadata",
     "write_recording",
 ]

@@ -6,6 +6,7 @@ in bulk (json_codec.py, cdr.py), protobuf and the rest through the generic decod
 (generic.py). A rosbag2 folder is its parts in order (bag.py), each walked like a file.
 """
 
+import io
 import itertools
 import struct
 from collections.abc import Mapping, Sequence
@@ -13,9 +14,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap.records import Channel, Metadata, Schema
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
+from mcap.reader import FOOTER_SIZE, make_reader
+from mcap.records import Channel, Footer, Metadata, MetadataIndex, Schema, SummaryOffset
+from mcap.stream_reader import MAGIC_SIZE, StreamReader, read_magic
 
 from .align import align
 from .bag import is_bag, part_message_counts, parts_of
@@ -27,7 +31,7 @@ from .json_codec import JsonDecoder, check_json_schema
 from .mapping import RecordingConfig, RigInfoMap, TopicWant, parse_path
 from .result import RawRead, Recording, TopicData, fail
 
-__all__ = ["read_recording", "read_topics"]
+__all__ = ["read_recording", "read_topics", "summary_metadata"]
 
 _ENCODINGS = ("json", "cdr", "protobuf")
 
@@ -280,6 +284,56 @@ def read_recording(path: str | Path, config: RecordingConfig, *, salvage: bool =
         sources["experiment"] = f"inferred from the content: {why}"
     return Recording(path, data, raw.metadata, repairs, start_ns, config.sample_time_s, info,
                      raw.lost, facts, sources, raw.checks, raw.parts)
+
+
+def summary_metadata(source: str | Path, max_record_bytes: int = MAX_CHUNK_BYTES
+                     ) -> dict[str, dict[str, str]] | None:
+    """An MCAP file's metadata records by name (the last of a name, as a scan keeps it),
+    read through its summary's metadata index: the footer, the summary offsets, the
+    metadata index group and each record it points at, reads whose count and size do not
+    grow with the file. None where that cannot tell without a scan: a rosbag2 folder, a
+    file without a summary, summary offsets or metadata index, or one whose end does not
+    read (the scan then says what is wrong)."""
+    source = Path(source)
+    if is_bag(source):
+        return None
+
+    def records(fh, start: int | None = None, length: int | None = None):
+        """The records from ``start`` (here if None), ``length`` bytes of them (else on)."""
+        if start is not None:
+            fh.seek(start)
+        data = io.BytesIO(fh.read(length)) if length is not None else fh
+        try:
+            yield from StreamReader(data, skip_magic=True,
+                                    record_size_limit=max_record_bytes).records
+        except EndOfFile:  # the end of the bytes asked for
+            return
+
+    try:
+        with source.open("rb") as fh:
+            read_magic(ReadDataStream(fh, calculate_crc=False))
+            fh.seek(-(FOOTER_SIZE + MAGIC_SIZE), io.SEEK_END)
+            footer = next(records(fh))
+            if not isinstance(footer, Footer) or footer.summary_offset_start == 0:
+                return None
+            fh.seek(footer.summary_offset_start)
+            groups = {}
+            for rec in records(fh):
+                if not isinstance(rec, SummaryOffset):
+                    break
+                groups[rec.group_opcode] = rec
+            group = groups.get(Opcode.METADATA_INDEX)
+            if group is None or group.group_length > max_record_bytes:
+                return None
+            out = {}
+            for index in records(fh, group.group_start, group.group_length):
+                meta = next(records(fh, index.offset)) if isinstance(index, MetadataIndex) else None
+                if not isinstance(meta, Metadata):
+                    return None
+                out[meta.name] = dict(meta.metadata)
+            return out or None
+    except (McapError, struct.error, ValueError, EOFError, OSError, StopIteration):
+        return None
 
 
 def _first_log_time(path: Path) -> int:
