@@ -436,15 +436,22 @@ class _Report:
         floor = check.get("floor_pct")
         verdict = ("passed" if check.get("passed") else "FAILED", "pass" if check.get("passed")
                    else "fail")
-        head = ["recording", "fit: tension (%)", "fit: drum speed (%)",
-                "fit: tension, held out (%)", "residual whiteness p", "input correlation p"]
-        rows = [[r.get("recording"), pct(r.get("fit_tension_pct")), pct(r.get("fit_speed_pct")),
-                 pct(r.get("fit_tension_pct_held_out")), num(r.get("whiteness_p")),
-                 num(r.get("input_correlation_p"))] for r in check.get("recordings", [])]
+        ratio = check.get("max_error_over_ripple")
+        head = ["recording", "fit: tension (%)", "a right model's fit: the ripple's (%)",
+                "error over the ripple's", "fit: drum speed (%)", "fit: tension, held out (%)",
+                "residual whiteness p", "input correlation p"]
+        rows = [[r.get("recording"), pct(r.get("fit_tension_pct")),
+                 pct(r.get("fit_tension_pct_ripple_only")), num(r.get("error_over_ripple")),
+                 pct(r.get("fit_speed_pct")), pct(r.get("fit_tension_pct_held_out")),
+                 num(r.get("whiteness_p")), num(r.get("input_correlation_p"))]
+                for r in check.get("recordings", [])]
+        unless = ("" if ratio is None else f", unless the tension's error is within "
+                  f"{e(num(ratio))} times that of the ripple the model does not predict (a right "
+                  "model's, measured by replays with the identified ripple noise)")
         parts = [f"<p>The identified model run on the recorded inputs and compared with the "
                  f"recorded outputs (fit = 100 (1 - |y - ŷ| / |y - mean y|)); the floor is "
-                 f"{e(pct(floor))}: <span class=\"{verdict[1]}\">{verdict[0]}</span>.</p>",
-                 table(head, rows)]
+                 f"{e(pct(floor))}{unless}: <span class=\"{verdict[1]}\">{verdict[0]}</span>."
+                 "</p>", table(head, rows)]
         if df is None:
             return "\n".join([*parts, '<p class="na">recorded against predicted: not available '
                                       "(no model_check.csv)</p>"])

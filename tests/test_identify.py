@@ -239,3 +239,37 @@ def test_the_identified_model_predicts_recordings_the_configured_one_does_not(tm
                            refit=lambda others: cfg.rig)
     assert not wrong["passed"]
     assert sorted(wrong["failing"]) == sorted(entries)
+
+
+@pytest.mark.parametrize("noise_power", [2e-4, 6e-4])
+def test_a_right_models_error_is_the_ripples_and_a_wrong_ones_is_not(tmp_path, noise_power):
+    # Issue 21 (an unseen rig with no delay and strong ripple held for review by a right
+    # model): replayed with the recorded voltage, a right model's tension error is the open
+    # loop response to the ripple it does not know, which the replays with the identified
+    # ripple noise measure: their ratio is 1 within 15 % whatever the ripple (its fit may
+    # then be below zero), and the check passes. The configured model on the same rig (its
+    # friction 40 % off) errs 3 times the ripple and more, and fails.
+    truth = load_config(overrides=[
+        "friction.coulomb_pos_nm=2.74", "friction.coulomb_neg_nm=1.85",
+        "friction.viscous_nm_s_per_rad=0.021", "buffer.rod_damping_n_m_s_per_rad=0.38",
+        f"ripple.noise_power={noise_power}", "loop.delay_periods=0.0",
+        "loop.force_sensor_lag_s=0.0015"])
+    cfg = load_config()
+    recs = []
+    for k, (experiment, duration) in enumerate({"friction_sweep": 30.0, "disturbance": 6.0,
+                                                "buffer_excitation": 10.0}.items()):
+        path = tmp_path / f"{experiment}.mcap"
+        simulate_experiment(truth.experiments(), experiment, 30.0, path, duration_s=duration,
+                            seed=600 + k, start_ns=EPOCH_NS + k * 3600 * 10**9)
+        recs.append(read_recording(path, cfg.recording))
+    result, _ = identify(recs, cfg.rig, cfg.identify, cfg.simulator)
+    check = result.model_check
+    assert check["passed"], check
+    for e in check["recordings"]:
+        assert 0.85 <= e["error_over_ripple"] <= 1.15, e
+    from lowg.identify.model_check import check_model
+
+    wrong, _ = check_model(recs, cfg.rig, cfg.rig, cfg.simulator, cfg.identify.check,
+                           refit=lambda others: cfg.rig)
+    assert not wrong["passed"]
+    assert all(e["error_over_ripple"] > 3.0 for e in wrong["recordings"]), wrong

@@ -319,11 +319,14 @@ def test_model_check_section_from_a_hand_made_check(browser, report_run, tmp_pat
     run = tmp_path / report_run.name
     shutil.copytree(report_run, run)
     doc = json.loads((run / "identify" / "identified.json").read_text())
-    doc["model_check"] = {"floor_pct": 80.0, "passed": True, "recordings": [
+    recordings = [
         {"recording": "a.mcap", "fit_tension_pct": 97.25, "fit_speed_pct": 91.5,
+         "fit_tension_pct_ripple_only": 96.5, "error_over_ripple": 0.92,
          "fit_tension_pct_held_out": 95.125, "whiteness_p": 0.31, "input_correlation_p": 0.62},
         {"recording": "b.mcap", "fit_tension_pct": 88.0, "fit_speed_pct": 85.0,
-         "fit_tension_pct_held_out": None, "whiteness_p": 0.07, "input_correlation_p": 0.5}]}
+         "fit_tension_pct_held_out": None, "whiteness_p": 0.07, "input_correlation_p": 0.5}]
+    doc["model_check"] = {"floor_pct": 80.0, "max_error_over_ripple": 1.5, "passed": True,
+                          "recordings": recordings}
     _write_json(run / "identify" / "identified.json", doc)
     t = [0.0, 0.001, 0.002]
     lines = ["recording,time_s,tension_recorded_n,tension_predicted_n,speed_recorded_rad_s,"
@@ -333,9 +336,11 @@ def test_model_check_section_from_a_hand_made_check(browser, report_run, tmp_pat
     (run / "identify" / "model_check.csv").write_text("\n".join(lines) + "\n")
     text = render_report(run).read_text()
     section = text.split('<section id="model-check">')[1].split("</section>")[0]
-    assert "<td>a.mcap</td><td>97.2 %</td><td>91.5 %</td><td>95.1 %</td><td>0.31</td>" in section
-    assert "<td>b.mcap</td><td>88.0 %</td><td>85.0 %</td><td>—</td>" in section
-    assert "80.0 %" in section
+    assert ("<td>a.mcap</td><td>97.2 %</td><td>96.5 %</td><td>0.92</td><td>91.5 %</td>"
+            "<td>95.1 %</td><td>0.31</td>") in section
+    # b.mcap: a check written before the ripple's share was measured
+    assert "<td>b.mcap</td><td>88.0 %</td><td>—</td><td>—</td><td>85.0 %</td><td>—</td>" in section
+    assert "the floor is 80.0 %, unless the tension's error is within 1.5 times" in section
     assert [e for e in _open(browser, run / "report.html", FIGURES)
             if e["level"] == "SEVERE"] == []
     fig = _figure(browser, "model-check")
