@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from lowg.pipeline.config import load_config
+from lowg.pipeline.fleet import draw_rig
 from lowg.pipeline.nightly import run_nightly
 from lowg.rig import Controller, FeedForward, LoopParams, PIDGains, simulate
 from lowg.rig.criteria import SCENARIOS, case_metrics, failures
@@ -63,18 +64,6 @@ ORACLE_DERIVATIVE_TIMES_S = (0.0, 0.00015, 0.0003, 0.0005, 0.0008, 0.0012, 0.002
 ORACLE_FILTERS_S = (0.0, 0.0005)
 ORACLE_KP_FRACTIONS = (0.6, 0.8, 1.0)
 ORACLE_TRIES = 10  # --verdicts: the best nominal PIDs judged on the stress set, in turn
-
-
-def draw_rig(rng: np.random.Generator, delays: list[float]) -> list[str]:
-    """Config overrides of one unseen rig (its truth), its delay one of ``delays``."""
-    return [f"friction.coulomb_pos_nm={rng.uniform(1.0, 3.5):.3f}",
-            f"friction.coulomb_neg_nm={rng.uniform(1.0, 3.5):.3f}",
-            f"friction.viscous_nm_s_per_rad={rng.uniform(0.02, 0.1):.4f}",
-            f"buffer.rod_damping_n_m_s_per_rad={rng.uniform(0.3, 0.8):.3f}",
-            f"ripple.noise_power={rng.uniform(1e-4, 6e-4):.2e}",
-            f"loop.delay_periods={rng.choice(delays)}",
-            f"loop.force_sensor_lag_s={rng.uniform(0.0005, 0.002):.5f}",
-            f"loop.accel_sensor_lag_s={rng.uniform(0.0005, 0.002):.5f}"]
 
 
 def loops(truth: LoopParams) -> dict[str, LoopParams]:

@@ -101,10 +101,26 @@ def _reproduce(args) -> int:
 def _simulate(args) -> int:
     from lowg.rig.experiments import simulate_experiment
 
+    if args.fleet is not None:
+        from .fleet import simulate_fleet
+
+        if args.day or args.experiment or args.mass is not None or args.out is None:
+            raise LowgError("simulate --fleet N needs --out DIR, and neither --day, "
+                            "--experiment nor --mass")
+        written = simulate_fleet(out_folder(args.out), args.fleet, seed=args.seed,
+                                 masses=args.masses, config=_config_path(args),
+                                 overrides=args.set, duration_s=args.duration)
+        if args.json:
+            return _print_json({"files": [str(w) for w in written]})
+        print(f"{args.out}: {args.fleet} rigs, {len(written)} files (configs/, day/, truth.json)")
+        return ExitStatus.DONE
     cfg = _config(args)
     setup = cfg.experiments()
     if not args.day and not (args.experiment and args.mass is not None and args.out):
-        raise LowgError("simulate needs --experiment, --mass and --out, or --day DIR")
+        raise LowgError("simulate needs --experiment, --mass and --out, or --day DIR, or "
+                        "--fleet N --out DIR")
+    if args.out is not None:
+        out_file(args.out)
     written = []
     if args.day:
         for k, (mass, experiment) in enumerate(
@@ -578,11 +594,15 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--mass", type=float, help="load mass, kg")
     s.add_argument("--duration", type=float, help="s (default per experiment)")
     s.add_argument("--seed", type=_seed, default=0)
-    s.add_argument("--out", type=_file, help="the .mcap file to write")
+    s.add_argument("--out", type=Path, help="the .mcap file to write (with --fleet: the folder)")
     s.add_argument("--day", type=_folder, metavar="DIR",
                    help="one recording per experiment and mass")
+    s.add_argument("--fleet", type=_positive_int, metavar="N",
+                   help="N rigs drawn around the configured one: their configs and days "
+                   "(docs/nightly.md)")
     s.add_argument("--masses", type=_masses, default="10,30,50",
-                   help="with --day: kg, comma-separated")
+                   help="with --day: kg, comma-separated (with --fleet: each rig's load is "
+                   "one of them)")
     s.set_defaults(run=_simulate)
     i = _subcommand(sub, "inspect")
     i.add_argument("file", help="an .mcap file or a rosbag2 folder")

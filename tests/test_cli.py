@@ -187,3 +187,41 @@ def test_the_docs_list_the_exit_statuses_lowg_has_in_its_order_of_severity():
     assert [int(c) for c in order.split(", ")] == [int(s) for s in SEVERITY]
     assert set(SEVERITY) == set(ExitStatus) - {ExitStatus.PIPE}
     assert (worst([0, 75, 4, 1]), worst([0, 74, 2]), worst([])) == (1, 74, 0)
+
+
+def test_simulate_fleet_writes_each_rig_a_config_and_a_day_of_its_truth(tmp_path):
+    # Issue 25, item 7: N rigs drawn around the configured one (seeded: a smaller fleet is
+    # the start of a larger one), each config the configured one with its rig id, each
+    # recording naming its rig and simulated with the truth truth.json records.
+    from lowg.pipeline.config import load_config
+    from lowg.pipeline.rigs import rig_of
+    from lowg.rig.recording import summary_metadata
+
+    done = lowg("simulate", "--fleet", "3", "--out", str(tmp_path / "a"), "--duration", "12",
+                "--seed", "5", "--json")
+    assert done.returncode == 0, done.stderr
+    assert len(json.loads(done.stdout)["files"]) == 3 * 5 + 1
+    truth = json.loads((tmp_path / "a" / "truth.json").read_text())["rigs"]
+    assert sorted(truth) == ["sim-00", "sim-01", "sim-02"]
+    for rig_id, true in truth.items():
+        cfg = load_config(tmp_path / "a" / "configs" / f"{rig_id}.toml")
+        assert cfg.document == load_config(overrides=[f"rig.rig_id={rig_id}"]).document
+        days = sorted((tmp_path / "a" / "day").glob(f"{rig_id}_*.mcap"))
+        assert len(days) == 4
+        assert {rig_of(p, cfg) for p in days} == {rig_id}
+        assert true["loop.delay_periods"] in (0.0, 1.0, 2.0)
+        assert true["load_mass_kg"] in (10.0, 30.0, 50.0)
+        recorded = {k: float(v) for k, v in summary_metadata(days[0])["truth"].items()}
+        for key in ("friction.coulomb_pos_nm", "friction.coulomb_neg_nm",
+                    "friction.viscous_nm_s_per_rad", "ripple.noise_power"):
+            assert recorded[key] == true[key]
+        assert 1.0 <= true["friction.coulomb_pos_nm"] <= 3.5
+        assert recorded["load.mass_kg"] == true["load_mass_kg"]
+    done = lowg("simulate", "--fleet", "2", "--out", str(tmp_path / "b"), "--duration", "12",
+                "--seed", "5")
+    assert done.returncode == 0, done.stderr
+    smaller = json.loads((tmp_path / "b" / "truth.json").read_text())["rigs"]
+    assert smaller == {k: truth[k] for k in ("sim-00", "sim-01")}
+    for name in ("sim-01_hold.mcap", "sim-00_disturbance.mcap"):
+        assert (tmp_path / "b" / "day" / name).read_bytes() == (
+            tmp_path / "a" / "day" / name).read_bytes()
