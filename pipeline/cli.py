@@ -302,15 +302,9 @@ def _rig_told(night) -> None:
 
 
 def _history(args) -> int:
-    from .rigs import rig_stores
-    from .runs import deployed_run, read_history
+    from .rigs import rigs_history
 
-    doc = {}
-    for rig_id, store in rig_stores(args.runs, args.rig).items():
-        now = deployed_run(store)
-        doc[rig_id] = [{**row, "deployed_now": row["run_id"] == now,
-                        "folder_kept": (store / row["run_id"]).is_dir()}
-                       for row in read_history(store)]
+    doc = rigs_history(args.runs, args.rig)
     if args.json:
         return _print_json(doc)
     if not doc:

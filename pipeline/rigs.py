@@ -17,9 +17,11 @@ import logging
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
-from lowg.rig.errors import ConfigError, LowgError
+from lowg.reports.fleet import fleet_rows, write_fleet_page
+from lowg.rig.errors import ConfigError, ExitStatus, LowgError, cannot_write, write_error
 from lowg.rig.ids import is_rig_id
 from lowg.rig.recording import RawRead, read_topics, summary_metadata
 from lowg.rig.recording.identity import rig_facts
@@ -27,9 +29,10 @@ from lowg.rig.recording.identity import rig_facts
 from .config import LowgConfig, load_config
 from .nightly import day_recordings, run_nightly
 from .outputs import out_folder
-from .runs import open_runs
+from .runs import deployed_run, open_runs, read_history
 
-__all__ = ["RigNight", "rig_configs", "rig_of", "rig_stores", "rollback", "run_rigs"]
+__all__ = ["RigNight", "fleet_page", "rig_configs", "rig_of", "rig_stores", "rigs_history",
+           "rollback", "run_rigs"]
 
 log = logging.getLogger(__name__)
 
@@ -176,6 +179,7 @@ def run_rigs(runs_dir: str | Path, *, logs: str | Path | None = None,
                          recordings=by_rig.get(rig_id) if several else None, quiet=quiet,
                          accept_drift=accept_drift, command=command)
         nights.append(night)
+        fleet_page(runs_dir, nights)
         if done:
             done(night)
     return nights
@@ -190,6 +194,46 @@ def _one(store: Path, cfg: LowgConfig, several: bool, **night) -> RigNight:
             raise
         return RigNight(cfg.rig.rig_id, exc.exit_code, error=str(exc))
     return RigNight(cfg.rig.rig_id, code, run)
+
+
+def rigs_history(runs_dir: str | Path, rig: str | None = None) -> dict[str, list[dict]]:
+    """Every rig's history in RUNS (``rig``: that one's), oldest first, each row marked
+    ``deployed_now`` (its table the deployed one) and ``folder_kept`` (its run folder still
+    there): what ``lowg history --json`` prints and the fleet page shows."""
+    doc = {}
+    for rig_id, store in rig_stores(runs_dir, rig).items():
+        now = deployed_run(store)
+        doc[rig_id] = [{**row, "deployed_now": row["run_id"] == now,
+                        "folder_kept": (store / row["run_id"]).is_dir()}
+                       for row in read_history(store)]
+    return doc
+
+
+_TONIGHT = {ExitStatus.DONE: "deployed", ExitStatus.VALIDATION_FAILED: "validation failed",
+            ExitStatus.NEEDS_REVIEW: "needs review",
+            ExitStatus.BUSY: "busy: another nightly held its runs folder"}
+
+
+def _tonight(night: RigNight) -> str:
+    """A rig's night in a few words, for the fleet page."""
+    if night.note:
+        return night.note
+    if night.error:
+        return f"error (exit {int(night.code)}): {night.error}"
+    return _TONIGHT.get(night.code, f"exit {int(night.code)}")
+
+
+def fleet_page(runs_dir: Path, nights: Sequence[RigNight]) -> None:
+    """RUNS/index.html rewritten for tonight's ``nights`` so far; a page the file system
+    refuses is a warning, not the night's failure (the rigs' stores are written)."""
+    now = datetime.now(UTC)
+    rows = fleet_rows(rigs_history(runs_dir), {n.rig_id: _tonight(n) for n in nights}, now)
+    try:
+        write_fleet_page(runs_dir, rows, now)
+    except OSError as exc:
+        if not cannot_write(exc):
+            raise
+        _warn(f"{write_error(exc)} (the fleet page; every rig's night stands)")
 
 
 def rig_stores(runs_dir: str | Path, rig: str | None = None) -> dict[str, Path]:

@@ -379,3 +379,36 @@ def test_empty_folder_says_not_available(tmp_path):
 def test_render_is_deterministic(report_run):
     first = hashlib.sha256(render_report(report_run).read_bytes()).hexdigest()
     assert hashlib.sha256(render_report(report_run).read_bytes()).hexdigest() == first
+
+
+def test_the_fleet_page_in_chromium_lists_each_rig_and_its_links_resolve(browser, report_run,
+                                                                           tmp_path):
+    # Issue 25, must-show 6: RUNS/index.html as a browser draws it: a row per rig (one with
+    # runs, one with none tonight), and every link opens the report it names.
+    from datetime import UTC, datetime
+
+    from lowg.pipeline.rigs import rigs_history
+    from lowg.reports.fleet import fleet_rows, write_fleet_page
+
+    rig_id = json.loads((report_run / "run.json").read_text())["rig_id"]
+    runs = tmp_path / "runs"
+    shutil.copytree(report_run.parent, runs / rig_id, symlinks=True)
+    history = rigs_history(runs)
+    rows = fleet_rows(history, {rig_id: "deployed", "Z-9": "not run: no recording"},
+                      datetime.now(UTC))
+    page = write_fleet_page(runs, rows, datetime.now(UTC))
+    browser.get(page.as_uri())
+    shown = browser.execute_script(
+        "return [...document.querySelectorAll('tr[id^=rig-]')].map(r => [r.id, "
+        "[...r.querySelectorAll('td')].map(c => c.innerText), "
+        "[...r.querySelectorAll('a')].map(a => a.href)])")
+    assert [(r[0], r[1][0], r[1][1]) for r in shown] == [  # by rig id
+        ("rig-Z-9", "Z-9", "not run: no recording"), (f"rig-{rig_id}", rig_id, "deployed")]
+    last, deployed = history[rig_id][-1], next(h for h in history[rig_id] if h["deployed_now"])
+    assert (shown[1][1][2], shown[1][1][4]) == (last["run_id"], deployed["run_id"])
+    assert shown[0][2] == []
+    links = shown[1][2]
+    assert len(links) == 2
+    for href in links:
+        browser.get(href)
+        assert browser.title == f"lowg nightly run {href.split('/')[-2]}"

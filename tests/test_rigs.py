@@ -108,7 +108,7 @@ def test_two_rigs_one_night_each_in_its_own_runs_folder(lab):
     tmp, done = lab
     assert done.returncode == 0, done.stderr
     runs = tmp / "runs"
-    assert sorted(p.name for p in runs.iterdir()) == ["B-7", "C-2"]
+    assert sorted(p.name for p in runs.iterdir()) == ["B-7", "C-2", "index.html"]
     lines = done.stdout.splitlines()
     for rig_id in RIGS:
         run = _run(runs / rig_id)
@@ -387,3 +387,54 @@ def test_a_runs_folder_serves_one_rig(lab, tmp_path):
     for tree in (before, after):
         tree.pop("nightly.lock")  # holds the pid of whoever took the lock last
     assert after == before
+
+
+def _fleet_row(page: str, rig_id: str) -> list[str]:
+    """The cells of a rig's row of the fleet page, as text."""
+    row = page.split(f'<tr id="rig-{rig_id}">', 1)[1].split("</tr>", 1)[0]
+    return [re.sub(r"<[^>]+>", "", c) for c in re.findall(r"<td>(.*?)</td>", row)]
+
+
+def test_a_fleet_night_leaves_each_store_as_its_rig_ended_and_the_fleet_page_says_so(
+        tmp_path, small, lab_criteria):
+    # Issue 25, must-show 5: three rigs, one deploys (B-7), one fails validation (C-2, whose
+    # lab asks for a band no controller holds), one is busy (E-3: its runs folder locked by
+    # a rollback in progress, here this process). Each store as its rig ended; the night's
+    # status the worst of theirs (1); RUNS/index.html a row per rig with tonight's word,
+    # the last night's status, the deployed table's run and the band it holds.
+    day, configs, runs = tmp_path / "day", tmp_path / "configs", tmp_path / "runs"
+    day.mkdir()
+    configs.mkdir()
+    for seed, rig_id in enumerate(("B-7", "C-2", "E-3")):
+        _simulate(day, rig_id, RIGS.get(rig_id, []), 100 * seed)
+        _config(configs / f"{rig_id}.toml", rig_id)
+    strict = configs / "C-2.toml"
+    doc = tomllib.loads(strict.read_text())
+    doc["validate"]["fluctuation_n"] = 0.05
+    strict.write_text(tomli_w.dumps(doc))
+    budget = [o for o in small if o not in lab_criteria]  # each config's criteria its own
+    with open_runs(runs / "E-3", "E-3"):
+        done = _lowg("nightly", "--logs", str(day), "--config", str(configs), "--runs",
+                     str(runs), "--quiet", *_sets(budget))
+    assert done.returncode == 1, done.stderr
+    history = {r: read_history(runs / r) for r in ("B-7", "C-2", "E-3")}
+    assert [h["status"] for h in history["B-7"]] == ["passed"]
+    assert [h["status"] for h in history["C-2"]] == ["validation failed"]
+    assert history["E-3"] == []
+    assert (runs / "B-7" / "deployed").is_symlink()
+    assert not (runs / "C-2" / "deployed").exists()
+    assert [p.name for p in (runs / "E-3").iterdir()] == ["nightly.lock"]
+    page = (runs / "index.html").read_text()
+    b7, c2, e3 = (_fleet_row(page, r) for r in ("B-7", "C-2", "E-3"))
+    run_b7, run_c2 = history["B-7"][0]["run_id"], history["C-2"][0]["run_id"]
+    assert b7[:5] == ["B-7", "deployed", run_b7, "passed", run_b7]
+    nominal, stress = (max(v for k, v in history["B-7"][0]["metrics"].items()
+                           if k.split("/")[1] in ("paper", "sweep") and k.endswith("/stress") == s)
+                       for s in (False, True))
+    assert (float(b7[6]), float(b7[7])) == pytest.approx((nominal, stress), rel=1e-4)
+    assert c2[:6] == ["C-2", "validation failed", run_c2, "validation failed", "—", "—"]
+    assert e3[1].startswith("error (exit 75): ")
+    assert e3[2:5] == ["—", "no night yet", "—"]
+    for rig_id, run_id in (("B-7", run_b7), ("C-2", run_c2)):
+        assert f'<a href="{rig_id}/{run_id}/report.html">' in page
+        assert (runs / rig_id / run_id / "report.html").is_file()
