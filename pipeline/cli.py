@@ -22,7 +22,7 @@ from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS
 from lowg.rig.jsonio import dumps
 
 from .config import load_config
-from .outputs import out_file, out_folder
+from .outputs import out_file, out_folder, out_path
 from .progress import Bar
 
 __all__ = ["CONFIG_ENV", "RUNS_ENV", "main", "runs_default"]
@@ -444,7 +444,7 @@ def _checked(check):
     return convert
 
 
-_folder, _file = _checked(out_folder), _checked(out_file)
+_folder, _path = _checked(out_folder), _checked(out_path)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -588,7 +588,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--mass", type=float, help="load mass, kg")
     s.add_argument("--duration", type=float, help="s (default per experiment)")
     s.add_argument("--seed", type=_seed, default=0)
-    s.add_argument("--out", type=Path, help="the .mcap file to write (with --fleet: the folder)")
+    s.add_argument("--out", type=_path, help="the .mcap file to write (with --fleet: the folder)")
     s.add_argument("--day", type=_folder, metavar="DIR",
                    help="one recording per experiment and mass")
     s.add_argument("--fleet", type=_positive_int, metavar="N",

@@ -5,13 +5,20 @@ from pathlib import Path
 
 from lowg.rig.errors import LowgError
 
-__all__ = ["out_file", "out_folder"]
+__all__ = ["out_file", "out_folder", "out_path"]
 
 
 def _parents_are_folders(path: Path) -> None:
     for parent in reversed(path.parents):
         if parent.exists() and not parent.is_dir():
             raise LowgError(f"{path}: cannot be written, {parent} is a file, not a folder")
+
+
+def out_path(path: str | Path) -> Path:
+    """``path`` as a file or folder to write: its parents are folders (or can be made)."""
+    path = Path(path)
+    _parents_are_folders(path)
+    return path
 
 
 def out_folder(path: str | Path) -> Path:

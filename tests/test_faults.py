@@ -425,7 +425,7 @@ def _bad_input(tmp: Path, runs: Path, case: str) -> tuple[list[str], str]:
         return ([*night[:-1], "--logs", str(tmp / "nowhere")],
                 f"{tmp / 'nowhere'}: no such folder of recordings")
     if case == "simulate --out a folder":
-        return ([*outs["simulate"], str(tmp)], f"argument --out: {tmp}: is a folder, not a file")
+        return ([*outs["simulate"], str(tmp)], f"{tmp}: is a folder, not a file to write")
     if case == "simulate --masses 30,abc":
         return (["simulate", "--day", str(tmp / "day"), "--masses", "30,abc"],
                 "argument --masses: '30,abc' is not comma-separated masses in kg")

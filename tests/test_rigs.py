@@ -164,7 +164,7 @@ def test_a_rig_alone_gets_what_it_gets_in_the_lab_night(lab, small, tmp_path):
                  "--rig", "C-2", "--runs", str(tmp_path), "--quiet", *_sets(small))
     assert done.returncode == 0, done.stderr
     assert done.stderr == ""  # D-1 is not named: only C-2 was asked for
-    assert [p.name for p in tmp_path.iterdir()] == ["C-2"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["C-2", "index.html"]
     lab_run = _run(tmp / "runs" / "C-2")
     for name in ("identify/identified.json", "tune/gains.json"):
         alone, together = (json.loads((r / name).read_text())
