@@ -94,6 +94,7 @@ def test_spread_of_true_values(tmp_path, overrides):
     assert len(found) == k  # no spurious harmonics
 
 
+@pytest.mark.slow  # twenty days identified (a minute): the full suite's, not the quick loop's
 def test_intervals_cover_the_truth_in_17_of_20_seeds(tmp_path):
     # 95 % intervals: each parameter's covers its true value in at least 17 of 20 seeds.
     keys = [k for k in TOLERANCES]

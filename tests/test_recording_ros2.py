@@ -249,6 +249,7 @@ def ros2_day(cfg, tmp_path_factory):
     return files, bags
 
 
+@pytest.mark.slow  # a day of bags written and identified both ways
 def test_a_day_of_ros2_bags_identifies_as_its_json_recordings(cfg, ros2_day):
     # Must show (issue 13): the same values within 1e-9, and within the identify stage's
     # tolerances of the truth (tests/test_identify.py).
