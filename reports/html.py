@@ -182,10 +182,11 @@ class _Report:
         reasons = why(self.validation, self.criteria) if self.validation else NA
         left_out = [f"{i.get('path')}: {i.get('error', 'not read')}"
                     for i in self.run.get("inputs", []) if not i.get("used", i.get("read", True))]
+        unknown = "not available (no run.json verdict)"  # never claim what no file says
         notes = "".join(bullets(name, items, empty=empty) for name, items, empty in (
             ("Parameters the day could not identify (configured values kept)",
-             (v or {}).get("unidentified"), "every parameter identified"),
-            ("Drift against past runs", (v or {}).get("drift"), "no drift"),
+             (v or {}).get("unidentified"), "every parameter identified" if v else unknown),
+            ("Drift against past runs", (v or {}).get("drift"), "no drift" if v else unknown),
             ("Needs review: what stopped the deployment", (v or {}).get("review"), None),
             ("Recordings left out", left_out, None),
             ("Runs folder: found and repaired", self.run.get("recovered"), None)))
@@ -542,7 +543,9 @@ class _Report:
         return details.gain_table(self.gains, self.context.get("deployed_before"))
 
     def drift(self) -> str:
-        drift = self.context.get("drift") or []
+        if "drift" not in self.context:
+            return NA
+        drift = self.context["drift"]
         return table(["parameter", "load", "value", "reference (median)", "runs", "change",
                       "threshold"],
                      [[d.get("parameter"),

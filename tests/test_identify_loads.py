@@ -150,11 +150,11 @@ def test_the_nightly_on_three_loads_is_judged_by_validation(three_loads, tmp_pat
 
     folder, *_ = three_loads
     code, run = run_nightly(tmp_path / "runs", logs=folder, overrides=small)
-    assert code in (0, 1)
     doc = json.loads((run / "identify" / "identified.json").read_text())
     assert [x["load_mass_kg"] for x in doc["loads"]] == [10.0, 30.0, 50.0]
     validation = json.loads((run / "validate" / "validation.json").read_text())
-    assert validation["passed"] == (code == 0)
+    # The seeds fix the outcome: with the lab's criteria of the small nightly, it deploys.
+    assert (code, validation["passed"]) == (0, True)
 
 
 def test_another_rig_two_loads_asymmetric_friction_growing_with_the_load(tmp_path):

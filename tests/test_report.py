@@ -118,9 +118,12 @@ def _open(driver, page: Path, n_figures: int) -> list[dict]:
     return driver.get_log("browser")
 
 
-def _colours(png: bytes) -> int:
-    """How many distinct colours a PNG has."""
-    return len(Image.open(io.BytesIO(png)).convert("RGB").getcolors(1 << 24))
+def _banner_colour(driver, png: bytes) -> tuple[int, int, int]:
+    """The colour the screenshot has inside the verdict banner, beside its text."""
+    rect = driver.find_element("class name", "verdict").rect
+    ratio = driver.execute_script("return window.devicePixelRatio")
+    x, y = (rect["x"] + 3) * ratio, (rect["y"] + rect["height"] / 2) * ratio
+    return Image.open(io.BytesIO(png)).convert("RGB").getpixel((round(x), round(y)))
 
 
 def _figure(driver, key: str) -> dict:
@@ -173,7 +176,7 @@ def test_first_screen_and_plots_in_chromium(browser, report_run, tmp_path):
     assert "PASSED" in browser.find_element("class name", "verdict").text
     shot = browser.get_screenshot_as_png()
     (tmp_path / "passed.png").write_bytes(shot)
-    assert _colours(shot) > 20
+    assert _banner_colour(browser, shot) == (0xe6, 0xf4, 0xea)  # drawn: .verdict.ok
 
     crit, g = _limits(report_run)
     fig = _figure(browser, "error")
@@ -227,11 +230,17 @@ def test_failing_run_first_screen(browser, failed_run, tmp_path):
     for mass in sorted({c["mass_kg"] for c in val["cases"] if c["failures"]}):
         assert f"{mass:g} kg:" in why
     assert "beyond 0.25 N" in why
-    cells = browser.find_elements("css selector", "#summary td.fail")
-    assert cells  # the peaks beyond the band, and the verdicts
+    rows = json.loads((failed_run / "tune" / "gains.json").read_text())["rows"]
+    failing_rows = ({f"{c['mass_kg']:g}" for c in val["cases"] if c["failures"]}
+                    & {f"{r['mass_kg']:g}" for r in rows})  # the by-load table's loads
+    marked = {row.find_element("css selector", "td").text
+              for row in browser.find_elements("css selector", "#summary tr")
+              if row.find_elements("css selector", "td.fail")}
+    assert failing_rows  # the run fails at a row's load (not only halfway)
+    assert marked == failing_rows  # each such row, and no other, has a cell marked failing
     shot = browser.get_screenshot_as_png()
     (tmp_path / "failed.png").write_bytes(shot)
-    assert _colours(shot) > 20
+    assert _banner_colour(browser, shot) == (0xfd, 0xec, 0xea)  # drawn: .verdict.bad
 
 
 def test_standalone_holds_plotly_and_fetches_nothing(browser, report_run):
@@ -370,9 +379,19 @@ def test_report_without_optional_pieces_renders(browser, sparse_run):
 
 
 def test_empty_folder_says_not_available(tmp_path):
+    # Every section of a run folder with no files says so, and nothing claims what no file
+    # says (no "every parameter identified", no "no drift").
+    import re
+
     (tmp_path / "run").mkdir()
     text = render_report(tmp_path / "run").read_text()
-    assert text.count("not available") >= 12
+    sections = re.findall(r'<(section|details) id="([^"]+)"', text)
+    assert len(sections) >= 19
+    for kind, key in sections:
+        body = text.split(f'<{kind} id="{key}"', 1)[1].split(f"</{kind}>", 1)[0]
+        assert "not available" in body, key
+    assert "every parameter identified" not in text
+    assert "no drift" not in text
     assert 'class="plotly-graph-div"' not in text
 
 
