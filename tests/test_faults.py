@@ -223,15 +223,15 @@ def test_sigint_is_one_line_exit_130_and_leaves_nothing_half_done(runs, base, ti
 
 def _tuning_on_two_workers(runs: Path, base, tiny: list[str]) -> tuple[subprocess.Popen, list]:
     """A nightly (:func:`_start`) whose tuning runs on two worker processes, once its log
-    says the tuning has started (and half a second more, for the workers to be at work)."""
+    says the tuning has started and its process group holds the two workers (loky's)."""
     slow = [*tiny, "tune.n_jobs=2", "tune.aco_ants=20", "tune.aco_iterations=4"]
     started = _start(*_nightly(runs, base[1], slow))
     deadline = time.monotonic() + 300
-    while not any("tune: started" in p.read_text() for p in runs.glob("*.partial/log.txt")):
+    while not (any("tune: started" in p.read_text() for p in runs.glob("*.partial/log.txt"))
+               and sum("LokyProcess" in c for c in _group(started[0].pid)) >= 2):
         assert started[0].poll() is None
-        assert time.monotonic() < deadline
+        assert time.monotonic() < deadline, _group(started[0].pid)
         time.sleep(0.05)
-    time.sleep(0.5)
     return started
 
 
