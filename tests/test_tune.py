@@ -96,12 +96,31 @@ def test_tuned_beats_the_paper_baselines_on_the_objective(exported):
 @pytest.mark.slow
 def test_each_row_carries_its_margins_and_the_loop_it_was_tuned_for(cfg, exported):
     # Issue 10, item 2: every row's starting PID, and the box its learning may reach, keep
-    # the [margins] limits on the configured loop; the table names that loop.
+    # the [margins] limits on the configured loop; the table names that loop. The written
+    # margins are those rig.margins computes again from the row as the controller reads it
+    # (controller_of_row), and every corner of the row's box keeps the limits too.
+    import itertools
+
+    from lowg.rig import PIDGains
+    from lowg.rig.margins import LoopModel
+    from lowg.tune.export import controller_of_row
+
     _, doc = exported[1]
     lim = cfg.margins
     assert doc["loop"] == {"delay_periods": 1.0, "force_sensor_lag_s": 0.001,
                            "accel_sensor_lag_s": 0.001, "voltage_limit_v": 72.0}
     for row in doc["rows"]:
+        model = LoopModel(cfg.rig.at_mass(row["mass_kg"]), cfg.controller.sample_time_s)
+        ctrl = controller_of_row(doc, row)
+        again = model.margins(ctrl.gains, ctrl.observer)  # with its compensation, if any
+        for key in ("gain_margin", "phase_margin_deg", "delay_margin_periods",
+                    "sensitivity_peak"):
+            assert row[key] == pytest.approx(getattr(again, key), rel=1e-9), key
+        for kp, ki, kd in itertools.product(
+                *((row[f"{g}_min_{u}"], row[f"{g}_max_{u}"]) for g, u in (
+                    ("kp", "v_per_nm"), ("ki", "v_per_nm_s"), ("kd", "v_s_per_nm")))):
+            corner = PIDGains(kp, ki, kd, ctrl.gains.derivative_filter_s)
+            assert model.margins(corner, ctrl.observer).failures(lim) == [], corner
         for prefix in ("", "worst_"):
             assert row[f"{prefix}gain_margin"] >= lim.min_gain_margin
             assert row[f"{prefix}phase_margin_deg"] >= lim.min_phase_margin_deg
