@@ -204,6 +204,20 @@ def test_without_the_computed_voltage_the_configured_delay_is_kept(tmp_path):
     assert "/rig/controller u_v" in est.note
 
 
+def _checked_day(tmp_path, truth, cfg, seed: int):
+    """A friction sweep (30 s), a disturbance (6 s) and a buffer excitation (10 s) at 30 kg
+    simulated with ``truth``, read with ``cfg``, and identified with it: (recordings,
+    (result, fit data))."""
+    recs = []
+    for k, (experiment, duration) in enumerate({"friction_sweep": 30.0, "disturbance": 6.0,
+                                                "buffer_excitation": 10.0}.items()):
+        path = tmp_path / f"{experiment}.mcap"
+        simulate_experiment(truth.experiments(), experiment, 30.0, path, duration_s=duration,
+                            seed=seed + k, start_ns=EPOCH_NS + k * 3600 * 10**9)
+        recs.append(read_recording(path, cfg.recording))
+    return recs, identify(recs, cfg.rig, cfg.identify, cfg.simulator)
+
+
 def test_the_identified_model_predicts_recordings_the_configured_one_does_not(tmp_path):
     # Issue 13, item 4: a rig whose friction and buffer differ from the config. Replayed
     # with the recorded voltage, load motion and start, the identified model predicts the
@@ -214,14 +228,7 @@ def test_the_identified_model_predicts_recordings_the_configured_one_does_not(tm
                                    "friction.viscous_nm_s_per_rad=0.09",
                                    "buffer.rod_damping_n_m_s_per_rad=0.8"])
     cfg = load_config()
-    recs = []
-    for k, (experiment, duration) in enumerate({"friction_sweep": 30.0, "disturbance": 6.0,
-                                                "buffer_excitation": 10.0}.items()):
-        path = tmp_path / f"{experiment}.mcap"
-        simulate_experiment(truth.experiments(), experiment, 30.0, path, duration_s=duration,
-                            seed=k, start_ns=EPOCH_NS + k * 3600 * 10**9)
-        recs.append(read_recording(path, cfg.recording))
-    result, fit_data = identify(recs, cfg.rig, cfg.identify, cfg.simulator)
+    recs, (result, fit_data) = _checked_day(tmp_path, truth, cfg, seed=0)
     check = result.model_check
     assert check["passed"], check
     entries = {e["recording"]: e for e in check["recordings"]}
@@ -256,14 +263,7 @@ def test_a_right_models_error_is_the_ripples_and_a_wrong_ones_is_not(tmp_path, n
         f"ripple.noise_power={noise_power}", "loop.delay_periods=0.0",
         "loop.force_sensor_lag_s=0.0015"])
     cfg = load_config()
-    recs = []
-    for k, (experiment, duration) in enumerate({"friction_sweep": 30.0, "disturbance": 6.0,
-                                                "buffer_excitation": 10.0}.items()):
-        path = tmp_path / f"{experiment}.mcap"
-        simulate_experiment(truth.experiments(), experiment, 30.0, path, duration_s=duration,
-                            seed=600 + k, start_ns=EPOCH_NS + k * 3600 * 10**9)
-        recs.append(read_recording(path, cfg.recording))
-    result, _ = identify(recs, cfg.rig, cfg.identify, cfg.simulator)
+    recs, (result, _) = _checked_day(tmp_path, truth, cfg, seed=600)
     check = result.model_check
     assert check["passed"], check
     for e in check["recordings"]:
