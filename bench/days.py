@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 
 from lowg.pipeline.runs import judged_peaks, read_history, read_run
+from lowg.reports.fleet import band_n
 from lowg.rig.jsonio import read_json
-from lowg.rig.judge import BANDED
 
 
 def _night(runs: Path, seed: int, sets: list[str]) -> dict:
@@ -42,15 +42,12 @@ def _night(runs: Path, seed: int, sets: list[str]) -> dict:
     row = history[-1]
     run = read_run(store / row["run_id"] / "run.json")
     table = json.loads((store / row["run_id"] / "tune" / "gains.json").read_text())
-    peaks = judged_peaks(read_json(store / row["run_id"] / "validate" / "validation.json"))
-    banded = {k: v for k, v in peaks.items() if k.split("/")[1] in BANDED}  # not the step
-    nominal = [v for k, v in banded.items() if not k.endswith("/stress")]
-    stress = [v for k, v in banded.items() if k.endswith("/stress")]
+    nominal, stress = band_n(judged_peaks(read_json(
+        store / row["run_id"] / "validate" / "validation.json")))
     return {"seed": seed, "code": done.returncode, "status": run["verdict"]["status"],
             "deployed": run["verdict"]["deployed"],
             "family": table.get("controller", {}).get("family", "rbf_pid"),
-            "nominal_peak_n": None if None in nominal else max(nominal),
-            "stress_peak_n": None if None in stress else max(stress),
+            "nominal_peak_n": nominal, "stress_peak_n": stress,
             "seconds": round(seconds, 1), "failures": run["verdict"]["failures"][:3]}
 
 

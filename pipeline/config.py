@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 from importlib.resources import files
 from pathlib import Path
 
+import tomli_w
+
 from lowg.identify.run import IdentifySettings
 from lowg.reports.validate import ValidateSettings
 from lowg.rig import (
@@ -25,6 +27,7 @@ from lowg.rig import (
     SimSettings,
 )
 from lowg.rig._fields import build, param, validate
+from lowg.rig.atomic import atomic_write
 from lowg.rig.errors import ConfigError, LowgError
 from lowg.rig.experiments import ExperimentSetup
 from lowg.rig.margins import MarginLimits
@@ -81,6 +84,14 @@ class LowgConfig:
         """What simulated experiments need."""
         return ExperimentSetup(self.rig, self.controller, self.scenarios, self.simulator,
                                self.sensors)
+
+    def write(self, path: Path) -> str:
+        """The config as a complete TOML file at ``path`` (atomically), one that loads to
+        this config (TOML: its inf stays inf, which JSON has not); the text written."""
+        text = tomli_w.dumps(self.document)
+        with atomic_write(path) as fh:
+            fh.write(text.encode())
+        return text
 
 
 def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -> LowgConfig:

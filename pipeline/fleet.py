@@ -18,9 +18,7 @@ first N rigs of a larger one with the same seed.
 from pathlib import Path
 
 import numpy as np
-import tomli_w
 
-from lowg.rig.atomic import atomic_write
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
 from lowg.rig.jsonio import write_json
 
@@ -62,8 +60,7 @@ def simulate_fleet(out: Path, rigs: int, *, seed: int, masses, config=None,
                 true.experiments(), experiment, mass, path, duration_s=duration_s,
                 seed=1000 * k + j, start_ns=EPOCH_NS + j * 3600 * 10**9))
         path = out / "configs" / f"{rig_id}.toml"
-        with atomic_write(path) as fh:
-            fh.write(tomli_w.dumps(named.document).encode())
+        named.write(path)
         written.append(path)
         truth[rig_id] = {"load_mass_kg": mass,
                          **{key: float(v) for key, v in (o.split("=", 1) for o in drawn)}}

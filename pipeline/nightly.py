@@ -28,7 +28,6 @@ from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
-import tomli_w
 
 from lowg.identify.result import describe_plant, read_identified, relative_half_widths, rig_with
 from lowg.identify.run import IdentifyError, identify, write_outputs
@@ -237,9 +236,7 @@ def _source_revision() -> dict | None:
 def _provenance(cfg: LowgConfig, work: Path, req: _Request) -> dict:
     """run.json's account of where the run came from; writes the resolved config beside it
     as config.toml (``--config RUN/config.toml`` reruns a stage with exactly this config)."""
-    text = tomli_w.dumps(cfg.document)  # TOML: the config's inf stays inf (JSON has none)
-    with atomic_write(work / "config.toml") as fh:
-        fh.write(text.encode())
+    text = cfg.write(work / "config.toml")
     seeds = _seeds(cfg.document)
     if req.logs is not None:  # the demo day's seed seeds nothing on a recorded day
         seeds.pop("nightly.simulated_seed", None)
