@@ -50,13 +50,14 @@ def closed_loop_runs(cfg) -> tuple[int, int]:
 
 def child(jobs: int) -> dict:
     from lowg.pipeline.config import load_config
+    from lowg.tune.parallel import Workers
     from lowg.tune.run import tune_loads
 
     cfg = load_config()
     t0 = time.perf_counter()
     schedule = tune_loads(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
                           cfg.margins, cfg.stress, cfg.validate.judge(cfg.scenarios, cfg.sensors),
-                          sensors=cfg.sensors, n_jobs=jobs)
+                          sensors=cfg.sensors, workers=Workers(jobs))
     wall = time.perf_counter() - t0
     runs, sim_s = closed_loop_runs(cfg)
     return {"wall_s": wall, "closed_loop_runs": runs, "runs_per_s": runs / wall,

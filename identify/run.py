@@ -50,6 +50,9 @@ class IdentifyError(LowgError, ValueError):
         super().__init__(message)
         self.path = path
 
+    def __reduce__(self):  # raised in a worker process, it arrives with its path
+        return type(self), (str(self), self.path)
+
 
 @dataclass(frozen=True)
 class IdentifySettings:

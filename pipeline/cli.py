@@ -15,6 +15,8 @@ from multiprocessing import resource_tracker
 from pathlib import Path
 
 import psutil
+import scipy.linalg  # noqa: F401 (its BLAS loaded, so that _one_blas_thread limits it)
+from threadpoolctl import threadpool_limits
 
 from lowg.rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
 from lowg.rig.errors import ConfigError, ExitStatus, LowgError, cannot_write, worst, write_error
@@ -23,7 +25,7 @@ from lowg.rig.jsonio import dumps
 
 from .config import load_config
 from .outputs import out_file, out_folder, out_path
-from .progress import Bar
+from .progress import TaskBar
 
 __all__ = ["CONFIG_ENV", "RUNS_ENV", "main", "runs_default"]
 
@@ -204,6 +206,7 @@ def _identify(args) -> int:
 def _tune(args) -> int:
     from lowg.identify.result import relative_half_widths
     from lowg.tune.export import file_sha256, write_gains
+    from lowg.tune.parallel import Workers
     from lowg.tune.run import tune_loads
 
     cfg = _config(args)
@@ -213,12 +216,13 @@ def _tune(args) -> int:
         path = Path(args.identified)
         identified, rig = _identified_rig(rig, path)
         inputs.append({"path": str(path), "sha256": file_sha256(path)})
-    with Bar("tune", quiet=args.quiet or args.json) as bar:
+    with TaskBar("tune", quiet=args.quiet or args.json) as bar, \
+            Workers(args.jobs or cfg.tune.n_jobs, scheduler=args.scheduler) as workers:
         schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
                               cfg.margins, cfg.stress,
                               cfg.validate.judge(cfg.scenarios, cfg.sensors), sensors=cfg.sensors,
-                              relative_ci=relative_half_widths(identified), n_jobs=args.jobs,
-                              scheduler=args.scheduler, progress=bar)
+                              relative_ci=relative_half_widths(identified), workers=workers,
+                              progress=bar)
     doc = write_gains(schedule, args.out, rig=rig, controller=cfg.controller, run_id=None,
                       provenance={"inputs": inputs, "config": str(cfg.path),
                                   "config_sha256": file_sha256(cfg.path), "seed": cfg.tune.seed,
@@ -244,7 +248,9 @@ def _nightly(args) -> int:
 
     nights = run_rigs(args.runs, logs=args.logs, config=_config_path(args), overrides=args.set,
                       rig=args.rig, quiet=args.quiet or args.json, accept_drift=args.accept_drift,
-                      command=sys.argv, done=None if args.json else _rig_told)
+                      command=sys.argv, jobs=args.jobs, scheduler=args.scheduler,
+                      at_once=args.rigs_at_once,
+                      done=None if args.json else _rig_told)
     code = worst([n.code for n in nights])
     if args.json:
         _print_json({"exit_code": code, "rigs": [_rig_json(n) for n in nights]})
@@ -609,10 +615,7 @@ def _parser() -> argparse.ArgumentParser:
     t = _subcommand(sub, "tune")
     t.add_argument("--identified", metavar="identified.json",
                    help="identified rig (default: the configured rig)")
-    t.add_argument("--jobs", type=_positive_int,
-                   help="parallel workers (default [tune] n_jobs)")
-    t.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run the tasks on this Dask cluster, e.g. tcp://10.0.0.5:8786")
+    _workers_options(t, "[tune] n_jobs")
     t.add_argument("--out", type=_folder, required=True, metavar="DIR")
     t.set_defaults(run=_tune)
     n = _subcommand(sub, "nightly", config_help="rig config, or a folder of <rig_id>.toml, "
@@ -624,6 +627,9 @@ def _parser() -> argparse.ArgumentParser:
     n.add_argument("--accept-drift", action="store_true",
                    help="deploy a table that passed validation but drifted from the history "
                         "(recorded as accepted)")
+    _workers_options(n, "the largest [tune] n_jobs of the rigs' configs; the rigs share them")
+    n.add_argument("--rigs-at-once", type=_positive_int, metavar="N",
+                   help="rigs whose nights run side by side (default: as many as the workers)")
     n.set_defaults(run=_nightly)
     _store_parser(sub, "history", "this rig only (default every rig in RUNS)", _history)
     _store_parser(sub, "rollback", "the rig (needed when RUNS holds several)", _rollback)
@@ -643,6 +649,14 @@ def _parser() -> argparse.ArgumentParser:
                    help="RUN/report-standalone.html with plotly.js inside: one file to mail")
     p.set_defaults(run=_report)
     return ap
+
+
+def _workers_options(p, jobs_default: str) -> None:
+    """--jobs and --scheduler: where the tuning's tasks run."""
+    p.add_argument("--jobs", type=_positive_int,
+                   help=f"parallel worker processes (default {jobs_default})")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the tasks on this Dask cluster, e.g. tcp://10.0.0.5:8786")
 
 
 def _store_parser(sub, name: str, rig_help: str, run) -> None:
@@ -690,12 +704,23 @@ def _sigterm_ends_the_workers() -> None:
     signal.signal(signal.SIGTERM, end)
 
 
+def _one_blas_thread() -> None:
+    """numpy's and scipy's BLAS on one thread for the rest of the process. How many
+    threads OpenBLAS takes changes its sums' order, so an identified value's last bits and,
+    through the tuning's comparisons, the table would depend on the machine's thread
+    settings (OPENBLAS_NUM_THREADS, which a Dask LocalCluster sets to 1 for its process);
+    the workers' BLAS is on one thread already (tune.parallel), and the cores go to them and
+    to the kernel's threads. Process-wide, set once: a fleet's rigs run in threads here."""
+    threadpool_limits(1, user_api="blas")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand. A LowgError becomes one line on stderr and its exit code (2 bad
     input, 3 internal failure, 74 cannot write, 75 runs folder busy); a write the file
     system refuses (full, read-only) one line and 74; SIGINT one line and 130; a closed
     stdout 141, silently; anything else is a bug: its traceback, then one line, and 3."""
     args = _parser().parse_args(argv)
+    _one_blas_thread()
     _sigint_to_main_thread()
     _sigterm_ends_the_workers()
     if args.verbose:

@@ -20,12 +20,13 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
-from contextlib import contextmanager, suppress
+from collections.abc import Callable, Sequence
+from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib.metadata import version
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -38,11 +39,12 @@ from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experim
 from lowg.rig.jsonio import write_json
 from lowg.rig.recording import content_sha256, find_recordings, read_recording
 from lowg.tune.export import file_sha256, write_gains
+from lowg.tune.parallel import Task, Workers
 from lowg.tune.run import tune_loads
 from lowg.tune.table import read_gains
 
 from .config import LowgConfig, load_config
-from .progress import Bar
+from .progress import TaskBar, say, warn
 from .review import drift, drift_line, identified_values, model_check_failures
 from .runs import EXIT_STATUS, RUN_FORMAT, Runs, judged_peaks, kill_point, open_runs
 
@@ -87,28 +89,31 @@ class _Request:
 
 class _Stages:
     """Timings of the stages, each logged and shown on the terminal; each stage's start is a
-    kill point of the fault-injection suite."""
+    kill point of the fault-injection suite, and where a cancelled fleet night ends this
+    rig's (``check``: :meth:`tune.parallel.Workers.check`)."""
 
-    def __init__(self, log: logging.Logger, quiet: bool, rig_id: str) -> None:
+    def __init__(self, log: logging.Logger, quiet: bool, rig_id: str,
+                 check: Callable[[], None]) -> None:
         self.log, self.quiet, self.seconds, self.rig_id = log, quiet, {}, rig_id
+        self.check = check
 
     @contextmanager
     def stage(self, name: str):
         kill_point(name)
+        self.check()
         t0 = time.perf_counter()
         self.log.info("%s: started", name)
         yield
         self.seconds[name] = {"seconds": round(time.perf_counter() - t0, 3)}
         self.log.info("%s: %.1f s", name, self.seconds[name]["seconds"])
-        if not self.quiet:
-            print(f"lowg nightly {self.rig_id}: {name} {self.seconds[name]['seconds']:.1f} s",
-                  flush=True)
+        say(f"lowg nightly {self.rig_id}: {name} {self.seconds[name]['seconds']:.1f} s",
+            quiet=self.quiet)
 
 
 def _warn(log: logging.Logger, line: str) -> None:
     """A warning in the log and on the terminal (stderr), one line."""
     log.warning("%s", line)
-    print(f"lowg: warning: {line}", file=sys.stderr, flush=True)
+    warn(line)
 
 
 def _simulate_day(cfg: LowgConfig, day: Path) -> None:
@@ -161,13 +166,15 @@ def _left_out(inputs: list[dict], path: Path | str, why: str, log: logging.Logge
             entry.update(used=False, error=why)
 
 
-def _identify_day(cfg: LowgConfig, recs: list, inputs: list[dict], log: logging.Logger):
-    """Identification of the day's recordings; one whose content contradicts its experiment
-    (a hold whose drum turns) is named and left out, as an unreadable one is, and so is a
-    recording given twice."""
+def _identify_day(cfg: LowgConfig, recs: list, inputs: list[dict], log: logging.Logger,
+                  compute: Callable[[Task], Any]):
+    """Identification of the day's recordings (``compute``d); one whose content contradicts
+    its experiment (a hold whose drum turns) is named and left out, as an unreadable one
+    is, and so is a recording given twice."""
     while True:
         try:
-            result, fit_data = identify(recs, cfg.rig, cfg.identify, cfg.simulator)
+            result, fit_data = compute(Task(f"{cfg.rig.rig_id}: identify", identify,
+                                            (recs, cfg.rig, cfg.identify, cfg.simulator)))
             break
         except IdentifyError as exc:
             if exc.path is None:
@@ -266,7 +273,10 @@ class _LogFile(logging.FileHandler):
 
 
 def _logger(path: Path) -> logging.Logger:
-    log = logging.getLogger(f"lowg.nightly.{path.parent.name}")
+    """The logger of the run whose log.txt is ``path``, one of its own: its rig's runs
+    folder and work folder name it (a fleet's rigs start runs side by side in one process,
+    with the same stamp and pid)."""
+    log = logging.getLogger(f"lowg.nightly.{path.parent.parent.name}.{path.parent.name}")
     log.setLevel(logging.INFO)
     log.propagate = False
     handler = _LogFile(path)
@@ -278,10 +288,16 @@ def _logger(path: Path) -> logging.Logger:
 def run_nightly(runs_dir: Path, *, logs: Path | None = None,
                 recordings: Sequence[Path] | None = None, config: Path | None = None,
                 overrides: Sequence[str] = (), quiet: bool = True, accept_drift: bool = False,
-                command: Sequence[str] = ()) -> tuple[int, Path]:
+                command: Sequence[str] = (), workers: Workers | None = None,
+                bar_line: int | None = 0, offload: bool = False) -> tuple[int, Path]:
     """One rig's whole job in its runs folder ``runs_dir``; returns (exit code, run folder).
     ``recordings``: those of ``logs`` to use (default all); ``accept_drift``: deploy a table
-    the drift gate stopped; ``command``: the command line, for run.json. Bad input raises
+    the drift gate stopped; ``command``: the command line, for run.json; ``workers``: where
+    the tuning's tasks run (default ``[tune] n_jobs`` processes here), shared by a fleet's
+    rigs; ``bar_line``: the line of the tuning's progress bar among the bars on the
+    terminal (None: no bar; none when ``quiet``); ``offload``: the identification and the
+    validation too as tasks on the workers (a fleet's rigs side by side: their threads here
+    then hold neither the GIL nor a core; the same results, computed there). Bad input raises
     LowgError, before any computation where it can be seen then (config, runs folder)."""
     cfg = load_config(config, overrides)
     if logs is not None and not Path(logs).is_dir():
@@ -296,7 +312,11 @@ def run_nightly(runs_dir: Path, *, logs: Path | None = None,
         try:
             for line in runs.recovered:
                 _warn(log, line)
-            return _night(cfg, runs, work, log, created, req)
+            with ExitStack() as stack:
+                if workers is None:
+                    workers = stack.enter_context(Workers(cfg.tune.n_jobs))
+                return _night(cfg, runs, work, log, created, req, workers, bar_line,
+                              offload)
         except BaseException as exc:
             if isinstance(exc, LowgError):
                 log.error("%s", exc)
@@ -317,13 +337,14 @@ def run_nightly(runs_dir: Path, *, logs: Path | None = None,
                 log.removeHandler(h)
 
 
-def _identify_stage(cfg: LowgConfig, work: Path, req: _Request, log: logging.Logger
+def _identify_stage(cfg: LowgConfig, work: Path, req: _Request, log: logging.Logger,
+                    compute: Callable[[Task], Any]
                     ) -> tuple[dict, list[dict]]:
     """identify/ of the day's recordings: (identified.json, what each input was)."""
     day = req.logs if req.logs is not None else work / "day"
     paths = req.recordings if req.recordings is not None else day_recordings(day, log)
     recs, inputs = _read_day(cfg, day, paths, log)
-    result, fit_data = _identify_day(cfg, recs, inputs, log)
+    result, fit_data = _identify_day(cfg, recs, inputs, log, compute)
     write_outputs(result, fit_data, work / "identify")
     return read_identified(work / "identify" / "identified.json"), inputs
 
@@ -346,16 +367,23 @@ def _verdict(validation: dict, identified: dict, flags: list[dict], accept_drift
 
 
 def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created: datetime,
-           req: _Request) -> tuple[int, Path]:
+           req: _Request, workers: Workers, bar_line: int | None, offload: bool
+           ) -> tuple[int, Path]:
     """The stages, in the work folder, then the commit and the report."""
     from lowg.reports.html import render_report
 
-    stages = _Stages(log, req.quiet, cfg.rig.rig_id)
+    stages = _Stages(log, req.quiet, cfg.rig.rig_id, workers.check)
+
+    def compute(task: Task) -> Any:  # identification and validation: here, or a worker's
+        if not offload:
+            return task.fn(*task.args)
+        return workers.run([task], timeout_s=cfg.tune.task_timeout_s)[0]
+
     if req.logs is None:
         with stages.stage("simulate"):
             _simulate_day(cfg, work / "day")
     with stages.stage("identify"):
-        identified, inputs = _identify_stage(cfg, work, req, log)
+        identified, inputs = _identify_stage(cfg, work, req, log, compute)
     config_sha = file_sha256(cfg.path)
     digest = hashlib.sha256(json.dumps([config_sha, list(req.overrides), cfg.tune.seed,
                                         [i.get("sha256") for i in inputs]]).encode())
@@ -364,11 +392,13 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
         if Path(entry["path"]).is_relative_to(work):
             entry["path"] = str(runs.path / run_id / Path(entry["path"]).relative_to(work))
     rig = rig_with(cfg.rig, identified)
-    with stages.stage("tune"), Bar("tune", quiet=req.quiet) as bar:
+    with stages.stage("tune"), TaskBar(f"{cfg.rig.rig_id} tune", position=bar_line or 0,
+                                       quiet=req.quiet or bar_line is None) as progress:
         schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
                               cfg.margins, cfg.stress,
                               cfg.validate.judge(cfg.scenarios, cfg.sensors), sensors=cfg.sensors,
-                              relative_ci=relative_half_widths(identified), progress=bar)
+                              relative_ci=relative_half_widths(identified), workers=workers,
+                              progress=progress)
         write_gains(schedule, work / "tune", rig=rig, controller=cfg.controller, run_id=run_id,
                     provenance={"inputs": [i for i in inputs if i["used"]],
                                 "config": str(cfg.path), "config_sha256": config_sha,
@@ -376,9 +406,10 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
     with stages.stage("validate"):
         gains = read_gains(work / "tune" / "gains.json", loads_kg=cfg.tune.loads_kg,
                            sample_time_s=cfg.controller.sample_time_s)
-        validation, traces = validate_gains(gains, rig, identified, cfg.controller,
-                                            cfg.scenarios, cfg.simulator, cfg.validate,
-                                            cfg.margins, cfg.stress, cfg.sensors)
+        validation, traces = compute(Task(
+            f"{cfg.rig.rig_id}: validate", validate_gains,
+            (gains, rig, identified, cfg.controller, cfg.scenarios, cfg.simulator,
+             cfg.validate, cfg.margins, cfg.stress, cfg.sensors)))
         write_validation(work / "validate", validation, traces)
     now = {"run_id": run_id, "created_at": created.isoformat(),
            "passed": bool(validation["passed"]), "parameters": identified_values(identified),

@@ -8,14 +8,16 @@ rig whose ``[rig] rig_id`` is its name. A recording is of the rig its own facts 
 ``[recording.defaults]`` as that rig's config maps them). With one config every recording
 must be of its rig: one of another rig is refused (exit 2) before anything is written (a
 file's rig is read from its MCAP summary where that tells, else by a scan). With
-a folder, each rig runs on its own recordings, one after another in the order of the rig
-ids (each rig's result depends on its config and recordings alone: one after another or
-alone, the same); a rig with recordings but no config is skipped and named.
+a folder, each rig runs on its own recordings, in the order of the rig
+ids, side by side (:func:`run_rigs`); each rig's result depends on its config and
+recordings alone (alone, one after another or side by side, on loky or Dask: the same
+table). A rig with recordings but no config is skipped and named.
 """
 
 import logging
-import sys
-from collections.abc import Callable, Sequence
+import queue
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -25,10 +27,12 @@ from lowg.rig.errors import ConfigError, ExitStatus, LowgError, cannot_write, wr
 from lowg.rig.ids import is_rig_id
 from lowg.rig.recording import RawRead, read_topics, summary_metadata
 from lowg.rig.recording.identity import rig_facts
+from lowg.tune.parallel import Workers
 
 from .config import LowgConfig, load_config
 from .nightly import day_recordings, run_nightly
 from .outputs import out_folder
+from .progress import FleetBar, above_bars, warn
 from .runs import deployed_run, open_runs, read_history
 
 __all__ = ["RigNight", "fleet_page", "rig_configs", "rig_of", "rig_stores", "rigs_history",
@@ -37,6 +41,7 @@ __all__ = ["RigNight", "fleet_page", "rig_configs", "rig_of", "rig_stores", "rig
 log = logging.getLogger(__name__)
 
 _LOCK = "nightly.lock"  # every runs folder a nightly or rollback opened has it
+_POLL_S = 0.25  # how often the main thread, waiting for the rigs, looks for Ctrl-C
 
 
 @dataclass(frozen=True)
@@ -127,19 +132,21 @@ def _refuse_old_layout(runs_dir: Path) -> None:
                         f"{runs_dir}/<rig_id>/deployed (docs/nightly.md)")
 
 
-def _warn(line: str) -> None:
-    print(f"lowg: warning: {line}", file=sys.stderr, flush=True)
-
-
 def run_rigs(runs_dir: str | Path, *, logs: str | Path | None = None,
              config: str | Path | None = None, overrides: Sequence[str] = (),
              rig: str | None = None, quiet: bool = True, accept_drift: bool = False,
-             command: Sequence[str] = (), done: Callable[[RigNight], None] | None = None
+             command: Sequence[str] = (), jobs: int | None = None,
+             scheduler: str | None = None, at_once: int | None = None,
+             done: Callable[[RigNight], None] | None = None
              ) -> list[RigNight]:
     """The night of every configured rig (``rig``: that one only), each in
-    ``RUNS/<rig_id>/``; ``done`` is called with each rig's result as it ends. With one
-    config, its errors raise (nothing written when the command line, config or the day's
-    rig ids show them); with a folder, a rig's LowgError ends that rig only."""
+    ``RUNS/<rig_id>/``; ``done`` is called with each rig's result as it ends. The rigs'
+    tuning runs on one set of workers: ``jobs`` processes (default the largest ``[tune]
+    n_jobs`` of the configs) or the Dask cluster at ``scheduler``; with several rigs, up to
+    ``at_once`` of their nights (default: as many as the workers) run side by side
+    (:func:`_side_by_side`), one after another when there is one worker. With
+    one config, its errors raise (nothing written when the command line, config or the
+    day's rig ids show them); with a folder, a rig's LowgError ends that rig only."""
     configs, several = rig_configs(config, overrides)
     if rig is not None:
         if rig not in configs:
@@ -162,27 +169,77 @@ def run_rigs(runs_dir: str | Path, *, logs: str | Path | None = None,
                                 "recordings needs --config a folder of <rig_id>.toml")
         else:
             for path, why in unknown:
-                _warn(f"{path}: left out of every rig's night: its rig cannot be told ({why})")
+                warn(f"{path}: left out of every rig's night: its rig cannot be told ({why})")
     nights = [RigNight(r, 0, note=f"skipped: {len(ps)} recording(s) ("
                                   f"{', '.join(p.name for p in ps)}) and no config {r}.toml "
                                   f"in {config}")
               for r, ps in sorted(by_rig.items()) if r not in configs and rig is None]
     for night in nights:
-        _warn(f"rig {night.rig_id}: {night.note}")
+        warn(f"rig {night.rig_id}: {night.note}")
         if done:
             done(night)
-    for rig_id, cfg in configs.items():
-        if several and logs is not None and rig_id not in by_rig:
-            night = RigNight(rig_id, 0, note=f"not run: no recording of this rig in {logs}")
-        else:
-            night = _one(runs_dir / rig_id, cfg, several, logs=logs, overrides=overrides,
-                         recordings=by_rig.get(rig_id) if several else None, quiet=quiet,
-                         accept_drift=accept_drift, command=command)
+
+    def ended(night: RigNight) -> None:
         nights.append(night)
         fleet_page(runs_dir, nights)
         if done:
-            done(night)
+            with above_bars():
+                done(night)
+
+    to_run = []
+    for rig_id, cfg in configs.items():
+        if several and logs is not None and rig_id not in by_rig:
+            ended(RigNight(rig_id, 0, note=f"not run: no recording of this rig in {logs}"))
+        else:
+            to_run.append(cfg)
+    n_jobs = jobs or max(cfg.tune.n_jobs for cfg in configs.values())
+    with Workers(n_jobs, scheduler=scheduler) as workers, \
+            FleetBar(len(to_run), quiet=quiet or not several) as fleet:
+        at_once = min(len(to_run), 1 if workers.in_process else at_once or workers.n_jobs)
+        bar_lines = queue.SimpleQueue()  # each rig at work draws its bar on a line of its own
+        for k in range(at_once):
+            bar_lines.put(k + several)  # below the fleet's
+
+        def one(cfg: LowgConfig) -> RigNight:
+            line = bar_lines.get()
+            try:
+                return _one(runs_dir / cfg.rig.rig_id, cfg, several, logs=logs,
+                            overrides=overrides,
+                            recordings=by_rig.get(cfg.rig.rig_id) if several else None,
+                            quiet=quiet, accept_drift=accept_drift, command=command,
+                            workers=workers, bar_line=line, offload=at_once > 1)
+            finally:
+                bar_lines.put(line)
+
+        for night in (_side_by_side(to_run, one, workers, at_once) if at_once > 1
+                      else map(one, to_run)):
+            fleet.rig_ended(night.rig_id)
+            ended(night)
     return nights
+
+
+def _side_by_side(configs: Sequence[LowgConfig], one: Callable[[LowgConfig], RigNight],
+                  workers: Workers, at_once: int) -> Iterator[RigNight]:
+    """Each rig's night (``one``) in a thread of this process, ``at_once`` at a time, as
+    each ends. Their tasks share the workers (in the order submitted: one rig's round
+    queues behind another's), their identification and validation among them (``one``
+    offloads them); what is left in a rig's thread (reading, the store, the report) is
+    small. Ctrl-C (KeyboardInterrupt here, in the main thread) or an
+    error that is not one rig's ends every rig's night at its next stage or task, each run
+    closed as Ctrl-C closes one night's, then is raised."""
+    with ThreadPoolExecutor(max_workers=at_once, thread_name_prefix="lowg-rig") as pool:
+        running = {pool.submit(one, cfg) for cfg in configs}
+        try:
+            while running:
+                ended, running = wait(running, timeout=_POLL_S, return_when=FIRST_COMPLETED)
+                for future in ended:
+                    yield future.result()
+        except BaseException:
+            workers.cancel()
+            for future in running:
+                future.cancel()
+            wait(running)
+            raise
 
 
 def _one(store: Path, cfg: LowgConfig, several: bool, **night) -> RigNight:
@@ -233,7 +290,7 @@ def fleet_page(runs_dir: Path, nights: Sequence[RigNight]) -> None:
     except OSError as exc:
         if not cannot_write(exc):
             raise
-        _warn(f"{write_error(exc)} (the fleet page; every rig's night stands)")
+        warn(f"{write_error(exc)} (the fleet page; every rig's night stands)")
 
 
 def rig_stores(runs_dir: str | Path, rig: str | None = None) -> dict[str, Path]:
@@ -263,6 +320,6 @@ def rollback(runs_dir: str | Path, rig: str | None = None) -> tuple[str, str, st
     (rig_id, store), = stores.items()
     with open_runs(store, rig_id) as runs:
         for line in runs.recovered:
-            _warn(line)
+            warn(line)
         old, now = runs.rollback()
     return rig_id, old, now

@@ -21,9 +21,16 @@ sides, which is the continuous signal's value there for inputs sampled mid-perio
 """
 
 import math
+import threading
 
 import numba
 import numpy as np
+
+# Held around every call of a parallel kernel: the threads of one process (a fleet's rigs)
+# launch them one at a time. Each launch already spreads over the cores, and numba's
+# workqueue threading layer (where neither OpenMP nor TBB is installed) aborts on
+# concurrent launches. The kernels release the GIL meanwhile (nogil).
+LAUNCH = threading.Lock()
 
 # Plant scalars, pp[j, :]: the drum and its friction, then the loop (delay in whole periods
 # and the plant step it ends on, sensor lags on or off, the drive's voltage limit).
@@ -376,7 +383,7 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
             x, xn = xn, x
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def run_batch(ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs, x0, stuck0,
               u0, accel, jerk, fref, uplay, ripple, fnoise, anoise, inoise, ts, n_sub,
               k_static, braked, div_n, slot, out, diverged):
@@ -392,7 +399,7 @@ def run_batch(ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs, 
                  ts, n_sub, k_static, braked, div_n, slot, out, diverged)
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def rbf_identification_error(c0, b0, w0, du, y, lr, mom, bmin, err):
     """Each start net run online, as in the RBF-PID, over one trajectory: err[j] = mean
     |y(k) - y_m(k)| of net j, N m. du[k] = U(k) - U(k-1) (V), y the sling torque (N m); the

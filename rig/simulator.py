@@ -158,7 +158,8 @@ def simulate(plants: RigParams | Sequence[RigParams],
     """
     args, names, t, ts = kernel_inputs(plants, controllers, scenario, seeds, sensors=sensors,
                                        signals=signals, settings=settings)
-    kernel.run_batch(*args)
+    with kernel.LAUNCH:
+        kernel.run_batch(*args)
     out, diverged = args[-2], args[-1]
     traces = {name: out[:, i, :] for i, name in enumerate(names)}
     return SimResult(t, traces, np.where(diverged >= 0, diverged * ts, np.nan), scenario)

@@ -3,10 +3,12 @@ only on a terminal."""
 
 import io
 import os
+import re
+import time
 
 import pytest
 
-from lowg.pipeline.progress import Bar
+from lowg.pipeline.progress import FleetBar, TaskBar
 from lowg.tune.parallel import Task, TaskError, Workers
 
 
@@ -19,38 +21,38 @@ def _tasks(crash_at: int | None = None) -> list[Task]:
 
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_results_come_back_in_task_order(jobs):
-    assert Workers(jobs, 60.0).run(_tasks()) == [k * k for k in range(6)]
+    assert Workers(jobs).run(_tasks(), timeout_s=60.0) == [k * k for k in range(6)]
 
 
 def test_a_task_that_kills_its_worker_is_named():
     # Issue 5, item 5: the run ends at once with the task's name, not a hang.
     with pytest.raises(TaskError, match=r"the task .*load 40 kg: part 4/6.* killed its worker"):
-        Workers(2, 60.0).run(_tasks(crash_at=3))
+        Workers(2).run(_tasks(crash_at=3), timeout_s=60.0)
 
 
 @pytest.mark.slow
 def test_on_dask_a_task_that_kills_its_worker_is_named_by_the_time_limit(dask_cluster):
-    # Dask retries the task on other workers until it gives up, and joblib's dask backend
-    # then waits forever: the time limit ends it, with the task named.
-    with Workers(1, 60.0, scheduler=dask_cluster.scheduler_address) as workers:
+    # Dask retries the task on other workers until it gives up (KilledWorker), or the time
+    # limit ends it first: either way one line naming the task.
+    with Workers(1, scheduler=dask_cluster.scheduler_address) as workers:
         assert workers.n_jobs == 2  # a generous limit: the workers' first tasks import lowg
-        assert workers.run(_tasks()) == [k * k for k in range(6)]
-    with Workers(1, 3.0, scheduler=dask_cluster.scheduler_address) as workers, \
+        assert workers.run(_tasks(), timeout_s=60.0) == [k * k for k in range(6)]
+    with Workers(1, scheduler=dask_cluster.scheduler_address) as workers, \
             pytest.raises(TaskError, match=r"load 20 kg: part 2/6.* killed its worker or ran "
                                            r"past task_timeout_s = 3 s"):
-        workers.run(_tasks(crash_at=1))
+        workers.run(_tasks(crash_at=1), timeout_s=3.0)
 
 
 def test_an_unreachable_scheduler_is_one_clear_error():
     with pytest.raises(Exception, match=r"cannot reach the Dask scheduler at "
                                         r"'tcp://127.0.0.1:9'") as info, \
-            Workers(1, 3.0, scheduler="tcp://127.0.0.1:9"):
+            Workers(1, scheduler="tcp://127.0.0.1:9"):
         pass
     assert info.type.__name__ == "LowgError"
 
 
 def _draw(quiet: bool, stream) -> None:
-    with Bar("tune", quiet=quiet, stream=stream) as bar:
+    with TaskBar("tune", quiet=quiet, stream=stream) as bar:
         bar.add(4)
         bar.done("load 10 kg: part 1/6")
 
@@ -66,8 +68,27 @@ def test_the_progress_bar_draws_on_a_terminal_unless_quiet(quiet):
         drawn += os.read(master, 4096)
     drawn = drawn.decode()
     os.close(master)
-    bar = "tune [######" in drawn and "1/4" in drawn and "load 10 kg: part 1/6" in drawn
+    bar = "tune:  25%|█████" in drawn and "1/4" in drawn and "load 10 kg: part 1/6" in drawn
     assert bar is not quiet
     pipe = io.StringIO()
     _draw(quiet, pipe)
     assert pipe.getvalue() == ""
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_a_fleet_says_its_rigs_done_and_the_time_left_off_a_terminal(quiet, capsys):
+    # Issue 25, item 3: off a terminal (pytest's capture), a line per rig ended with the
+    # fleet's count and the time left at the rate so far; none with --quiet.
+    with FleetBar(3, quiet=quiet) as fleet:
+        for rig_id in ("B-7", "C-2"):
+            time.sleep(0.2)
+            fleet.rig_ended(rig_id)
+    lines = capsys.readouterr().out.splitlines()
+    if quiet:
+        assert lines == []
+        return
+    assert [line.split(",")[0] for line in lines] == [
+        "lowg nightly: 1/3 rigs done (B-7 last)", "lowg nightly: 2/3 rigs done (C-2 last)"]
+    spent, left = (float(x) for x in re.findall(r"([\d.]+) s", lines[1]))
+    assert spent >= 0.4
+    assert left == pytest.approx(spent / 2, abs=0.1)  # one rig to go at the rate of two

@@ -399,9 +399,10 @@ def test_a_fleet_night_leaves_each_store_as_its_rig_ended_and_the_fleet_page_say
         tmp_path, small, lab_criteria):
     # Issue 25, must-show 5: three rigs, one deploys (B-7), one fails validation (C-2, whose
     # lab asks for a band no controller holds), one is busy (E-3: its runs folder locked by
-    # a rollback in progress, here this process). Each store as its rig ended; the night's
-    # status the worst of theirs (1); RUNS/index.html a row per rig with tonight's word,
-    # the last night's status, the deployed table's run and the band it holds.
+    # a rollback in progress, here this process), after a fleet night killed with -9. Each
+    # store as its rig ended; the night's status the worst of theirs (1); RUNS/index.html a
+    # row per rig with tonight's word, the last night's status, the deployed table's run
+    # and the band it holds.
     day, configs, runs = tmp_path / "day", tmp_path / "configs", tmp_path / "runs"
     day.mkdir()
     configs.mkdir()
@@ -413,10 +414,20 @@ def test_a_fleet_night_leaves_each_store_as_its_rig_ended_and_the_fleet_page_say
     doc["validate"]["fluctuation_n"] = 0.05
     strict.write_text(tomli_w.dumps(doc))
     budget = [o for o in small if o not in lab_criteria]  # each config's criteria its own
+    night = ["nightly", "--logs", str(day), "--config", str(configs), "--runs", str(runs),
+             "--quiet", *_sets(budget)]
     with open_runs(runs / "E-3", "E-3"):
-        done = _lowg("nightly", "--logs", str(day), "--config", str(configs), "--runs",
-                     str(runs), "--quiet", *_sets(budget))
+        # kill -9 mid-fleet (the rigs side by side on the two workers: the first to start
+        # its tuning kills the process), then the fleet night that recovers every store
+        killed = _lowg(*night, env={**os.environ, KILL_ENV: "tune"})
+        assert killed.returncode == -9, killed.stderr
+        assert list(runs.glob("*/*.partial"))
+        done = _lowg(*night)
     assert done.returncode == 1, done.stderr
+    for rig_id in ("B-7", "C-2"):  # each killed run kept as .failed, its log says so
+        (failed,) = (runs / rig_id).glob("*.failed")
+        assert (failed / "log.txt").read_text().splitlines()[-1].startswith("killed: found")
+        assert f"{failed.with_suffix('.partial')}: a nightly killed at work" in done.stderr
     history = {r: read_history(runs / r) for r in ("B-7", "C-2", "E-3")}
     assert [h["status"] for h in history["B-7"]] == ["passed"]
     assert [h["status"] for h in history["C-2"]] == ["validation failed"]
@@ -438,3 +449,25 @@ def test_a_fleet_night_leaves_each_store_as_its_rig_ended_and_the_fleet_page_say
     for rig_id, run_id in (("B-7", run_b7), ("C-2", run_c2)):
         assert f'<a href="{rig_id}/{run_id}/report.html">' in page
         assert (runs / rig_id / run_id / "report.html").is_file()
+
+
+def test_ctrl_c_mid_fleet_closes_each_rigs_run_as_ctrl_c_closes_one_night(lab, small, tmp_path):
+    # Issue 25, item 1: SIGINT while both rigs run side by side (the first to start its
+    # identification sends it): 130, no traceback; every rig's run kept as .failed with the
+    # reason in its log, nothing recorded or deployed, no lock held.
+    tmp, _ = lab
+    done = _lowg("nightly", "--logs", str(tmp / "day"), "--config", str(tmp / "configs"),
+                 "--runs", str(tmp_path), "--quiet", *_sets(small),
+                 env={**os.environ, KILL_ENV: "identify:INT"})
+    assert done.returncode == 130, done.stderr
+    assert "Traceback" not in done.stderr
+    assert done.stderr.splitlines()[-1] == "lowg: interrupted"
+    for rig_id in RIGS:
+        store = tmp_path / rig_id
+        (failed,) = store.glob("*.failed")
+        assert (failed / "log.txt").read_text().rstrip().endswith("ERROR interrupted (SIGINT)")
+        assert not list(store.glob("*.partial"))
+        assert not (store / "deployed").exists()
+        assert read_history(store) == []
+        with open_runs(store, rig_id):  # the lock is free
+            pass

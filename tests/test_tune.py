@@ -9,6 +9,7 @@ import pytest
 
 from lowg.rig import ConfigError
 from lowg.tune.export import write_gains
+from lowg.tune.parallel import Workers
 from lowg.tune.run import tune_loads
 from lowg.tune.schedule import GainSchedule, smooth
 
@@ -38,8 +39,10 @@ def exported(cfg, small, dask_cluster, tmp_path_factory):
     """The small tuning exported from one job, two jobs and the Dask LocalCluster."""
     out = {}
     for where in (1, 2, "dask"):
-        schedule = _tune(cfg, small, n_jobs=where if where != "dask" else None,
-                         scheduler=dask_cluster.scheduler_address if where == "dask" else None)
+        with Workers(where if where != "dask" else 1,
+                     scheduler=dask_cluster.scheduler_address if where == "dask" else None
+                     ) as workers:
+            schedule = _tune(cfg, small, workers=workers)
         d = tmp_path_factory.mktemp(f"jobs-{where}")
         out[where] = (d, write_gains(schedule, d, rig=cfg.rig, controller=cfg.controller,
                                      run_id=None, provenance={"seed": small.seed}))
@@ -156,7 +159,7 @@ def test_a_task_past_its_time_limit_is_named_not_waited_for(cfg, small):
     # on a machine slower than the limit, the grid on the margins before it.
     with pytest.raises(TuneError, match=r"the task load [15]0 kg: grid (part 1/1|on the "
                                         r"margins).* ran past task_timeout_s = 1 s"):
-        _tune(cfg, slow, n_jobs=2)
+        _tune(cfg, slow, workers=Workers(2))
 
 
 @pytest.mark.slow
@@ -169,7 +172,8 @@ def test_an_observer_table_keeps_its_margins_with_the_compensation(cfg, small):
     from lowg.rig.stress import stress_cases
     from lowg.tune.export import controller_of_row, gain_table
 
-    schedule = _tune(cfg, dataclasses.replace(small, families=("rbf_pid_observer",)), n_jobs=1)
+    schedule = _tune(cfg, dataclasses.replace(small, families=("rbf_pid_observer",)),
+                     workers=Workers(1))
     doc = gain_table(schedule, cfg.rig, cfg.controller, run_id=None)
     assert doc["controller"]["family"] == "rbf_pid_observer"
     for row in doc["rows"]:

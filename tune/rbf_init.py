@@ -12,7 +12,7 @@ import numpy as np
 
 from lowg.rig import FeedForward, LearningSettings, RBFNet, RigParams, Scenario, simulate
 from lowg.rig.controllers import HIDDEN, INPUTS, ControllerConfig
-from lowg.rig.kernel import rbf_identification_error
+from lowg.rig.kernel import LAUNCH, rbf_identification_error
 from lowg.rig.simulator import SimSettings
 
 from .aco import AcoResult, aco_minimize
@@ -44,11 +44,12 @@ def rbf_fitness(vectors: np.ndarray, du: np.ndarray, y: np.ndarray,
     v = np.atleast_2d(vectors)
     n = HIDDEN * INPUTS
     err = np.empty(len(v))
-    rbf_identification_error(np.ascontiguousarray(v[:, :n].reshape(-1, HIDDEN, INPUTS)),
-                             np.ascontiguousarray(v[:, n:n + HIDDEN]),
-                             np.ascontiguousarray(v[:, n + HIDDEN:]), du, y,
-                             learning.rbf_learning_rate, learning.rbf_momentum,
-                             learning.min_width, err)
+    with LAUNCH:
+        rbf_identification_error(np.ascontiguousarray(v[:, :n].reshape(-1, HIDDEN, INPUTS)),
+                                 np.ascontiguousarray(v[:, n:n + HIDDEN]),
+                                 np.ascontiguousarray(v[:, n + HIDDEN:]), du, y,
+                                 learning.rbf_learning_rate, learning.rbf_momentum,
+                                 learning.min_width, err)
     return err
 
 

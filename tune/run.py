@@ -18,8 +18,10 @@ wins, the robust J deciding among equals. The screen: J(paper's case), nominal p
 every objective seed.
 """
 
+import contextlib
 import dataclasses
-from collections.abc import Mapping, Sequence
+import functools
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -276,19 +278,20 @@ def _screen(load: _Load, nets: Sequence[RBFNet], which: Sequence[tuple[int, int]
                            seeds[1:2] if first else seeds[2:], ("paper",), judged=False)[0]
 
 
-def _screen_scores(workers: Workers, loads: Sequence[_Load], nets: Sequence[Sequence[RBFNet]],
+def _screen_scores(run: Callable[[list[Task]], list], loads: Sequence[_Load],
+                   nets: Sequence[Sequence[RBFNet]],
                    progress: Progress | None) -> list[np.ndarray]:
     """Each load's screen (:meth:`_Load.screened`), scored over every objective seed (one
     seed ranked PIDs of nearly equal merit by the noise: docs/tune.md): every candidate on
     the first seed, the best ``screen_first_keep`` of them on the others too, their mean
     over all the seeds; the rest keep +inf (out)."""
     which = [d.screened(n) for d, n in zip(loads, nets, strict=True)]
-    firsts = _scored(workers, loads, nets, which, True, progress)
+    firsts = _scored(run, loads, nets, which, True, progress)
     k = loads[0].s.objective_seeds  # one [tune] for all (a family with no points is gone)
     if k == 1:
         return firsts
     best = [finalists(f, d.s.screen_first_keep) for d, f in zip(loads, firsts, strict=True)]
-    rest = _scored(workers, loads, nets, [[w[i] for i in b] for w, b in zip(which, best,
+    rest = _scored(run, loads, nets, [[w[i] for i in b] for w, b in zip(which, best,
                                                                            strict=True)],
                    False, progress)
     out = []
@@ -299,7 +302,8 @@ def _screen_scores(workers: Workers, loads: Sequence[_Load], nets: Sequence[Sequ
     return out
 
 
-def _scored(workers: Workers, loads: Sequence[_Load], nets: Sequence[Sequence[RBFNet]],
+def _scored(run: Callable[[list[Task]], list], loads: Sequence[_Load],
+            nets: Sequence[Sequence[RBFNet]],
             which: Sequence[Sequence[tuple[int, int]]], first: bool,
             progress: Progress | None) -> list[np.ndarray]:
     """:func:`_screen` of each load's ``which``, in tasks of ``task_candidates``."""
@@ -312,7 +316,7 @@ def _scored(workers: Workers, loads: Sequence[_Load], nets: Sequence[Sequence[RB
                       for k, lo in enumerate(parts)])
     if progress is not None:
         progress.add(sum(map(len, tasks)))
-    scores = workers.run([t for ts in tasks for t in ts])
+    scores = run([t for ts in tasks for t in ts])
     cuts = np.cumsum([0] + [len(ts) for ts in tasks])
     return [np.concatenate(scores[cuts[i]:cuts[i + 1]]) for i in range(len(loads))]
 
@@ -501,8 +505,8 @@ def _row(load: _Load, point: GridPoint, net: RBFNet, model_net: RBFNet, robust: 
 def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: ScenarioConfig,
                simulator: SimSettings, s: TuneSettings, limits: MarginLimits,
                stress: StressSettings, judge: JudgeSettings, *, sensors: SensorModel,
-               relative_ci: Mapping[str, float] | None = None, n_jobs: int | None = None,
-               scheduler: str | None = None, progress: Progress | None = None,
+               relative_ci: Mapping[str, float] | None = None,
+               workers: Workers | None = None, progress: Progress | None = None,
                loads_kg: Sequence[float] | None = None) -> GainSchedule:
     """Tune every load for each controller family of ``s.families`` and keep the family
     whose table the judge passes (:func:`_best_family`), in rounds of parallel tasks: the
@@ -511,7 +515,8 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
     screen, the finalists over the stress set, the rows judged as the validation judges
     (the paper's family's smoothed over load first). ``relative_ci``: the identified
     intervals' relative half widths (friction, damping), widening the stress set's spreads;
-    ``sensors``: the noise the observers are designed for.
+    ``sensors``: the noise the observers are designed for; ``workers``: where the tasks
+    run (default ``[tune] n_jobs`` processes here; a fleet's rigs share theirs).
 
     A task that kills its worker or exceeds ``task_timeout_s`` ends the run with a
     :class:`TaskError` naming it (load and part).
@@ -532,9 +537,11 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
     colony = [d for d in loads if not d.observed]
     if progress is not None:
         progress.add(3 * len(loads) + len(colony))
-    with Workers(n_jobs if n_jobs is not None else s.n_jobs, s.task_timeout_s,
-                 scheduler=scheduler, progress=progress) as workers:
-        out = workers.run([Task(f"{d.name}: grid on the margins", _prepare, (d,)) for d in loads]
+    with contextlib.ExitStack() as stack:
+        if workers is None:
+            workers = stack.enter_context(Workers(s.n_jobs))
+        run = functools.partial(workers.run, timeout_s=s.task_timeout_s, progress=progress)
+        out = run([Task(f"{d.name}: grid on the margins", _prepare, (d,)) for d in loads]
                           + [Task(f"{d.name}: RBF start by the ant colony", _colony_net, (d,))
                              for d in colony])
         colony_nets = {d.plant.mass_kg: net for d, net in zip(colony, out[len(loads):],
@@ -548,8 +555,8 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
         loads = [d for d in loads if d.family not in empty]
         nets = [(model_nets[d.plant.mass_kg],) if d.observed
                 else (model_nets[d.plant.mass_kg], colony_nets[d.plant.mass_kg]) for d in loads]
-        scores = _screen_scores(workers, loads, nets, progress)
-        rows, kept = zip(*workers.run([
+        scores = _screen_scores(run, loads, nets, progress)
+        rows, kept = zip(*run([
             Task(f"{d.name}: finalists over the stress set", _finish, (d, nets[i], scores[i]))
             for i, d in enumerate(loads)]), strict=True)
         rows = list(rows)
@@ -561,7 +568,7 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
                 for i in paper:
                     rows[i] = _reboxed(rig, controller, limits, smoothed, loads[i].plant.mass_kg)
         # Each row as the validation will judge it (the smoothing moved them).
-        judged = workers.run([Task(f"{d.name}: the row judged as the validation judges",
+        judged = run([Task(f"{d.name}: the row judged as the validation judges",
                                    _judged, (d, nets[i], rows[i], kept[i]))
                               for i, d in enumerate(loads)])
     family = _best_family(loads, judged, s.families)
