@@ -4,7 +4,11 @@ only on a terminal."""
 import io
 import os
 import re
+import signal
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -92,3 +96,32 @@ def test_a_fleet_says_its_rigs_done_and_the_time_left_off_a_terminal(quiet, caps
     spent, left = (float(x) for x in re.findall(r"([\d.]+) s", lines[1]))
     assert spent >= 0.4
     assert left == pytest.approx(spent / 2, abs=0.1)  # one rig to go at the rate of two
+
+
+def test_the_workers_end_with_a_process_killed_with_9(tmp_path):
+    # kill -9 leaves no handler to run: each worker watches its parent and ends with it,
+    # not after loky's idle timeout (minutes of a cron job's pipe held open).
+    script = tmp_path / "night.py"
+    script.write_text(
+        "import os, signal\n"
+        "from lowg.tune.parallel import Task, Workers\n"
+        "pids = Workers(2).run([Task(f't{k}', os.getpid) for k in range(8)], timeout_s=60)\n"
+        "print(*sorted(set(pids)), flush=True)\n"
+        "os.kill(os.getpid(), signal.SIGKILL)\n")
+    done = subprocess.run([sys.executable, str(script)], stdout=subprocess.PIPE, text=True,
+                          timeout=300)
+    assert done.returncode == -signal.SIGKILL
+    workers = [int(p) for p in done.stdout.split()]
+    assert workers
+    deadline = time.monotonic() + 60
+    while any(map(_running, workers)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [p for p in workers if _running(p)]
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie (an orphan's reaper may be slow)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False

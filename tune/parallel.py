@@ -86,6 +86,19 @@ def _marked(marks: str | None, i: int, threads: int, fn: Callable, args: tuple
     return value, time.perf_counter() - t0
 
 
+def _die_with(parent_pid: int) -> None:
+    """A worker's initializer: the worker ends when the process that started it does, even
+    killed with -9 (it polls its parent id; an orphan is adopted by another process). Else
+    an idle worker would wait out its idle timeout, holding its parent's stdout and stderr
+    open (a cron job's pipe, a test's capture) that long."""
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="lowg-parent-watch", daemon=True).start()
+
+
 class Workers:
     """Where tasks run: ``n_jobs`` processes here (one: this process), or the Dask cluster
     at ``scheduler`` (``tcp://host:port``; ``n_jobs`` is then the cluster's thread count).
@@ -170,7 +183,8 @@ class Workers:
         if self._client is not None:
             return self._client.get_executor()
         self._pool = get_reusable_executor(max_workers=self.n_jobs, timeout=_IDLE_S,
-                                           env={v: str(threads) for v in _THREAD_VARS})
+                                           env={v: str(threads) for v in _THREAD_VARS},
+                                           initializer=_die_with, initargs=(os.getpid(),))
         return self._pool
 
     def _pooled(self, tasks: Sequence[Task], timeout_s: float, progress: Progress | None,
