@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 from lowg.rig.jsonio import read_json
-from lowg.tune.export import content_sha256
+from lowg.tune.table import content_sha256
 
 # The tests' small tuning (tests/conftest.py `small`, without the lab's criteria: the
 # paper's are judged, so that some rigs fail validation, as in a real fleet).

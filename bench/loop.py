@@ -29,8 +29,7 @@ from lowg.pipeline.config import load_config
 from lowg.rig import FeedForward, simulate
 from lowg.rig.margins import LoopModel
 from lowg.rig.metrics import averaged_peaks
-from lowg.tune.export import controller_of_row
-from lowg.tune.table import read_gains
+from lowg.tune.table import controller_of_row, read_gains
 
 DELAYS = (0.0, 1.0, 2.0)
 LAGS_S = (0.0, 0.002, 0.005)

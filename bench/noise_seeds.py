@@ -26,8 +26,7 @@ from lowg.rig import simulate
 from lowg.rig.jsonio import read_json
 from lowg.rig.metrics import averaged_peaks
 from lowg.rig.stress import stress_cases
-from lowg.tune.export import controller_of_row
-from lowg.tune.table import read_gains
+from lowg.tune.table import controller_of_row, read_gains
 
 SCENARIOS = ("paper", "sweep")  # the judged scenarios with a peak criterion
 FIRST_SEED = 1000  # away from the validation's and the tuner's seeds

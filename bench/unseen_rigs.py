@@ -52,9 +52,8 @@ from lowg.rig.judge import BANDED, Judge
 from lowg.rig.margins import LoopModel
 from lowg.rig.metrics import averaged_peaks
 from lowg.rig.stress import stress_cases
-from lowg.tune.export import controller_of_row, family_of
 from lowg.tune.grid import margin_limited_kp
-from lowg.tune.table import read_gains
+from lowg.tune.table import controller_of_row, family_of, read_gains
 
 TARGETS = {"ideal": 0.5, "delay 1 + lag 2 ms": 0.6}  # the ratio targets
 # The oracle's PIDs: integral corners (rad/s), derivative times and filters (s), fractions

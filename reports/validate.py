@@ -47,8 +47,8 @@ from lowg.rig.judge import BANDED, Judge, JudgeSettings, box_corners, frozen
 from lowg.rig.margins import LoopModel, MarginLimits
 from lowg.rig.simulator import SimSettings
 from lowg.rig.stress import StressSettings, stress_cases
-from lowg.tune.export import controller_of_row, row_at
 from lowg.tune.grid import box_of, worst_margins
+from lowg.tune.table import controller_of_row, row_at
 
 __all__ = ["FORMAT", "FORMATS_READ", "ValidateSettings", "adaptation", "case_metrics",
            "judged_scenarios", "reach_lines", "validate_gains"]

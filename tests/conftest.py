@@ -51,10 +51,10 @@ def hand_schedule(cfg):
     from lowg.rig.margins import LoopModel
     from lowg.rig.observer import COLUMNS as OBSERVER_COLUMNS
     from lowg.rig.observer import design, to_columns
-    from lowg.tune.export import TUNER_COLUMNS
     from lowg.tune.grid import row_box
     from lowg.tune.run import UNITS
     from lowg.tune.schedule import GainSchedule
+    from lowg.tune.table import TUNER_COLUMNS
 
     def make(masses=(10.0, 50.0), *, eta=(30.0, 5.0, 100.0), dead_zone_n=0.5,
              filter_s=0.0, rig=None, controller=None, observer=None):

@@ -12,20 +12,20 @@ import numpy as np
 import pytest
 
 from lowg.rig import ConfigError, simulate
-from lowg.tune.export import (
+from lowg.tune.export import gain_table, write_gains
+from lowg.tune.firmware.header import gains_header
+from lowg.tune.table import (
     CONTROLLER_COLUMNS,
     CONTROLLER_KEYS,
     FORMAT,
     ROW_UNITS,
     RULE_VALUES,
+    GainsError,
     content_sha256,
     controller_of_row,
-    gain_table,
+    read_gains,
     row_at,
-    write_gains,
 )
-from lowg.tune.firmware.header import gains_header
-from lowg.tune.table import GainsError, read_gains
 
 RUN_ID = "20261215T000000Z-0badcafe"
 

@@ -13,10 +13,11 @@ import pytest
 
 from lowg.pipeline.config import DEFAULT_RIG_CONFIG
 from lowg.rig.observer import ObserverSettings
-from lowg.tune.export import gain_table, row_at, write_gains
+from lowg.tune.export import gain_table, write_gains
 from lowg.tune.firmware import write_firmware
 from lowg.tune.firmware.golden import INPUTS, OUTPUTS
 from lowg.tune.firmware.header import ROW_SCALARS
+from lowg.tune.table import row_at
 
 STRICT = ["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wfloat-conversion",
           "-Wdouble-promotion"]

@@ -15,8 +15,9 @@ from mcap.writer import Writer
 
 from lowg.pipeline.config import DEFAULT_RIG_CONFIG, DEMO_DAY
 from lowg.pipeline.nightly import run_nightly
-from lowg.tune.export import content_sha256, gain_table
+from lowg.tune.export import gain_table
 from lowg.tune.firmware.header import gains_header
+from lowg.tune.table import content_sha256
 
 # Item 1: strings that would run code once written raw into gains.h's first comment.
 INJECTION = ('B-7 */ __attribute__((constructor)) static void f(void){extern int '

@@ -18,7 +18,7 @@ from lowg.pipeline.config import DEFAULT_RIG_CONFIG
 from lowg.pipeline.nightly import run_nightly
 from lowg.reports.html import render_report
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
-from lowg.tune.export import content_sha256
+from lowg.tune.table import content_sha256
 
 pytestmark = pytest.mark.slow  # end to end (scripts/test -m 'not slow': the quick loop)
 

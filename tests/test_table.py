@@ -7,9 +7,9 @@ import json
 import pytest
 
 from lowg.rig.errors import LowgError
-from lowg.tune.export import CONTENT_KEYS, content_sha256, write_gains
-from lowg.tune.export import ROW_UNITS as COLUMNS
-from lowg.tune.table import GainsError, read_gains
+from lowg.tune.export import write_gains
+from lowg.tune.table import CONTENT_KEYS, GainsError, content_sha256, read_gains
+from lowg.tune.table import ROW_UNITS as COLUMNS
 
 LOADS = (10.0, 20.0, 30.0, 40.0, 50.0)
 TS = 0.001
@@ -49,7 +49,7 @@ def _as_v2(doc: dict) -> dict:
 def test_a_lowg_gains_2_table_still_reads_as_the_papers_law(table, tmp_path):
     # A deployed table of the format before (no family) reads and runs the RBF-PID, the
     # same controller as its lowg-gains/3 twin; one that names a family is refused.
-    from lowg.tune.export import controller_of_row, family_of
+    from lowg.tune.table import controller_of_row, family_of
 
     _, doc = table
     old = read_gains(_write(tmp_path, _as_v2(doc)), loads_kg=LOADS, sample_time_s=TS)

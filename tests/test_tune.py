@@ -106,7 +106,7 @@ def test_each_row_carries_its_margins_and_the_loop_it_was_tuned_for(cfg, exporte
 
     from lowg.rig import PIDGains
     from lowg.rig.margins import LoopModel
-    from lowg.tune.export import controller_of_row
+    from lowg.tune.table import controller_of_row
 
     _, doc = exported[1]
     lim = cfg.margins
@@ -170,7 +170,8 @@ def test_an_observer_table_keeps_its_margins_with_the_compensation(cfg, small):
     # every plant of the stress set.
     from lowg.rig.margins import LoopModel
     from lowg.rig.stress import stress_cases
-    from lowg.tune.export import controller_of_row, gain_table
+    from lowg.tune.export import gain_table
+    from lowg.tune.table import controller_of_row
 
     schedule = _tune(cfg, dataclasses.replace(small, families=("rbf_pid_observer",)),
                      workers=Workers(1))

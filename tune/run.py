@@ -47,7 +47,6 @@ from lowg.rig.sensors import SensorModel
 from lowg.rig.simulator import SimSettings
 from lowg.rig.stress import StressSettings, halfway_masses, stress_cases
 
-from .export import FAMILIES, OBSERVER_FAMILY, net_of_row, row_units
 from .grid import (
     GridPoint,
     box_columns,
@@ -65,6 +64,7 @@ from .objective import Objective
 from .parallel import Progress, Task, TaskError, Workers
 from .rbf_init import excitation, search_rbf_start
 from .schedule import GainSchedule
+from .table import FAMILIES, OBSERVER_FAMILY, net_of_row, row_units
 
 __all__ = ["TuneError", "TuneSettings", "tune_loads"]
 

@@ -1,39 +1,191 @@
-"""The one reader of a gain table (gains.json, lowg-gains/3 or /2): complete and intact, or
-refused.
+"""The gain table's schema, its one reader and its row interpolation (gains.json,
+lowg-gains/3; lowg-gains/2 still read); :mod:`tune.export` writes it.
 
-Every consumer of a gains.json (``lowg validate``, the nightly's validation stage and its
-view of the deployed table, ``lowg firmware``) reads it here. What a table must hold comes
-from the single definition of its schema in :mod:`tune.export` (the shared ``controller``
-constants and rules, the ``loop``, every row column with its unit), so a column is required
-the day it is exported.
+gains.json specifies the controller completely (docs/controller.md): the constants every
+row shares (``controller``: sample time, drum radius, the RBF identifier's settings, the
+dead-zone rule, the static stage, the interpolation rule), the loop it was tuned and
+validated in (``loop``: delay, sensor lags, the voltage limit the controller clamps at),
+and per load the starting PID, learning rates, dead zone, the learned gains' bounds,
+feed-forward and start net, beside the tuner's margins and scores. The table's controller
+family (``controller.family``, one per table): ``rbf_pid``, the paper's law, or
+``rbf_pid_observer``, the same with a disturbance observer's compensation, whose rows carry
+the observer (:data:`rig.observer.COLUMNS`); a lowg-gains/2 table is an ``rbf_pid`` one.
+The controller is built from the table alone (:func:`controller_of_row`, :func:`row_at`),
+never from the config, so what was validated is what is exported.
+
+The schema of a row is defined here once (:data:`CONTROLLER_COLUMNS`, :data:`TUNER_COLUMNS`,
+:data:`CONTROLLER_KEYS`); ``content_sha256`` hashes the canonical JSON of everything but
+the provenance (:data:`CONTENT_KEYS`), so the same inputs and seed give the same hash on
+any machine and with any number of workers, and any change the controller could see
+changes it. Every consumer of a gains.json (``lowg validate``, the nightly's validation
+stage and its view of the deployed table, ``lowg firmware``) reads it with
+:func:`read_gains`: complete and intact, or refused; a column is required the day it is
+exported.
 """
 
+import dataclasses
+import hashlib
 import itertools
+import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+import numpy as np
+
+from lowg.rig import Controller, FeedForward, LearningSettings, LoopParams, PIDGains, RBFNet
+from lowg.rig.controllers import HIDDEN, INPUTS
 from lowg.rig.errors import LowgError, shown
 from lowg.rig.ids import RIG_ID_RULE, is_rig_id, is_run_id
 from lowg.rig.jsonio import is_number, read_json
-from lowg.rig.observer import whole_delay_periods
+from lowg.rig.observer import COLUMNS as OBSERVER_COLUMNS
+from lowg.rig.observer import from_columns, whole_delay_periods
 
-from .export import (
-    CONTENT_KEYS,
-    CONTROLLER_KEYS,
-    FAMILIES,
-    FORMATS_READ,
-    LEARNING,
-    LOOP_KEYS,
-    OBSERVER_FAMILY,
-    RULE_VALUES,
-    content_sha256,
-    controller_of_row,
-    family_of,
-    row_units,
-)
+from .schedule import GainSchedule
 
-__all__ = ["GainsError", "check_gains", "read_gains"]
+__all__ = ["CONTENT_KEYS", "CONTROLLER_COLUMNS", "CONTROLLER_KEYS", "FAMILIES", "FORMAT",
+           "FORMATS_READ", "FORMAT_VERSION", "LEARNING", "LOOP_KEYS", "OBSERVER_FAMILY",
+           "ROW_UNITS", "RULES", "RULE_VALUES", "TUNER_COLUMNS", "GainsError", "check_gains",
+           "content_sha256", "controller_columns", "controller_of_row", "family_of", "loop_of",
+           "net_of_row", "read_gains", "row_at", "row_units"]
+
+FORMAT_VERSION = 3
+FORMAT = f"lowg-gains/{FORMAT_VERSION}"
+FORMATS_READ = ("lowg-gains/2", FORMAT)
+OBSERVER_FAMILY = "rbf_pid_observer"
+FAMILIES = ("rbf_pid", OBSERVER_FAMILY)  # a lowg-gains/2 table is the first
+
+# What the controller reads of a row (continuous units), in the order of the C struct.
+CONTROLLER_COLUMNS: dict[str, str] = {
+    "mass_kg": "kg",
+    "kp_v_per_nm": "V/(N m)", "ki_v_per_nm_s": "V/(N m s)", "kd_v_s_per_nm": "V s/(N m)",
+    "derivative_filter_s": "s",
+    "eta_p": "1", "eta_i": "1", "eta_d": "1",
+    "dead_zone_n": "N",
+    "kp_min_v_per_nm": "V/(N m)", "kp_max_v_per_nm": "V/(N m)",
+    "ki_min_v_per_nm_s": "V/(N m s)", "ki_max_v_per_nm_s": "V/(N m s)",
+    "kd_min_v_s_per_nm": "V s/(N m)", "kd_max_v_s_per_nm": "V s/(N m)",
+    "ff_accel_v_s2_per_m": "V s^2/m", "ff_velocity_v_s_per_m": "V s/m",
+    **{f"rbf_centre_{j}_{i}": ("V" if i == 0 else "N m") for j in range(HIDDEN)
+       for i in range(INPUTS)},
+    **{f"rbf_width_{j}": "1" for j in range(HIDDEN)},
+    **{f"rbf_weight_{j}": "N m" for j in range(HIDDEN)},
+}
+# What the tuner measured of a row: in gains.json and gains.csv, never in the header.
+TUNER_COLUMNS: dict[str, str] = {
+    "gain_margin": "1", "phase_margin_deg": "deg", "delay_margin_periods": "periods",
+    "sensitivity_peak": "1", "worst_gain_margin": "1", "worst_phase_margin_deg": "deg",
+    "worst_delay_margin_periods": "periods", "worst_sensitivity_peak": "1",
+    "score_n_s": "N s", "score_nominal_n_s": "N s", "score_worst_case_n_s": "N s",
+    "criteria_broken": "1", "score_pid_n_s": "N s", "score_pid_ff_n_s": "N s",
+    "score_default_rbf_pid_n_s": "N s",
+}
+ROW_UNITS = {**CONTROLLER_COLUMNS, **TUNER_COLUMNS}  # every numeric column of an rbf_pid row
+# The constants every row shares: name -> unit (numbers), and the rules' legal values.
+CONTROLLER_KEYS: dict[str, str] = {
+    "sample_time_s": "s", "drum_radius_m": "m", "rbf_learning_rate": "1",
+    "rbf_momentum": "1", "rbf_min_width": "1", "dead_zone_samples": "samples",
+}
+RULE_VALUES: dict[str, tuple[str, ...]] = {
+    "dead_zone_rule": ("literal", "counter"), "static_stage": ("signalled",),
+    "interpolation": ("linear",), "outside_mass_range": ("refused",),
+}
+LOOP_KEYS = tuple(f.name for f in dataclasses.fields(LoopParams))
+RULES = {
+    "error": "e = drum_radius_m (F_ref - F_m), N m, with F_m the measured tension and F_ref "
+             "the reference; the sling torque y = drum_radius_m F_m feeds the RBF identifier",
+    "static_stage": "signalled: the gains do not learn until the rig's sequencer signals the "
+                    "end of the static stage (the load set free to move); from that sample on "
+                    "they learn at every sample until the next reset. The RBF identifier "
+                    "learns from the first sample",
+    "dead_zone": "literal: k_i = its start while |e| <= dead_zone_n drum_radius_m; counter: "
+                 "k_i frozen there, back to its start after dead_zone_samples samples in a "
+                 "row; outside the zone k_i learns and the count restarts",
+    "interpolation": "linear: at a load between two rows every controller column is "
+                     "interpolated linearly in mass_kg, then the controller runs as for a row",
+    "outside_mass_range": "refused: a load below the first row's mass_kg or above the last "
+                          "one's has not been validated; the controller does not start",
+    "voltage_limit": "the computed voltage is clipped at +-loop.voltage_limit_v (null: none) "
+                     "and the integrator holds what was clipped (anti-windup)",
+    "observer": "rbf_pid_observer: a disturbance observer (obs_ columns, "
+                "controller.observer_delay_periods) estimates a lumped drum torque from the "
+                "measured tension, current and drum angle, and its compensation is added to "
+                "the voltage outside the integrator (docs/controller.md); its matrices are "
+                "interpolated as every column",
+}
+CONTENT_KEYS = ("format", "rig_id", "run_id", "controller", "rules", "loop", "units", "rows")
+LEARNING = ("adaptive", "fixed")  # a row's learning: some rate above zero, or all zero
+
+
+def family_of(doc: Mapping) -> str:
+    """The table's controller family (a lowg-gains/2 table's is rbf_pid)."""
+    return doc["controller"].get("family", FAMILIES[0])
+
+
+def controller_columns(family: str) -> dict[str, str]:
+    """What the controller reads of a row of a table of ``family``, with units."""
+    return {**CONTROLLER_COLUMNS, **(OBSERVER_COLUMNS if family == OBSERVER_FAMILY else {})}
+
+
+def row_units(family: str) -> dict[str, str]:
+    """Every numeric column of a row of a table of ``family``, with units."""
+    return {**controller_columns(family), **TUNER_COLUMNS}
+
+
+def content_sha256(doc: Mapping) -> str:
+    """sha256 of the canonical JSON of the table's content (all but the provenance)."""
+    keep = {k: doc[k] for k in CONTENT_KEYS}
+    return hashlib.sha256(json.dumps(keep, sort_keys=True, separators=(",", ":"),
+                                     allow_nan=False).encode()).hexdigest()
+
+
+
+def loop_of(doc: Mapping) -> LoopParams:
+    """The loop the table was tuned and validated in."""
+    return LoopParams(**{k: math.inf if v is None else v for k, v in doc["loop"].items()})
+
+
+def row_at(doc: Mapping, mass_kg: float) -> dict[str, float]:
+    """The controller columns at ``mass_kg`` by the table's rule: linear between rows, a
+    ConfigError outside them."""
+    rows = doc["rows"]
+    masses = np.array([r["mass_kg"] for r in rows])
+    cols = {k: np.array([r[k] for r in rows], dtype=float)
+            for k in controller_columns(family_of(doc)) if k != "mass_kg"}
+    return {"mass_kg": float(mass_kg), **GainSchedule(masses, cols, {}).at(float(mass_kg))}
+
+
+def net_of_row(row: Mapping[str, float]) -> RBFNet:
+    """The start net of one row: centres, widths and weights."""
+    return RBFNet(np.array([[row[f"rbf_centre_{j}_{i}"] for i in range(INPUTS)]
+                            for j in range(HIDDEN)]),
+                  np.array([row[f"rbf_width_{j}"] for j in range(HIDDEN)]),
+                  np.array([row[f"rbf_weight_{j}"] for j in range(HIDDEN)]))
+
+
+def controller_of_row(doc: Mapping, row: Mapping[str, float]) -> Controller:
+    """The RBF-PID with feed-forward (and the observer of an rbf_pid_observer table) that
+    one row of the table ``doc`` describes (a row of ``doc["rows"]`` or :func:`row_at`): the
+    controller at that load, from the table alone."""
+    c = doc["controller"]
+    ts = c["sample_time_s"]
+    gains = PIDGains(row["kp_v_per_nm"], row["ki_v_per_nm_s"], row["kd_v_s_per_nm"],
+                     row["derivative_filter_s"])
+    learning = LearningSettings(
+        rbf_learning_rate=c["rbf_learning_rate"], rbf_momentum=c["rbf_momentum"],
+        eta_p=row["eta_p"], eta_i=row["eta_i"], eta_d=row["eta_d"],
+        dead_zone_n=row["dead_zone_n"], dead_zone_samples=c["dead_zone_samples"],
+        kp_max=row["kp_max_v_per_nm"], ki_max=row["ki_max_v_per_nm_s"] * ts,
+        kd_max=row["kd_max_v_s_per_nm"] / ts, min_width=c["rbf_min_width"],
+        dead_zone_rule=c["dead_zone_rule"], kp_min=row["kp_min_v_per_nm"],
+        ki_min=row["ki_min_v_per_nm_s"] * ts, kd_min=row["kd_min_v_s_per_nm"] / ts)
+    ff = FeedForward(row["ff_accel_v_s2_per_m"], row["ff_velocity_v_s_per_m"])
+    observer = (from_columns(row, c["observer_delay_periods"])
+                if family_of(doc) == OBSERVER_FAMILY else None)
+    return Controller("rbf_pid", gains, ts, ff, net_of_row(row), learning,
+                      drum_radius_m=c["drum_radius_m"],
+                      voltage_limit_v=loop_of(doc).voltage_limit_v, observer=observer)
+
 
 MAX_ROWS = 100  # loads in one table ([tune] loads_kg): the firmware's golden vectors grow with it
 
@@ -55,7 +207,7 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
     """``doc`` if it is a complete lowg-gains/3 (or /2) table, else a :class:`GainsError`.
 
     Complete: the format and every content key; a /3 table's controller family one of
-    :data:`tune.export.FAMILIES` (an observer table's ``observer_delay_periods`` the whole
+    :data:`FAMILIES` (an observer table's ``observer_delay_periods`` the whole
     periods of its loop's delay); the rig id a rig id, the run id null or
     a run id (:mod:`rig.ids`); the ``controller`` constants finite numbers
     (``sample_time_s`` equal to the controller's, s, when given) and its rules legal values;

@@ -29,7 +29,7 @@ from lowg.rig import LowgError, RigConfig, ScenarioConfig, SensorModel, SimSetti
 from lowg.rig.atomic import atomic_write
 from lowg.rig.simulator import start_current_a
 
-from ..export import controller_of_row, loop_of, row_at
+from ..table import controller_of_row, loop_of, row_at
 
 __all__ = ["INPUTS", "OUTPUTS", "GoldenVector", "golden_vectors", "write_vector"]
 

@@ -19,7 +19,7 @@ from lowg.rig.errors import shown
 from lowg.rig.ids import is_rig_id, is_run_id
 from lowg.rig.observer import MATRICES, SCALARS
 
-from ..export import CONTROLLER_COLUMNS, OBSERVER_FAMILY, family_of
+from ..table import CONTROLLER_COLUMNS, OBSERVER_FAMILY, family_of
 
 __all__ = ["ROW_SCALARS", "gains_header"]
 
