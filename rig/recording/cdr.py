@@ -20,17 +20,16 @@ from pathlib import Path
 
 import numba
 import numpy as np
-from mcap.decoder import DecoderFactory
 from mcap.records import Schema
 from rosbags.interfaces import Nodetype
-from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
+from .generic import decode_messages
 from .mapping import LOG_TIME, FieldPath, TopicWant, parse_path
 from .result import fail, refuse_non_finite
+from .ros_schema import normalise_type, ros_types
 
-__all__ = ["CdrDecoder", "Ros2IdlDecoderFactory", "ros_types"]
+__all__ = ["CdrDecoder"]
 
-_SEPARATOR = "=" * 80 + "\n"
 _SIZES = {"bool": 1, "byte": 1, "char": 1, "int8": 1, "uint8": 1, "int16": 2, "uint16": 2,
           "int32": 4, "uint32": 4, "int64": 8, "uint64": 8, "float32": 4, "float64": 8}
 _DTYPES = {"bool": "u1", "byte": "u1", "char": "u1", "int8": "i1", "uint8": "u1",
@@ -39,30 +38,6 @@ _DTYPES = {"bool": "u1", "byte": "u1", "char": "u1", "int8": "i1", "uint8": "u1"
 _NUMBERS = frozenset(_SIZES)
 _PRIM, _STRING, _SEQ_PRIM, _SEQ_STRING, _ARRAY_PRIM, _ARRAY_STRING = range(6)
 _MAX_INLINE = 64  # fixed arrays of structs inlined up to this many elements
-
-
-@functools.lru_cache(maxsize=64)
-def ros_types(name: str, encoding: str, text: str) -> dict:
-    """The message definitions of a ``ros2msg`` or ``ros2idl`` schema, by type name
-    (rosbags' Typesdict: name -> (constants, fields)); ValueError if unparsable."""
-    try:
-        if encoding == "ros2msg":
-            return dict(get_types_from_msg(text, name))
-        types: dict = {}
-        if text.startswith(_SEPARATOR + "IDL: "):
-            for part in text.split(_SEPARATOR)[1:]:
-                types.update(get_types_from_idl(part.split("\n", 1)[1]))
-        else:
-            types.update(get_types_from_idl(text))
-        return types
-    except Exception as exc:  # rosbags raises its own TypesysError, or others on odd text
-        raise ValueError(f"its {encoding} schema cannot be parsed ({exc})") from None
-
-
-def normalise_type(name: str) -> str:
-    """pkg/Type and pkg/msg/Type name the same ROS 2 message type."""
-    parts = name.split("/")
-    return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else name
 
 
 def _field_node(types: dict, typename: str, step: str):
@@ -251,23 +226,6 @@ def _run(buf, starts, lengths, kind, size, count, cap_start, cap_end, cap_elem, 
     return where, ok
 
 
-class Ros2IdlDecoderFactory(DecoderFactory):
-    """mcap decoder factory for CDR messages with ``ros2idl`` schemas, through rosbags."""
-
-    def decoder_for(self, message_encoding: str, schema: Schema | None):
-        if message_encoding != "cdr" or schema is None or schema.encoding != "ros2idl":
-            return None
-        return _rosbags_decoder(schema.name, schema.encoding, schema.data.decode())
-
-
-@functools.lru_cache(maxsize=64)
-def _rosbags_decoder(name: str, encoding: str, text: str) -> Callable[[bytes], object]:
-    store = get_typestore(Stores.EMPTY)
-    store.register(ros_types(name, encoding, text))
-    typename = normalise_type(name)
-    return lambda data: store.deserialize_cdr(data, typename)
-
-
 class CdrDecoder:
     """One topic's CDR messages: the bulk program where it applies, else ``generic``."""
 
@@ -318,8 +276,6 @@ class CdrDecoder:
                              p.cap_end, p.cap_elem, p.cap_slot, len(p.dtypes))
             if ok.all():
                 return self._gather(path, buf, where, times)
-        from .generic import decode_messages
-
         return decode_messages(path, self.topic, self.want, self.generic, buf, starts,
                                lengths, times, self.present, self.stamp)
 

@@ -21,9 +21,10 @@ from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
-from .cdr import Ros2IdlDecoderFactory
+from .bag import parts_of
 from .mapping import LOG_TIME, FieldPath, TopicWant, parse_path
 from .result import TopicData, fail
+from .ros_schema import Ros2IdlDecoderFactory
 
 __all__ = ["decode_messages", "factories", "get_path", "read_topics_generic", "stamp_ns"]
 
@@ -134,8 +135,6 @@ def read_topics_generic(source: str | Path, wants: Mapping[str, TopicWant] | Seq
     """Each wanted topic's samples through the mcap package's reader and the decoder
     factories, message by message (slow; the check). ``wants`` maps topic -> TopicWant;
     a list of topics reads every top-level field of JSON messages."""
-    from .bag import parts_of
-
     source = Path(source)
     if not isinstance(wants, Mapping):
         wants = {t: None for t in wants}

@@ -23,13 +23,14 @@ from mcap.stream_reader import MAGIC_SIZE, StreamReader, read_magic
 
 from .align import align
 from .bag import is_bag, part_message_counts, parts_of
-from .cdr import CdrDecoder, normalise_type
+from .cdr import CdrDecoder
 from .container import MAX_CHUNK_BYTES, MessageBatch, walk_mcap
 from .generic import decode_messages, factories, get_path
 from .identity import check_mass, infer_experiment, rig_facts
 from .json_codec import JsonDecoder, check_json_schema
 from .mapping import RecordingConfig, RigInfoMap, TopicWant, parse_path
 from .result import RawRead, Recording, TopicData, fail
+from .ros_schema import normalise_type
 
 __all__ = ["read_recording", "read_topics", "summary_metadata"]
 
