@@ -289,15 +289,17 @@ def run_nightly(runs_dir: Path, *, logs: Path | None = None,
                 recordings: Sequence[Path] | None = None, config: Path | None = None,
                 overrides: Sequence[str] = (), quiet: bool = True, accept_drift: bool = False,
                 command: Sequence[str] = (), workers: Workers | None = None,
-                bar_line: int | None = 0, offload: bool = False) -> tuple[int, Path]:
+                bar_line: int | None = 0, offload: Callable[[], bool] | None = None
+                ) -> tuple[int, Path]:
     """One rig's whole job in its runs folder ``runs_dir``; returns (exit code, run folder).
     ``recordings``: those of ``logs`` to use (default all); ``accept_drift``: deploy a table
     the drift gate stopped; ``command``: the command line, for run.json; ``workers``: where
     the tuning's tasks run (default ``[tune] n_jobs`` processes here), shared by a fleet's
     rigs; ``bar_line``: the line of the tuning's progress bar among the bars on the
-    terminal (None: no bar; none when ``quiet``); ``offload``: the identification and the
-    validation too as tasks on the workers (a fleet's rigs side by side: their threads here
-    then hold neither the GIL nor a core; the same results, computed there). Bad input raises
+    terminal (None: no bar; none when ``quiet``); ``offload``: asked at the identification
+    and the validation, whether to run it as a task on the workers (a fleet's rigs side by
+    side: their threads here then hold neither the GIL nor a core; the same results,
+    computed there); None: here. Bad input raises
     LowgError, before any computation where it can be seen then (config, runs folder)."""
     cfg = load_config(config, overrides)
     if logs is not None and not Path(logs).is_dir():
@@ -367,7 +369,8 @@ def _verdict(validation: dict, identified: dict, flags: list[dict], accept_drift
 
 
 def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created: datetime,
-           req: _Request, workers: Workers, bar_line: int | None, offload: bool
+           req: _Request, workers: Workers, bar_line: int | None,
+           offload: Callable[[], bool] | None
            ) -> tuple[int, Path]:
     """The stages, in the work folder, then the commit and the report."""
     from lowg.reports.html import render_report
@@ -375,7 +378,7 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
     stages = _Stages(log, req.quiet, cfg.rig.rig_id, workers.check)
 
     def compute(task: Task) -> Any:  # identification and validation: here, or a worker's
-        if not offload:
+        if offload is None or not offload():
             return task.fn(*task.args)
         return workers.run([task], timeout_s=cfg.tune.task_timeout_s)[0]
 

@@ -200,6 +200,9 @@ def run_rigs(runs_dir: str | Path, *, logs: str | Path | None = None,
         for k in range(at_once):
             bar_lines.put(k + several)  # below the fleet's
 
+        def others_at_work() -> bool:  # a line taken beside this rig's: another rig at work
+            return bar_lines.qsize() < at_once - 1
+
         def one(cfg: LowgConfig) -> RigNight:
             line = bar_lines.get()
             try:
@@ -207,7 +210,7 @@ def run_rigs(runs_dir: str | Path, *, logs: str | Path | None = None,
                             overrides=overrides,
                             recordings=by_rig.get(cfg.rig.rig_id) if several else None,
                             quiet=quiet, accept_drift=accept_drift, command=command,
-                            workers=workers, bar_line=line, offload=at_once > 1)
+                            workers=workers, bar_line=line, offload=others_at_work)
             finally:
                 bar_lines.put(line)
 
@@ -222,11 +225,12 @@ def _side_by_side(configs: Sequence[LowgConfig], one: Callable[[LowgConfig], Rig
                   workers: Workers, at_once: int) -> Iterator[RigNight]:
     """Each rig's night (``one``) in a thread of this process, ``at_once`` at a time, as
     each ends. Their tasks share the workers (in the order submitted: one rig's round
-    queues behind another's), their identification and validation among them (``one``
-    offloads them); what is left in a rig's thread (reading, the store, the report) is
-    small. Ctrl-C (KeyboardInterrupt here, in the main thread) or an
-    error that is not one rig's ends every rig's night at its next stage or task, each run
-    closed as Ctrl-C closes one night's, then is raised."""
+    queues behind another's), their identification and validation among them while
+    another rig is at work (``one`` offloads them; the last rig at work runs its own in its
+    thread, the kernel threaded over this process's cores); what is left in a rig's
+    thread (reading, the store, the report) is small. Ctrl-C (KeyboardInterrupt here, in
+    the main thread) or an error that is not one rig's ends every rig's night at its next
+    stage or task, each run closed as Ctrl-C closes one night's, then is raised."""
     with ThreadPoolExecutor(max_workers=at_once, thread_name_prefix="lowg-rig") as pool:
         running = {pool.submit(one, cfg) for cfg in configs}
         try:
