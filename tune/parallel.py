@@ -3,7 +3,8 @@ the process pool joblib runs on), or on a Dask distributed cluster (its futures 
 
 One :class:`Workers` may serve several threads at once: a fleet's rigs each run their
 tuning's rounds on the same workers (:mod:`pipeline.rigs`), each :meth:`Workers.run`
-submitting its tasks to the one executor and waiting for its own. A pool inside a pool
+submitting its tasks to the one executor and waiting for its own. Its process pool is its
+own (started at its first task, ended with it): no worker outlives a night. A pool inside a pool
 never arises: a task is a pure computation, never a rig's night.
 
 Every task has a time limit. A task that kills its worker ends its run at once with a
@@ -32,7 +33,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numba
-from joblib.externals.loky import get_reusable_executor
+from joblib.externals.loky import ProcessPoolExecutor
 from joblib.externals.loky.process_executor import ShutdownExecutorError
 
 from lowg.rig.errors import ExitStatus, LowgError
@@ -108,7 +109,7 @@ class Workers:
     def __init__(self, n_jobs: int, *, scheduler: str | None = None) -> None:
         self.n_jobs, self.scheduler = n_jobs, scheduler
         self._client = self._pool = None
-        self._cancelled = threading.Event()
+        self._cancelled, self._lock = threading.Event(), threading.Lock()
 
     def __enter__(self) -> "Workers":
         if self.scheduler is not None:
@@ -127,6 +128,9 @@ class Workers:
         if self._client is not None:
             self._client.close()
             self._client = None
+        if self._pool is not None:  # its workers end with these Workers
+            self._pool.shutdown(wait=False, kill_workers=True)
+            self._pool = None
 
     @property
     def _worker_died(self) -> tuple[type[BaseException], ...]:
@@ -182,10 +186,14 @@ class Workers:
     def _executor(self, threads: int) -> concurrent.futures.Executor:
         if self._client is not None:
             return self._client.get_executor()
-        self._pool = get_reusable_executor(max_workers=self.n_jobs, timeout=_IDLE_S,
-                                           env={v: str(threads) for v in _THREAD_VARS},
-                                           initializer=_die_with, initargs=(os.getpid(),))
-        return self._pool
+        with self._lock:  # a fleet's threads ask at once; a broken pool is replaced
+            pool = self._pool
+            if pool is None or pool._flags.broken or pool._flags.shutdown:
+                self._pool = ProcessPoolExecutor(
+                    max_workers=self.n_jobs, timeout=_IDLE_S,
+                    env={v: str(threads) for v in _THREAD_VARS},
+                    initializer=_die_with, initargs=(os.getpid(),))
+            return self._pool
 
     def _pooled(self, tasks: Sequence[Task], timeout_s: float, progress: Progress | None,
                 threads: int) -> list[tuple[Any, float]]:
