@@ -128,9 +128,7 @@ class Workers:
         if self._client is not None:
             self._client.close()
             self._client = None
-        if self._pool is not None:  # its workers end with these Workers
-            self._pool.shutdown(wait=False, kill_workers=True)
-            self._pool = None
+        self._end_pool()  # its workers end with these Workers
 
     @property
     def _worker_died(self) -> tuple[type[BaseException], ...]:
@@ -151,8 +149,7 @@ class Workers:
         """End every run on these workers: waiting runs raise KeyboardInterrupt, the
         process pool's workers are killed."""
         self._cancelled.set()
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, kill_workers=True)
+        self._end_pool()
 
     def check(self) -> None:
         """KeyboardInterrupt once :meth:`cancel` was called (a night's stages ask here)."""
@@ -220,8 +217,8 @@ class Workers:
                             progress.done(tasks[i].name)
                     self.check()
                     late = self._late(pending.values(), Path(marks), last, timeout_s)
-                    if late:
-                        self._kill(executor)
+                    if late:  # Dask's are cancelled below, with the rest
+                        self._end_pool()
                         raise self._error(tasks, late, Path(marks), TimeoutError(), timeout_s)
             finally:
                 for future in pending:
@@ -238,11 +235,12 @@ class Workers:
             return [i for i, t in started.items() if wall - t > timeout_s]
         return list(unfinished) if now - last > timeout_s and self._client else []
 
-    def _kill(self, executor) -> None:
-        """Stop what runs past its limit: this machine's workers are killed (the next run
-        starts new ones); Dask's futures are cancelled."""
-        if self._client is None:
-            executor.shutdown(wait=False, kill_workers=True)
+    def _end_pool(self) -> None:
+        """Kill this machine's workers, if any (the next task starts new ones)."""
+        with self._lock:
+            if self._pool is not None:
+                self._pool.shutdown(wait=False, kill_workers=True)
+                self._pool = None
 
     def _error(self, tasks: Sequence[Task], unfinished, marks: Path, exc: Exception,
                timeout_s: float) -> TaskError:
