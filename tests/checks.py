@@ -3,12 +3,22 @@ pytest puts this folder on the path of its test modules)."""
 
 import math
 import subprocess
+from pathlib import Path
 
 import numpy as np
 
 from lowg.rig import simulate
 
-__all__ = ["delay_margin_holds", "grows", "one_line"]
+__all__ = ["delay_margin_holds", "grows", "one_line", "proc_stat"]
+
+
+def proc_stat(pid: int | str) -> list[str]:
+    """The fields of /proc/PID/stat after the command name (state, ppid, pgrp, ...); none
+    when the process is gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return []
 
 
 def one_line(done: subprocess.CompletedProcess, code: int, start: str) -> None:

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
-from checks import one_line
+from checks import one_line, proc_stat
 
 from lowg.pipeline.nightly import run_nightly
 from lowg.pipeline.runs import (
@@ -256,17 +256,16 @@ def test_ctrl_c_during_the_tuning_ends_the_workers_too(runs, base, tiny, capsys)
 def _group(pgid: int) -> list[str]:
     """The command lines of the processes still in process group ``pgid``."""
     out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        with contextlib.suppress(OSError):
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-            if int(fields[2]) == pgid and fields[0] != "Z":
-                out.append((stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode())
+    for proc in Path("/proc").glob("[0-9]*"):
+        fields = proc_stat(proc.name)
+        if fields and int(fields[2]) == pgid and fields[0] != "Z":
+            with contextlib.suppress(OSError):
+                out.append((proc / "cmdline").read_bytes().replace(b"\0", b" ").decode())
     return out
 
 
 def _stopped(pid: int) -> bool:
-    with open(f"/proc/{pid}/stat") as fh:
-        return fh.read().rsplit(")", 1)[1].split()[0] == "T"
+    return proc_stat(pid)[:1] == ["T"]
 
 
 def test_two_nightlies_at_once_one_runs_the_other_is_refused(runs, base, tiny):

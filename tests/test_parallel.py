@@ -8,9 +8,9 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
+from checks import proc_stat
 
 from lowg.pipeline.progress import FleetBar, TaskBar
 from lowg.tune.parallel import Task, TaskError, Workers
@@ -121,7 +121,5 @@ def test_the_workers_end_with_a_process_killed_with_9(tmp_path):
 
 def _running(pid: int) -> bool:
     """Whether process ``pid`` exists and is not a zombie (an orphan's reaper may be slow)."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return False
+    return proc_stat(pid)[:1] not in ([], ["Z"])
+
