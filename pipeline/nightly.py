@@ -99,8 +99,8 @@ class _Stages:
 
     @contextmanager
     def stage(self, name: str):
-        kill_point(name)
         self.check()
+        kill_point(name)
         t0 = time.perf_counter()
         self.log.info("%s: started", name)
         yield

@@ -452,9 +452,11 @@ def test_a_fleet_night_leaves_each_store_as_its_rig_ended_and_the_fleet_page_say
 
 
 def test_ctrl_c_mid_fleet_closes_each_rigs_run_as_ctrl_c_closes_one_night(lab, small, tmp_path):
-    # Issue 25, item 1: SIGINT while both rigs run side by side (the first to start its
-    # identification sends it): 130, no traceback; every rig's run kept as .failed with the
-    # reason in its log, nothing recorded or deployed, no lock held.
+    # Issue 25, item 1: SIGINT while the rigs run side by side (the first to start its
+    # identification sends it): 130, no traceback; every rig's run that had begun kept as
+    # .failed with the reason in its log (a rig whose thread had not yet opened its run
+    # when the signal came, as on a slower machine, has none and is not begun after it),
+    # nothing recorded or deployed, no lock held.
     tmp, _ = lab
     done = _lowg("nightly", "--logs", str(tmp / "day"), "--config", str(tmp / "configs"),
                  "--runs", str(tmp_path), "--quiet", *_sets(small),
@@ -462,12 +464,17 @@ def test_ctrl_c_mid_fleet_closes_each_rigs_run_as_ctrl_c_closes_one_night(lab, s
     assert done.returncode == 130, done.stderr
     assert "Traceback" not in done.stderr
     assert done.stderr.splitlines()[-1] == "lowg: interrupted"
+    begun = 0
     for rig_id in RIGS:
         store = tmp_path / rig_id
-        (failed,) = store.glob("*.failed")
-        assert (failed / "log.txt").read_text().rstrip().endswith("ERROR interrupted (SIGINT)")
-        assert not list(store.glob("*.partial"))
+        runs = [p for p in store.glob("*") if p.is_dir()]
+        assert [p.suffix for p in runs] in ([], [".failed"])
+        for failed in runs:
+            assert (failed / "log.txt").read_text().rstrip().endswith(
+                "ERROR interrupted (SIGINT)")
+            begun += 1
         assert not (store / "deployed").exists()
         assert read_history(store) == []
         with open_runs(store, rig_id):  # the lock is free
             pass
+    assert begun >= 1  # the rig that sent the signal
