@@ -125,14 +125,29 @@ class LoopModel:
         self.g = x[:, :, 0] @ out
         self._g3 = x[:, :, 0] @ self._outputs().T  # the three measurements (observer loops)
         self._filters: dict[tuple, tuple] = {}
+        self._q = np.exp(-1j * self.w_rad_s * ts)  # z^-1 on the grid
+        self._one_minus_q = 1 - self._q
+        self._denominators: dict[float, np.ndarray] = {}
 
     def controller_response(self, gains: PIDGains) -> np.ndarray:
         """C(e^{j w T}) of the incremental PID on the grid, V per N m."""
-        kp, ki_s, kd_s = gains.incremental(self.sample_time_s)
+        return self._controller_responses([gains])[0]
+
+    def _controller_responses(self, many: Sequence[PIDGains]) -> np.ndarray:
+        """:meth:`controller_response` of each of many gains, (len(many), w)."""
         ts = self.sample_time_s
-        beta = ts / (gains.derivative_filter_s + ts)
-        q = np.exp(-1j * self.w_rad_s * ts)
-        return (kp + ki_s / (1 - q) + kd_s * beta * (1 - q) / (1 - (1 - beta) * q))
+        kp, ki_s, kd_s = np.array([g.incremental(ts) for g in many]).T[:, :, None]
+        betas = [ts / (g.derivative_filter_s + ts) for g in many]
+        beta = np.array(betas)[:, None]
+        return (kp + ki_s / self._one_minus_q + kd_s * beta * self._one_minus_q
+                / np.array([self._filter_denominator(b) for b in betas]))
+
+    def _filter_denominator(self, beta: float) -> np.ndarray:
+        """1 - (1 - beta) q on the grid, q = e^{-j w T}: the derivative filter's (kept per
+        beta: a table's rows share one filter)."""
+        if beta not in self._denominators:
+            self._denominators[beta] = 1 - (1 - beta) * self._q
+        return self._denominators[beta]
 
     def loop_response(self, gains: PIDGains) -> np.ndarray:
         """L(e^{j w T}) = r C G on the grid (negative feedback)."""
@@ -147,9 +162,13 @@ class LoopModel:
 
     def closed_loop(self, gains: PIDGains) -> np.ndarray:
         """z(k+1) = M z(k), z = [x, u(k-1) .. u(k-n-1), e(k-1), e_f(k-1), e_f(k-2)]."""
-        kp, ki_s, kd_s = gains.incremental(self.sample_time_s)
+        return self._closed_loops([gains])[0]
+
+    def _closed_loops(self, many: Sequence[PIDGains]) -> np.ndarray:
+        """:meth:`closed_loop` of each of many gains, (len(many), size, size)."""
         ts = self.sample_time_s
-        beta = ts / (gains.derivative_filter_s + ts)
+        kp, ki_s, kd_s = np.array([g.incremental(ts) for g in many]).T[:, :, None]
+        beta = np.array([ts / (g.derivative_filter_s + ts) for g in many])[:, None]
         nx, n = len(self.c), self.n_delay
         iu, ie = nx, nx + n + 1  # u(k-1) first, then older; e(k-1), e_f(k-1), e_f(k-2)
         size = ie + 3
@@ -160,23 +179,24 @@ class LoopModel:
         u_row = (unit[iu] + kp * (e_row - unit[ie]) + ki_s * e_row
                  + kd_s * (ef_row - 2 * unit[ie + 1] + unit[ie + 2]))
         m = self._plant_rows(u_row)
-        m[ie], m[ie + 1], m[ie + 2] = e_row, ef_row, unit[ie + 1]
+        m[:, ie], m[:, ie + 1], m[:, ie + 2] = e_row, ef_row, unit[ie + 1]
         return m
 
-    def _plant_rows(self, u_row: np.ndarray) -> np.ndarray:
-        """A closed loop's step matrix with the rows of the plant and of the voltages kept
-        for the delay filled in, state [x, u(k-1) .. u(k-n-1), the controller's]: u(k) =
-        u_row . state, x(k+1) = Phi x + B1 u(k-n-1) + B2 u(k-n)."""
-        size, nx, n = len(u_row), len(self.c), self.n_delay
+    def _plant_rows(self, u_rows: np.ndarray) -> np.ndarray:
+        """Closed loops' step matrices (one per row of ``u_rows``) with the rows of the
+        plant and of the voltages kept for the delay filled in, state [x, u(k-1) ..
+        u(k-n-1), the controller's]: u(k) = u_row . state, x(k+1) = Phi x + B1 u(k-n-1) +
+        B2 u(k-n)."""
+        size, nx, n = u_rows.shape[-1], len(self.c), self.n_delay
         iu = nx
         unit = np.eye(size)
-        m = np.zeros((size, size))
-        m[:nx, :nx] = self.phi
-        m[:nx] += np.outer(self.b1, unit[iu + n])  # u(k - n - 1)
-        m[:nx] += np.outer(self.b2, u_row if n == 0 else unit[iu + n - 1])  # u(k - n)
-        m[iu] = u_row
+        m = np.zeros((len(u_rows), size, size))
+        m[:, :nx, :nx] = self.phi
+        m[:, :nx] += np.outer(self.b1, unit[iu + n])  # u(k - n - 1)
+        m[:, :nx] += self.b2[:, None] * (u_rows if n == 0 else unit[[iu + n - 1]])[:, None, :]
+        m[:, iu] = u_rows
         for i in range(1, n + 1):
-            m[iu + i] = unit[iu + i - 1]
+            m[:, iu + i] = unit[iu + i - 1]
         return m
 
     def stable(self, gains: PIDGains, observer: ObserverMatrices | None = None) -> bool:
@@ -192,7 +212,7 @@ class LoopModel:
         if observer is not None:
             m, loop = self.observer_loop(gains, observer)
             rho = np.max(np.abs(np.linalg.eigvals(m)))
-            return self._margins_of_loop(loop) if rho < STABLE_RADIUS else UNSTABLE
+            return self._margins_of_loops(loop[None])[0] if rho < STABLE_RADIUS else UNSTABLE
         return self.margins_of([gains])[0]
 
     def observer_loop(self, gains: PIDGains, observer: ObserverMatrices
@@ -222,7 +242,7 @@ class LoopModel:
         ic = nx + n + 1
         u_row = np.zeros(ic + len(ac))
         u_row[:nx], u_row[ic:] = dc @ c3, cc
-        m = self._plant_rows(u_row)
+        m = self._plant_rows(u_row[None])[0]
         m[ic:, :nx] = bc @ c3
         m[ic:, ic:] = ac
         return m
@@ -259,20 +279,27 @@ class LoopModel:
             return [self.margins(g, observer) for g in many]
         if not many:
             return []
-        radius = np.max(np.abs(np.linalg.eigvals(np.stack([self.closed_loop(g)
-                                                            for g in many]))), axis=1)
-        return [self._margins(g) if rho < STABLE_RADIUS else UNSTABLE
-                for g, rho in zip(many, radius, strict=True)]
+        radius = np.max(np.abs(np.linalg.eigvals(self._closed_loops(many))), axis=1)
+        stable = radius < STABLE_RADIUS
+        kept = [g for g, ok in zip(many, stable, strict=True) if ok]
+        found = iter(self._margins_of_loops(
+            self.radius_m * self._controller_responses(kept) * self.g) if kept else ())
+        return [next(found) if ok else UNSTABLE for ok in stable]
 
-    def _margins(self, gains: PIDGains) -> Margins:
-        return self._margins_of_loop(self.loop_response(gains))
+    def _margins_of_loops(self, loops: np.ndarray) -> list[Margins]:
+        """The margins of each loop response (rows of ``loops``, on the grid)."""
+        mags, phases = np.abs(loops), np.unwrap(np.angle(loops), axis=1)
+        peaks = np.max(1.0 / np.abs(1.0 + loops), axis=1)
+        return [self._margins_of_loop(*row) for row in zip(loops, mags, phases, np.log(mags),
+                                                           peaks, strict=True)]
 
-    def _margins_of_loop(self, loop: np.ndarray) -> Margins:
+    def _margins_of_loop(self, loop: np.ndarray, mag: np.ndarray, phase: np.ndarray,
+                         lm: np.ndarray, peak: float) -> Margins:
+        """The margins of one loop response from its magnitude, unwrapped phase, log
+        magnitude and M_s."""
         w = self.w_rad_s
-        mag, phase = np.abs(loop), np.unwrap(np.angle(loop))
-        ms = float(np.max(1.0 / np.abs(1.0 + loop)))
+        ms = float(peak)
         # Gain crossovers: |L| through 1, interpolated in log |L| over log w.
-        lm = np.log(mag)
         idx = np.nonzero(np.sign(lm[:-1]) != np.sign(lm[1:]))[0]
         pm, dm, wc = math.inf, math.inf, math.nan
         for i in idx:
@@ -311,7 +338,8 @@ def _controller_lti(gains: PIDGains, ob: ObserverMatrices, ts: float, radius_m: 
     no = len(ob.a)
     size = 5 + no + n + 1
 
-    def step(s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
+    def step(s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The law stepped once from each column of states ``s`` and measurements ``y``."""
         u_fb, e1, ef1, ef2, tc_prev = s[:5]
         z, hist = s[5:5 + no], s[5 + no:]
         e = -radius_m * y[0]
@@ -320,15 +348,14 @@ def _controller_lti(gains: PIDGains, ob: ObserverMatrices, ts: float, radius_m: 
         zc = z + ob.k @ (y - ob.c @ z)
         tc = -ob.gain * zc[-1]
         u = u_fb + ob.volt_per_nm * (tc + ob.current_lead * (tc - tc_prev))
-        past = np.concatenate([[u], hist])  # u(k), u(k-1), ..
-        z_next = ob.a @ zc + ob.b_voltage[:, 0] * past[n + 1] + ob.b_voltage[:, 1] * past[n]
-        return np.concatenate([[u_fb, e, ef, ef1, tc], z_next, past[:n + 1]]), u
+        past = np.vstack([u, hist])  # u(k), u(k-1), ..
+        z_next = ob.a @ zc + np.outer(ob.b_voltage[:, 0], past[n + 1]) + np.outer(
+            ob.b_voltage[:, 1], past[n])
+        return np.vstack([u_fb, e, ef, ef1, tc, z_next, past[:n + 1]]), u
 
-    cols = [step(s, np.zeros(3)) for s in np.eye(size)]
-    ins = [step(np.zeros(size), y) for y in np.eye(3)]
-    a = np.column_stack([c[0] for c in cols])
-    b = np.column_stack([c[0] for c in ins])
-    return a, b, np.array([c[1] for c in cols]), np.array([c[1] for c in ins])
+    a, c = step(np.eye(size), np.zeros((3, size)))
+    b, d = step(np.zeros((size, 3)), np.eye(3))
+    return a, b, c, d
 
 
 def _fraction(phase: np.ndarray, i: int) -> float:

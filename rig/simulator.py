@@ -133,6 +133,30 @@ def noise_streams(seed: int) -> dict[str, np.random.Generator]:
                                                                 strict=True)}
 
 
+@functools.lru_cache(maxsize=256)
+def _realisation(seed: int, scenario: Scenario, n: int, ts: float, sensors: SensorModel | None,
+                 ripple_power: float, ripple_sample_time_s: float, n_rip: int
+                 ) -> tuple[np.ndarray, ...]:
+    """One noise realisation's inputs of ``n`` controller periods of ``ts`` s: the ripple's
+    held noise (N m), the load's acceleration (m/s^2) and jerk (m/s^3) at mid-period, and
+    with ``sensors`` the force, acceleration and current noise the controller reads. Kept
+    (read-only) for the next run on the same seed: a batch's candidates share a
+    realisation's draws, and each run of them drew the same arrays again."""
+    rng = noise_streams(seed)
+    t_mid = np.arange(n) * ts + 0.5 * ts  # mid-period, as t + ts / 2 of the run
+    ripple = np.zeros(n_rip)
+    if ripple_power > 0:
+        ripple[:] = band_limited_noise(ripple_power, ripple_sample_time_s,
+                                       np.arange(n_rip) * ripple_sample_time_s, rng["ripple"])
+    out = [ripple, scenario.load_accel(t_mid, rng["disturbance"]), scenario.load_jerk(t_mid)]
+    if sensors is not None:
+        out += sensors.in_loop_noise(n, rng["force_sensor"], rng["accelerometer"],
+                                     rng["current_sensor"])
+    for a in out:
+        a.flags.writeable = False
+    return tuple(out)
+
+
 def _broadcast(items, n: int, what: str) -> list:
     items = list(items) if isinstance(items, Sequence) and not isinstance(items, str) else [items]
     if len(items) == 1:
@@ -182,7 +206,6 @@ def kernel_inputs(plants, controllers, scenario: Scenario, seeds=0, *,
         raise SimulationError("all controllers of a batch must share one sample time")
     n = round(scenario.duration_s / ts)
     t = np.arange(n) * ts
-    t_mid = t + 0.5 * ts
     step = ts / settings.plant_substeps
     names = list(SIGNALS) if signals is None else list(signals)
     unknown = [s for s in names if s not in SIGNALS]
@@ -249,19 +272,12 @@ def kernel_inputs(plants, controllers, scenario: Scenario, seeds=0, *,
             u0[j], stuck0[j] = st.voltage_v, st.stuck
         if ctrl.replay_v is not None:
             uplay[j, :min(n, len(ctrl.replay_v))] = ctrl.replay_v[:n]
-        rng = noise_streams(int(seed))
-        rng_ripple, rng_dist, rng_force, rng_accel = (
-            rng["ripple"], rng["disturbance"], rng["force_sensor"], rng["accelerometer"])
-        if p.ripple.noise_power > 0:
-            ripple[j, :] = band_limited_noise(p.ripple.noise_power, p.ripple.sample_time_s,
-                                              np.arange(n_rip) * p.ripple.sample_time_s,
-                                              rng_ripple)
-        accel[j] = scenario.load_accel(t_mid, rng_dist)
-        jerk[j] = scenario.load_jerk(t_mid)
-        fref[j] = scenario.reference(t, p.weight_n)
+        draws = _realisation(int(seed), scenario, n, ts, sensors, p.ripple.noise_power,
+                             p.ripple.sample_time_s, n_rip)
+        ripple[j], accel[j], jerk[j] = draws[:3]
         if noisy:
-            fnoise[j], anoise[j], inoise[j] = sensors.in_loop_noise(n, rng_force, rng_accel,
-                                                                    rng["current_sensor"])
+            fnoise[j], anoise[j], inoise[j] = draws[3:]
+        fref[j] = scenario.reference(t, p.weight_n)
 
     out = np.empty((n_cand, len(names), n))
     diverged = np.full(n_cand, -1, dtype=np.int64)

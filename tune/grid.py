@@ -111,25 +111,26 @@ def learned_ranges(model: LoopModel, starts: Sequence[PIDGains], limits: MarginL
                    cap: float) -> np.ndarray:
     """(start, gain, end) -> the widest range of each gain around its start, from 0 to
     ``cap`` times the start (a gain starting at 0: up to the derivative time 1 ms times
-    k_p), that keeps the limits with the other gains at their start; continuous units."""
-    out = np.empty((len(starts), len(LEARNED), 2))
-    for g, name in enumerate(LEARNED):
-        start = np.array([_start(x)[name] for x in starts])
-        kp = np.array([x.kp_v_per_nm for x in starts])
-        for end, far in enumerate((np.zeros(len(starts)), np.where(start > 0, cap * start,
-                                                                    1e-3 * kp))):
-            def ok(values, name=name):
-                return _meets(model, [_with(x, {name: v}) for x, v in zip(starts, values,
-                                                                          strict=True)],
-                              limits)
-            near, out_ = start.copy(), far.copy()
-            reach = ok(far)
-            for _ in range(_SEARCH_STEPS):
-                mid = 0.5 * (near + out_)
-                good = ok(mid)
-                near, out_ = np.where(good, mid, near), np.where(good, out_, mid)
-            out[:, g, end] = np.where(reach, far, near)
-    return out
+    k_p), that keeps the limits with the other gains at their start; continuous units.
+    Every start's six bisections (gain, end) advance together, one batch of margins a
+    step."""
+    start = np.array([[_start(x)[name] for name in LEARNED] for x in starts])  # (start, gain)
+    kp = np.array([x.kp_v_per_nm for x in starts])[:, None]
+    far = np.stack([np.zeros_like(start), np.where(start > 0, cap * start, 1e-3 * kp)],
+                   axis=-1)  # (start, gain, end)
+    near, out_ = np.repeat(start[:, :, None], 2, axis=-1), far.copy()
+
+    def ok(values: np.ndarray) -> np.ndarray:
+        return _meets(model, [_with(x, {name: v}) for x, row in zip(starts, values, strict=True)
+                              for name, ends in zip(LEARNED, row, strict=True) for v in ends],
+                      limits).reshape(values.shape)
+
+    reach = ok(far)
+    for _ in range(_SEARCH_STEPS):
+        mid = 0.5 * (near + out_)
+        good = ok(mid)
+        near, out_ = np.where(good, mid, near), np.where(good, out_, mid)
+    return np.where(reach, far, near)
 
 
 def learned_bounds(model: LoopModel, gains: PIDGains, learned: Sequence[bool],
@@ -138,24 +139,43 @@ def learned_bounds(model: LoopModel, gains: PIDGains, learned: Sequence[bool],
     limits: the learned gains' ``ranges`` (:func:`learned_ranges`, each with the others at
     their start) shrunk toward the start until every corner of the box keeps the limits too.
     Gains that do not learn: (start, start). ``gains`` must keep the limits."""
-    start = _start(gains)
-    names = [n for n, on in zip(LEARNED, learned, strict=True) if on]
-    lo_hi = {n: tuple(ranges[LEARNED.index(n)]) for n in names}
+    return learned_boxes(model, [(gains, learned, ranges)], limits)[0]
 
-    def corners(t: float) -> list[PIDGains]:
-        return [_with(gains, {n: start[n] + t * (lo_hi[n][side] - start[n])
-                              for n, side in zip(names, sides, strict=True)})
-                for sides in itertools.product((0, 1), repeat=len(names))]
 
-    t = 1.0
-    if len(names) > 1 and not _meets(model, corners(1.0), limits).all():
-        near, out = 0.0, 1.0
-        for _ in range(_SEARCH_STEPS):
-            mid = 0.5 * (near + out)
-            near, out = (mid, out) if _meets(model, corners(mid), limits).all() else (near, mid)
-        t = near
-    return {n: (start[n] + t * (lo_hi[n][0] - start[n]), start[n] + t * (lo_hi[n][1] - start[n]))
-            if n in names else (start[n], start[n]) for n in LEARNED}
+def learned_boxes(model: LoopModel, items: Sequence[tuple[PIDGains, Sequence[bool], np.ndarray]],
+                  limits: MarginLimits) -> list[dict[str, tuple[float, float]]]:
+    """:func:`learned_bounds` of each (gains, learned, ranges) of ``items``, their
+    bisections advancing together (one batch of margins a step)."""
+    starts = [_start(g) for g, _, _ in items]
+    names = [[n for n, on in zip(LEARNED, learned, strict=True) if on] for _, learned, _ in items]
+    lo_hi = [{n: tuple(ranges[LEARNED.index(n)]) for n in ns}
+             for (_, _, ranges), ns in zip(items, names, strict=True)]
+
+    def corners(k: int, t: float) -> list[PIDGains]:
+        gains, start, ns, box = items[k][0], starts[k], names[k], lo_hi[k]
+        return [_with(gains, {n: start[n] + t * (box[n][side] - start[n])
+                              for n, side in zip(ns, sides, strict=True)})
+                for sides in itertools.product((0, 1), repeat=len(ns))]
+
+    def meet(ks: Sequence[int], ts: Sequence[float]) -> list[bool]:
+        """Whether every corner of item k's box at t keeps the limits, for each (k, t)."""
+        each = [corners(k, t) for k, t in zip(ks, ts, strict=True)]
+        good = iter(_meets(model, [g for c in each for g in c], limits))
+        return [all([next(good) for _ in c]) for c in each]
+
+    t = np.ones(len(items))
+    several = [k for k, ns in enumerate(names) if len(ns) > 1]
+    shrink = [k for k, fits in zip(several, meet(several, [1.0] * len(several)), strict=True)
+              if not fits]
+    near, out = np.zeros(len(shrink)), np.ones(len(shrink))
+    for _ in range(_SEARCH_STEPS if shrink else 0):
+        mid = 0.5 * (near + out)
+        good = np.array(meet(shrink, mid))
+        near, out = np.where(good, mid, near), np.where(good, out, mid)
+    t[shrink] = near
+    return [{n: (start[n] + tk * (box[n][0] - start[n]), start[n] + tk * (box[n][1] - start[n]))
+             if n in ns else (start[n], start[n]) for n in LEARNED}
+            for start, ns, box, tk in zip(starts, names, lo_hi, t.tolist(), strict=True)]
 
 
 def worst_margins(model: LoopModel, gains: PIDGains, learning: LearningSettings,
@@ -275,16 +295,15 @@ def grid_points(model: LoopModel, config: ControllerConfig, axes: Mapping[str, S
         patterns += [{"eta_p": ep, "eta_i": ei, "eta_d": ed, "dead_zone_n": dz}
                      for dz in zones]
     ranges = learned_ranges(model, starts, limits, cap=4.0)
-    points = []
-    for gains, rng in zip(starts, ranges, strict=True):
-        boxes = {}
-        for rates in patterns:
-            learned = tuple(rates[f"eta_{n[1]}"] > 0 for n in LEARNED)
-            if learned not in boxes:
-                boxes[learned] = learned_bounds(model, gains, learned, rng, limits)
-            points.append(GridPoint(gains, _learning_with_box(config.rbf_pid, rates,
-                                                              boxes[learned], ts)))
-    return points
+    learned_of = [tuple(rates[f"eta_{n[1]}"] > 0 for n in LEARNED) for rates in patterns]
+    kinds = list(dict.fromkeys(learned_of))
+    boxes = learned_boxes(model, [(gains, learned, rng) for gains, rng in zip(starts, ranges,
+                                                                              strict=True)
+                                  for learned in kinds], limits)
+    return [GridPoint(gains, _learning_with_box(config.rbf_pid, rates,
+                                                boxes[i * len(kinds) + kinds.index(learned)], ts))
+            for i, gains in enumerate(starts)
+            for rates, learned in zip(patterns, learned_of, strict=True)]
 
 
 def observer_points(model: LoopModel, plant: RigParams, config: ControllerConfig,
