@@ -395,13 +395,14 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
         if Path(entry["path"]).is_relative_to(work):
             entry["path"] = str(runs.path / run_id / Path(entry["path"]).relative_to(work))
     rig = rig_with(cfg.rig, identified)
+    judged: dict[str, dict] = {}  # the tuner's judged figures, for the validation
     with stages.stage("tune"), TaskBar(f"{cfg.rig.rig_id} tune", position=bar_line or 0,
                                        quiet=req.quiet or bar_line is None) as progress:
         schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
                               cfg.margins, cfg.stress,
                               cfg.validate.judge(cfg.scenarios, cfg.sensors), sensors=cfg.sensors,
                               relative_ci=relative_half_widths(identified), workers=workers,
-                              progress=progress)
+                              progress=progress, memo=judged)
         write_gains(schedule, work / "tune", rig=rig, controller=cfg.controller, run_id=run_id,
                     provenance={"inputs": [i for i in inputs if i["used"]],
                                 "config": str(cfg.path), "config_sha256": config_sha,
@@ -412,7 +413,7 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
         validation, traces = compute(Task(
             f"{cfg.rig.rig_id}: validate", validate_gains,
             (gains, rig, identified, cfg.controller, cfg.scenarios, cfg.simulator,
-             cfg.validate, cfg.margins, cfg.stress, cfg.sensors)))
+             cfg.validate, cfg.margins, cfg.stress, cfg.sensors, judged)))
         write_validation(work / "validate", validation, traces)
     now = {"run_id": run_id, "created_at": created.isoformat(),
            "passed": bool(validation["passed"]), "parameters": identified_values(identified),

@@ -121,9 +121,13 @@ def _draws(doc: dict, n: int, seed: int) -> list[dict[str, float]]:
 def validate_gains(gains: dict, rig: RigConfig, identified: dict | None,
                    controller: ControllerConfig, scenarios: ScenarioConfig,
                    simulator: SimSettings, s: ValidateSettings, limits: MarginLimits,
-                   stress: StressSettings, sensors: SensorModel) -> tuple[dict, dict]:
-    """The lowg-validation/3 document and the traces (key -> array, docs/nightly.md)."""
-    runner = Judge(s.judge(scenarios, sensors), simulator)
+                   stress: StressSettings, sensors: SensorModel,
+                   memo: dict[str, dict] | None = None) -> tuple[dict, dict]:
+    """The lowg-validation/3 document and the traces (key -> array, docs/nightly.md).
+    ``memo``: the judge's figures the tuning of this table left (:meth:`Judge.figures`),
+    used for the stress set's cases where the same controller meets the same plant (the
+    same document as without it, sooner)."""
+    runner = Judge(s.judge(scenarios, sensors), simulator, memo)
     cases, improvement, margins, corners, traces = [], [], [], [], {}
     relative_ci = relative_half_widths(identified)
     ts = controller.sample_time_s
@@ -146,9 +150,11 @@ def validate_gains(gains: dict, rig: RigConfig, identified: dict | None,
                 # controllers in the nominal case; in a stress case those on one.
                 many = {k: c for k, c in ctrls.items() if k == JUDGED or (
                     k == "frozen" and learns) or (nominal and k != "frozen")}
-                ms, r, e, first = runner.run(case.plant, [*many.values(), *pinned.values()],
-                                             name, GAIN_SIGNALS if nominal else (),
-                                             stress=not nominal)
+                batch = [*many.values(), *pinned.values()]
+                if nominal:  # its traces are the report's
+                    ms, r, e, first = runner.run(case.plant, batch, name, GAIN_SIGNALS)
+                else:
+                    ms, first = runner.figures(case.plant, batch, name, stress=True), ()
                 got = dict(zip(many, ms, strict=False))
                 at = dict(zip(many, first, strict=False))
                 if not nominal:
@@ -156,7 +162,8 @@ def validate_gains(gains: dict, rig: RigConfig, identified: dict | None,
                         case.plant, [ctrls["pid"], ctrls["pid_ff"]], name, stress=True,
                         realisations=False)[0], strict=True))
                 got.setdefault("frozen", got[JUDGED])
-                at.setdefault("frozen", at[JUDGED])
+                if nominal:
+                    at.setdefault("frozen", at[JUDGED])
                 for cname in ctrls:
                     m = got[cname]
                     judged = cname == JUDGED

@@ -9,8 +9,11 @@ the same seeds for every controller and plant (:func:`rig.criteria.realisation_s
 that two controllers, or two corners of a box, are compared on the same noise.
 """
 
+import copy
 import dataclasses
+import hashlib
 import itertools
+import pickle
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -22,7 +25,7 @@ from .metrics import moving_average
 from .params import RigParams
 from .scenarios import Scenario
 from .sensors import SensorModel
-from .simulator import SimResult, SimSettings, simulate
+from .simulator import SimResult, SimSettings, runs_as, simulate
 
 __all__ = ["BANDED", "Judge", "JudgeSettings", "box_corners", "frozen"]
 
@@ -55,10 +58,31 @@ class JudgeSettings:
 class Judge:
     """Runs controllers on plants in one judged scenario over the realisations."""
 
-    def __init__(self, settings: JudgeSettings, simulator: SimSettings) -> None:
+    def __init__(self, settings: JudgeSettings, simulator: SimSettings,
+                 memo: dict[str, dict] | None = None) -> None:
         self.s, self.simulator = settings, simulator
         self.seeds = {name: realisation_seeds(settings.seed, name, settings.realisations)
                       for name in SCENARIOS}
+        self.memo = {} if memo is None else memo
+        self._tag = pickle.dumps((settings, simulator))
+
+    def figures(self, plants: RigParams | Sequence[RigParams], controllers: Sequence[Controller],
+                scenario: str, *, stress: bool = False) -> list[dict]:
+        """:meth:`run`'s figures over the realisations of each (plant, controller) pair:
+        a pair already judged with these settings from :attr:`memo` (keyed by the pickled
+        plant, what the kernel runs of the controller, the scenario and the settings: a run
+        depends on nothing else, and a batch's runs not on each other), the rest simulated
+        and kept there. The tuner's judged rows leave theirs for the validation of the same
+        table (the same document as without them, sooner)."""
+        ps = list(plants) if isinstance(plants, Sequence) else [plants] * len(controllers)
+        keys = [hashlib.sha256(pickle.dumps((self._tag, p, runs_as(c, p), scenario, stress))
+                               ).hexdigest() for p, c in zip(ps, controllers, strict=True)]
+        todo = [i for i, k in enumerate(keys) if k not in self.memo]
+        if todo:
+            got = self.run([ps[i] for i in todo], [controllers[i] for i in todo], scenario,
+                           stress=stress)[0]
+            self.memo.update(zip([keys[i] for i in todo], got, strict=True))
+        return [copy.deepcopy(self.memo[k]) for k in keys]
 
     def run(self, plants: RigParams | Sequence[RigParams], controllers: Sequence[Controller],
             scenario: str, signals: Sequence[str] = (), *, stress: bool = False,

@@ -20,8 +20,8 @@ from .params import RigParams
 from .scenarios import Scenario, band_limited_noise
 from .sensors import SensorModel
 
-__all__ = ["SIGNALS", "SimResult", "SimSettings", "kernel_inputs", "noise_streams", "simulate",
-           "start_current_a"]
+__all__ = ["SIGNALS", "SimResult", "SimSettings", "kernel_inputs", "noise_streams", "runs_as",
+           "simulate", "start_current_a"]
 
 SIGNALS = kernel.SIGNALS
 
@@ -104,6 +104,20 @@ def _controller_row(ctrl: Controller, plant: RigParams) -> np.ndarray:
             ls.kd_min, ls.kd_max, ls.min_width)
         row[kernel.C_DZRULE] = {"literal": 0, "counter": 1}[ls.dead_zone_rule]
     return row
+
+
+def runs_as(ctrl: Controller, plant: RigParams) -> bytes:
+    """What the kernel runs of ``ctrl`` on ``plant``, as bytes: its period, its row of
+    parameters, its net, its observer and its replayed voltages (two controllers with the
+    same bytes run the same, whatever their field types or defaults)."""
+    parts = [np.float64(ctrl.sample_time_s), _controller_row(ctrl, plant)]
+    if ctrl.net is not None:
+        parts += [ctrl.net.centres, ctrl.net.widths, ctrl.net.weights]
+    if ctrl.observer is not None:
+        parts.append(ctrl.observer.kernel_rows())
+    if ctrl.replay_v is not None:
+        parts.append(np.asarray(ctrl.replay_v, float))
+    return b"|".join(np.ascontiguousarray(x, float).tobytes() for x in parts)
 
 
 def start_current_a(plant: RigParams, scenario: Scenario) -> float:

@@ -191,7 +191,8 @@ def test_an_observer_table_keeps_its_margins_with_the_compensation(cfg, small):
 
 
 def test_the_family_kept_is_the_one_the_judge_passes_then_the_narrowest():
-    # tune.run._best_family on judged rows (row, passed, nominal band over its limit).
+    # tune.run._best_family on judged rows (row, passed, nominal band over its limit, the
+    # judge's memo).
     from types import SimpleNamespace
 
     from lowg.tune.run import _best_family
@@ -200,8 +201,8 @@ def test_the_family_kept_is_the_one_the_judge_passes_then_the_narrowest():
     loads = [SimpleNamespace(family=f) for f in families for _ in range(2)]
 
     def best(pid, obs):
-        return _best_family(loads, [({}, *pid[0]), ({}, *pid[1]), ({}, *obs[0]),
-                                    ({}, *obs[1])], families)
+        return _best_family(loads, [({}, *pid[0], {}), ({}, *pid[1], {}),
+                                    ({}, *obs[0], {}), ({}, *obs[1], {})], families)
 
     passing, failing = (True, 0.9), (False, 0.8)
     assert best([passing, passing], [passing, failing]) == "rbf_pid"  # one row fails
@@ -214,3 +215,40 @@ def test_a_first_screen_narrower_than_the_finalists_is_refused(cfg):
     with pytest.raises(ConfigError, match=r"\[tune\] screen_first_keep = 8 is below "
                                           r"screen_keep = 16"):
         dataclasses.replace(cfg.tune, screen_first_keep=8, screen_keep=16)
+
+
+@pytest.mark.slow
+def test_the_validation_finds_the_tuners_judged_cases_and_decides_as_without_them(cfg, small,
+                                                                                tmp_path):
+    # The tuner judges each row's controller as the table will hold it (every value to 15
+    # digits, read back as the validation reads it), so the figures it leaves (the memo)
+    # are those of the exported table's controllers: the validation of that table finds
+    # every stress-set case of its judged controllers there (it simulates none of them
+    # again) and writes the same document as a validation that simulates them all.
+    from lowg.reports.validate import validate_gains
+    from lowg.tune.table import read_gains
+
+    # (the lab's criteria, tests/conftest.py: rows that pass, whose verdicts the tuner runs
+    # to the end; a failing row's stops at its first failed case)
+    s = dataclasses.replace(small, check_realisations=8)
+    validate = dataclasses.replace(cfg.validate, realisations=8, fluctuation_n=3.0,
+                                   fluctuation_fraction_at_max_load=0.01, decay_s=2.5,
+                                   step_settle_s=3.0)
+    memo = {}
+    schedule = tune_loads(cfg.rig, cfg.controller, cfg.scenarios, cfg.simulator, s,
+                          cfg.margins, cfg.stress, validate.judge(cfg.scenarios, cfg.sensors),
+                          sensors=cfg.sensors, workers=Workers(1), memo=memo)
+    write_gains(schedule, tmp_path, rig=cfg.rig, controller=cfg.controller, run_id=None,
+                provenance={})
+    args = (read_gains(tmp_path / "gains.json"), cfg.rig, None, cfg.controller, cfg.scenarios,
+            cfg.simulator, validate, cfg.margins, cfg.stress, cfg.sensors)
+    left = len(memo)
+    assert left > 0
+    with_memo, _ = validate_gains(*args, memo)
+    assert with_memo["passed"]
+    assert len(memo) == left  # nothing the tuner judged was simulated again
+    alone = {}
+    without, _ = validate_gains(*args, alone)
+    assert len(alone) > 0  # the same cases, simulated
+    assert set(alone) <= set(memo)
+    assert json.dumps(with_memo, sort_keys=True) == json.dumps(without, sort_keys=True)

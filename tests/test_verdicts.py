@@ -15,6 +15,7 @@ from lowg.rig.criteria import Criteria, case_statistics, failures
 from lowg.rig.judge import Judge
 from lowg.rig.margins import LoopModel
 from lowg.tune import run
+from lowg.tune.export import table_header
 from lowg.tune.grid import GridPoint, box_of, row_box, with_box
 
 
@@ -103,9 +104,11 @@ def test_a_learning_box_whose_corner_breaks_a_criterion_is_shrunk_or_fixed(cfg):
     judge = dataclasses.replace(cfg.validate.judge(cfg.scenarios, cfg.sensors), realisations=4)
     load = run._Load(plant, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
                      cfg.margins, judge, np.random.SeedSequence(0),
-                     (("nominal", plant),), "rbf_pid", cfg.sensors)
+                     (("nominal", plant),), "rbf_pid", cfg.sensors,
+                     table_header(cfg.rig, cfg.controller, "rbf_pid"))
     net = RBFNet.for_plant(plant, ts)
-    first = run._verdict(load, wide, net, stop=False)
+    first = run._verdict(load, run._tabled(load, run._controller_columns(load, wide, net)),
+                         stop=False)
     assert box["kp_min_v_per_nm"] < 0.5 * gains.kp_v_per_nm
     assert first.corner_failures
     assert not first.failures

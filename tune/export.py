@@ -1,6 +1,6 @@
 """Writing the gain table: gains.json (lowg-gains/3), gains.csv and gains.h, each atomically,
 from a tuned schedule (its schema, reader and row interpolation: :mod:`tune.table`). Values
-are written to 15 significant digits (:func:`_decimal`); ``content_sha256`` is the table's
+are written to 15 significant digits (:func:`tune.table.tabled`); ``content_sha256`` is the table's
 (:func:`tune.table.content_sha256`).
 """
 
@@ -29,9 +29,10 @@ from .table import (
     RULES,
     content_sha256,
     row_units,
+    tabled,
 )
 
-__all__ = ["file_sha256", "gain_table", "write_gains"]
+__all__ = ["file_sha256", "gain_table", "table_header", "write_gains"]
 
 
 def file_sha256(path: Path) -> str:
@@ -43,19 +44,12 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _decimal(v: float) -> float:
-    """``v`` to 15 significant digits: the double nearest a short decimal (29.4, not the
-    29.400000000000002 that 0.1 x 30 x 9.8 makes in binary), at most 5e-16 away."""
-    return float(f"{float(v):.15g}")
-
-
 def gain_table(schedule: GainSchedule, rig: RigConfig, controller: ControllerConfig, *,
                run_id: str | None) -> dict:
     """The lowg-gains/3 document of a tuned schedule (no provenance yet): the rows (each
-    value to 15 significant digits, :func:`_decimal`), and the shared constants from the
-    configured controller, drum and loop of the rig it was tuned for; the family is the
-    observer's where the schedule has its columns. ``run_id``: the nightly run's id, None
-    for a ``lowg tune`` candidate."""
+    value to 15 significant digits, :func:`tune.table.tabled`), and the shared constants
+    (:func:`table_header`); the family is the observer's where the schedule has its
+    columns. ``run_id``: the nightly run's id, None for a ``lowg tune`` candidate."""
     family = OBSERVER_FAMILY if set(OBSERVER_COLUMNS) & set(schedule.columns) else FAMILIES[0]
     units = row_units(family)
     missing = set(units) - {"mass_kg", *schedule.columns}
@@ -63,32 +57,38 @@ def gain_table(schedule: GainSchedule, rig: RigConfig, controller: ControllerCon
     if missing or extra:
         raise ValueError(f"schedule columns differ from the table's: missing {sorted(missing)}, "
                          f"extra {sorted(extra)}")
-    rows = [{"mass_kg": _decimal(m), **{k: _decimal(schedule.columns[k][i]) for k in units
-                                        if k != "mass_kg"}}
+    rows = [{"mass_kg": tabled(m), **{k: tabled(schedule.columns[k][i]) for k in units
+                                      if k != "mass_kg"}}
             for i, m in enumerate(schedule.masses_kg)]
     for r in rows:  # a row whose rates are all zero is a fixed-gain PID with feed-forward
         r["learning"] = LEARNING[0] if r["eta_p"] or r["eta_i"] or r["eta_d"] else LEARNING[1]
+    doc = {**table_header(rig, controller, family, run_id), "units": units, "rows": rows}
+    doc["content_sha256"] = content_sha256(doc)
+    return doc
+
+
+def table_header(rig: RigConfig, controller: ControllerConfig, family: str,
+                 run_id: str | None = None) -> dict:
+    """A table's keys but its rows: the format, rig and run id, the shared constants of
+    the configured controller, drum and loop of the rig it is tuned for, the rules."""
     ls = controller.rbf_pid
     if ls is None:
         raise ConfigError("[controller.rbf_pid] missing table")
     observer = ({"observer_delay_periods": whole_delay_periods(rig.loop.delay_periods)}
                 if family == OBSERVER_FAMILY else {})
-    doc = {"format": FORMAT, "rig_id": rig.rig_id, "run_id": run_id,
-           "controller": {"family": family, **observer,
-                          "sample_time_s": controller.sample_time_s,
-                          "drum_radius_m": rig.motor.drum_radius_m,
-                          "rbf_learning_rate": ls.rbf_learning_rate,
-                          "rbf_momentum": ls.rbf_momentum, "rbf_min_width": ls.min_width,
-                          "dead_zone_rule": ls.dead_zone_rule,
-                          "dead_zone_samples": ls.dead_zone_samples,
-                          "static_stage": "signalled", "interpolation": "linear",
-                          "outside_mass_range": "refused"},
-           "rules": RULES,
-           "loop": {k: (v if math.isfinite(v) else None)
-                    for k, v in ((k, getattr(rig.loop, k)) for k in LOOP_KEYS)},
-           "units": units, "rows": rows}
-    doc["content_sha256"] = content_sha256(doc)
-    return doc
+    return {"format": FORMAT, "rig_id": rig.rig_id, "run_id": run_id,
+            "controller": {"family": family, **observer,
+                           "sample_time_s": controller.sample_time_s,
+                           "drum_radius_m": rig.motor.drum_radius_m,
+                           "rbf_learning_rate": ls.rbf_learning_rate,
+                           "rbf_momentum": ls.rbf_momentum, "rbf_min_width": ls.min_width,
+                           "dead_zone_rule": ls.dead_zone_rule,
+                           "dead_zone_samples": ls.dead_zone_samples,
+                           "static_stage": "signalled", "interpolation": "linear",
+                           "outside_mass_range": "refused"},
+            "rules": RULES,
+            "loop": {k: (v if math.isfinite(v) else None)
+                     for k, v in ((k, getattr(rig.loop, k)) for k in LOOP_KEYS)}}
 
 
 def _csv(doc: Mapping) -> str:

@@ -42,11 +42,12 @@ from lowg.rig.controllers import HIDDEN, INPUTS
 from lowg.rig.criteria import SCENARIOS, failures
 from lowg.rig.judge import BANDED, Judge, JudgeSettings, box_corners, frozen
 from lowg.rig.margins import LoopModel, MarginLimits
-from lowg.rig.observer import from_columns, to_columns, whole_delay_periods
+from lowg.rig.observer import to_columns
 from lowg.rig.sensors import SensorModel
 from lowg.rig.simulator import SimSettings
 from lowg.rig.stress import StressSettings, halfway_masses, stress_cases
 
+from .export import table_header
 from .grid import (
     GridPoint,
     box_columns,
@@ -58,13 +59,19 @@ from .grid import (
     row_box,
     score_candidates,
     shrunk,
-    with_box,
 )
 from .objective import Objective
 from .parallel import Progress, Task, TaskError, Workers
 from .rbf_init import excitation, search_rbf_start
 from .schedule import GainSchedule
-from .table import FAMILIES, OBSERVER_FAMILY, net_of_row, row_units
+from .table import (
+    FAMILIES,
+    OBSERVER_FAMILY,
+    controller_columns,
+    controller_of_row,
+    row_units,
+    tabled,
+)
 
 __all__ = ["TuneError", "TuneSettings", "tune_loads"]
 
@@ -164,6 +171,7 @@ class _Load:
     stress: tuple  # (name, plant) of each case the finalists are scored on
     family: str  # the controller family searched (tune.export.FAMILIES)
     sensors: SensorModel  # the noise the observer family's filters are designed for
+    header: dict  # the table's keys but its rows (tune.export.table_header)
     points: tuple[GridPoint, ...] = ()  # the grid (after the first round)
 
     @property
@@ -340,22 +348,22 @@ class _Verdict:
         return not (self.failures or self.corner_failures or self.worse_than_frozen)
 
 
-def _verdict(load: _Load, point: GridPoint, net: RBFNet, *, stop: bool = True) -> _Verdict:
-    """How the validation will judge ``point`` with ``net`` as this load's row (its own
-    controller standing for the interpolated one at the halfway loads); ``stop``: at the
-    first case that fails."""
-    judge = Judge(load.judge, load.simulator)
-    tuned = point.controller(load.controller, net, load.ff)
-    corners = (box_corners(tuned, box_of(point.learning, load.controller.sample_time_s))
-               if point.adaptive else {})
-    ctrls = [tuned, frozen(tuned), *corners.values()] if point.adaptive else [tuned]
+def _verdict(load: _Load, tuned: Controller, *, stop: bool = True,
+             judge: Judge | None = None) -> _Verdict:
+    """How the validation will judge ``tuned`` (:func:`_tabled`) as this load's row (its
+    own controller standing for the interpolated one at the halfway loads); ``stop``: at
+    the first case that fails; ``judge``: the judge whose memo keeps the figures (a new
+    one)."""
+    judge = judge or Judge(load.judge, load.simulator)
+    corners = box_corners(tuned, box_of(tuned.learning, load.controller.sample_time_s))
+    ctrls = [tuned, frozen(tuned), *corners.values()] if corners else [tuned]
     fails, at_corners, worse, peaks = [], [], [], []
     limit = load.judge.criteria.peak_limit_n(load.plant.mass_kg, load.plant.weight_n)
     for case, plant in load.stress:
         stress, own = _is_stress(case), not _is_halfway(case)
         crit = load.judge.criteria_of(stress)
         for name in SCENARIOS:
-            ms = judge.run(plant, ctrls if own else [tuned], name, stress=stress)[0]
+            ms = judge.figures(plant, ctrls if own else [tuned], name, stress=stress)
             where = f"{case}, {name}"
 
             def broken(m, name=name, plant=plant, crit=crit):
@@ -381,19 +389,21 @@ def _verdict(load: _Load, point: GridPoint, net: RBFNet, *, stop: bool = True) -
 SHRINK = (0.5, 0.25)  # the box's fractions tried when a corner of it breaks a criterion
 
 
-def _checked(load: _Load, point: GridPoint, net: RBFNet) -> tuple[GridPoint, _Verdict]:
+def _checked(load: _Load, point: GridPoint, net: RBFNet, judge: Judge | None = None
+             ) -> tuple[GridPoint, _Verdict]:
     """``point`` as the validation judges it, made to pass where its learning is what
     fails: a box whose corner breaks a criterion shrunk toward the start, then the fixed
     PID it starts from. The first variant that passes and its verdict, or the point and
     its (first failing) verdict."""
     ts = load.controller.sample_time_s
-    v = _verdict(load, point, net)
+    v = _verdict(load, _tabled(load, _controller_columns(load, point, net)), judge=judge)
     if v.passed or not point.adaptive:
         return point, v
     variants = [shrunk(point, f, ts) for f in SHRINK] if not (
         v.failures or v.worse_than_frozen) else []
     for variant in [*variants, fixed(point, ts)]:
-        w = _verdict(load, variant, net)
+        w = _verdict(load, _tabled(load, _controller_columns(load, variant, net)),
+                     judge=judge)
         if w.passed:
             return variant, w
     return point, v
@@ -431,23 +441,24 @@ def _finish(load: _Load, nets: Sequence[RBFNet], screened: np.ndarray
 
 
 def _judged(load: _Load, nets: Sequence[RBFNet], row: Mapping[str, float],
-            kept: _Finalists) -> tuple[dict, bool, float]:
-    """The load's row as the validation will judge it, whether the judge passes it and its
-    nominal band over the limit: ``row`` (the best finalist, as the schedule smoothed it) if
-    the judge passes it; else the finalists, best score first, each as it is, with its box
-    shrunk or fixed (:func:`_checked`), the first that passes; else the one whose nominal
-    band comes nearest to the limit (what the validation's "what the rig can reach" then
-    reports)."""
-    v = _verdict(load, _point_of(load, row), net_of_row(row))
+            kept: _Finalists) -> tuple[dict, bool, float, dict[str, dict]]:
+    """The load's row as the validation will judge it, whether the judge passes it, its
+    nominal band over the limit and the judge's memo (:meth:`Judge.figures`): ``row`` (the
+    best finalist, as the schedule smoothed it) if the judge passes it; else the
+    finalists, best score first, each as it is, with its box shrunk or fixed
+    (:func:`_checked`), the first that passes; else the one whose nominal band comes
+    nearest to the limit (what the validation's "what the rig can reach" then reports)."""
+    judge = Judge(load.judge, load.simulator)
+    v = _verdict(load, _tabled(load, row), judge=judge)
     if v.passed:
-        return dict(row), True, v.nominal_band
+        return dict(row), True, v.nominal_band, judge.memo
     for k, (i, n) in enumerate(kept.which):
-        point, v = _checked(load, load.points[i], nets[n])
+        point, v = _checked(load, load.points[i], nets[n], judge)
         if v.passed:
-            return kept.row(load, nets, k, point), True, v.nominal_band
+            return kept.row(load, nets, k, point), True, v.nominal_band, judge.memo
     bands = [_nominal_band(load, load.points[i], nets[n]) for i, n in kept.which]
     best = int(np.argmin(bands))
-    return kept.row(load, nets, best), False, bands[best]
+    return kept.row(load, nets, best), False, bands[best], judge.memo
 
 
 def _nominal_band(load: _Load, point: GridPoint, net: RBFNet) -> float:
@@ -455,51 +466,56 @@ def _nominal_band(load: _Load, point: GridPoint, net: RBFNet) -> float:
     limit (inf: diverged): how near the limit it comes."""
     plant = load.plant
     band = Judge(load.judge, load.simulator).band_n(
-        plant, point.controller(load.controller, net, load.ff))
+        plant, _tabled(load, _controller_columns(load, point, net)))
     limit = load.judge.criteria.peak_limit_n(plant.mass_kg, plant.weight_n)
     return np.inf if band is None else band / limit
 
 
-def _point_of(load: _Load, row: Mapping[str, float]) -> GridPoint:
-    """The grid point a table row describes: its starting PID, rates, dead zone and box."""
-    learning = dataclasses.replace(load.controller.rbf_pid, **{
-        k: row[k] for k in ("eta_p", "eta_i", "eta_d", "dead_zone_n")})
-    box = {"kp": (row["kp_min_v_per_nm"], row["kp_max_v_per_nm"]),
-           "ki": (row["ki_min_v_per_nm_s"], row["ki_max_v_per_nm_s"]),
-           "kd": (row["kd_min_v_s_per_nm"], row["kd_max_v_s_per_nm"])}
-    observer = (from_columns(row, whole_delay_periods(load.plant.loop.delay_periods))
-                if load.observed else None)
-    return GridPoint(_start_gains(row), with_box(learning, box, load.controller.sample_time_s),
-                     observer)
+def _tabled(load: _Load, row: Mapping[str, float]) -> Controller:
+    """The controller of ``row`` as the table will hold it (each value as the table writes
+    it, :func:`tune.table.tabled`, read back by :func:`tune.table.controller_of_row`): what
+    the validation of the table runs, to the bit."""
+    columns = controller_columns(load.header["controller"]["family"])
+    return controller_of_row(load.header, {k: tabled(row[k]) for k in columns})
 
 
-def _row(load: _Load, point: GridPoint, net: RBFNet, model_net: RBFNet, robust: dict,
-         best: int, seeds: Sequence[int]) -> dict:
-    """The table row of ``point`` with ``net``: its gains, box and margins, scores and the
-    baselines' nominal scores."""
-    ff, cfg = load.ff, load.controller
-    base, _ = load.case_score(load.plant, [cfg.pid_controller(), cfg.pid_controller(ff),
-                                           cfg.rbf_pid_controller(model_net, ff)], seeds[1:],
-                              ("paper", "sweep"), judged=False)
-    gains, learning = point.gains, point.learning
+def _controller_columns(load: _Load, point: GridPoint, net: RBFNet) -> dict[str, float]:
+    """The controller's columns of the row of ``point`` with ``net`` (its gains, learning
+    and box, feed-forward, net and observer)."""
+    gains, learning, ff = point.gains, point.learning, load.ff
+    box = box_of(learning, load.controller.sample_time_s)
     row = {"mass_kg": load.plant.mass_kg, "kp_v_per_nm": gains.kp_v_per_nm,
            "ki_v_per_nm_s": gains.ki_v_per_nm_s, "kd_v_s_per_nm": gains.kd_v_s_per_nm,
            "derivative_filter_s": gains.derivative_filter_s, "eta_p": learning.eta_p,
            "eta_i": learning.eta_i, "eta_d": learning.eta_d, "dead_zone_n": learning.dead_zone_n,
-           **box_columns(LoopModel(load.plant, cfg.sample_time_s), gains, learning,
-                         point.observer),
+           "kp_min_v_per_nm": box["kp"][0], "kp_max_v_per_nm": box["kp"][1],
+           "ki_min_v_per_nm_s": box["ki"][0], "ki_max_v_per_nm_s": box["ki"][1],
+           "kd_min_v_s_per_nm": box["kd"][0], "kd_max_v_s_per_nm": box["kd"][1],
            "ff_accel_v_s2_per_m": ff.accel_gain_v_s2_per_m,
-           "ff_velocity_v_s_per_m": ff.velocity_gain_v_s_per_m,
-           "score_n_s": float(robust["score"][best]),
-           "score_nominal_n_s": float(robust["nominal"][best]),
-           "score_worst_case_n_s": float(robust["worst"][best]),
-           "criteria_broken": float(robust["broken"][best]),
-           "score_pid_n_s": float(base[0]), "score_pid_ff_n_s": float(base[1]),
-           "score_default_rbf_pid_n_s": float(base[2])}
+           "ff_velocity_v_s_per_m": ff.velocity_gain_v_s_per_m}
     for j in range(HIDDEN):
         row |= {f"rbf_centre_{j}_{i}": float(net.centres[j, i]) for i in range(INPUTS)}
         row |= {f"rbf_width_{j}": float(net.widths[j]), f"rbf_weight_{j}": float(net.weights[j])}
     return row | (to_columns(point.observer) if point.observer is not None else {})
+
+
+def _row(load: _Load, point: GridPoint, net: RBFNet, model_net: RBFNet, robust: dict,
+         best: int, seeds: Sequence[int]) -> dict:
+    """The table row of ``point`` with ``net``: its controller's columns, its margins,
+    scores and the baselines' nominal scores."""
+    ff, cfg = load.ff, load.controller
+    base, _ = load.case_score(load.plant, [cfg.pid_controller(), cfg.pid_controller(ff),
+                                           cfg.rbf_pid_controller(model_net, ff)], seeds[1:],
+                              ("paper", "sweep"), judged=False)
+    return {**_controller_columns(load, point, net),
+            **box_columns(LoopModel(load.plant, cfg.sample_time_s), point.gains,
+                          point.learning, point.observer),
+            "score_n_s": float(robust["score"][best]),
+            "score_nominal_n_s": float(robust["nominal"][best]),
+            "score_worst_case_n_s": float(robust["worst"][best]),
+            "criteria_broken": float(robust["broken"][best]),
+            "score_pid_n_s": float(base[0]), "score_pid_ff_n_s": float(base[1]),
+            "score_default_rbf_pid_n_s": float(base[2])}
 
 
 def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: ScenarioConfig,
@@ -507,7 +523,8 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
                stress: StressSettings, judge: JudgeSettings, *, sensors: SensorModel,
                relative_ci: Mapping[str, float] | None = None,
                workers: Workers | None = None, progress: Progress | None = None,
-               loads_kg: Sequence[float] | None = None) -> GainSchedule:
+               loads_kg: Sequence[float] | None = None,
+               memo: dict[str, dict] | None = None) -> GainSchedule:
     """Tune every load for each controller family of ``s.families`` and keep the family
     whose table the judge passes (:func:`_best_family`), in rounds of parallel tasks: the
     grid on the margins per load and family and the colony per load (the paper's family:
@@ -516,7 +533,9 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
     (the paper's family's smoothed over load first). ``relative_ci``: the identified
     intervals' relative half widths (friction, damping), widening the stress set's spreads;
     ``sensors``: the noise the observers are designed for; ``workers``: where the tasks
-    run (default ``[tune] n_jobs`` processes here; a fleet's rigs share theirs).
+    run (default ``[tune] n_jobs`` processes here; a fleet's rigs share theirs); ``memo``:
+    given, it gets the judge's figures of the kept family's rows (:meth:`Judge.figures`),
+    which the validation of the same table then finds there instead of simulating them.
 
     A task that kills its worker or exceeds ``task_timeout_s`` ends the run with a
     :class:`TaskError` naming it (load and part).
@@ -531,7 +550,8 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
         cases += [(f"load {h:g} kg", rig.at_mass(h)) for h in halfway_masses(masses, i)]
         per_mass.append((plant, seq, tuple(cases)))
     loads = [_Load(plant, controller, scenarios, simulator, s, limits, judge, seq, cases,
-                   family, sensors) for family in s.families for plant, seq, cases in per_mass]
+                   family, sensors, table_header(rig, controller, family))
+             for family in s.families for plant, seq, cases in per_mass]
     model_nets = {d.plant.mass_kg: RBFNet.for_plant(d.plant, controller.sample_time_s)
                   for d in loads}
     colony = [d for d in loads if not d.observed]
@@ -572,18 +592,21 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
                                    _judged, (d, nets[i], rows[i], kept[i]))
                               for i, d in enumerate(loads)])
     family = _best_family(loads, judged, s.families)
-    return GainSchedule.from_rows([row for d, (row, _, _) in zip(loads, judged, strict=True)
-                                   if d.family == family], units_of(family), {}, 0.0)
+    mine = [j for d, j in zip(loads, judged, strict=True) if d.family == family]
+    if memo is not None:
+        for *_, figures in mine:
+            memo.update(figures)
+    return GainSchedule.from_rows([row for row, *_ in mine], units_of(family), {}, 0.0)
 
 
-def _best_family(loads: Sequence[_Load], judged: Sequence[tuple[dict, bool, float]],
+def _best_family(loads: Sequence[_Load], judged: Sequence[tuple[dict, bool, float, dict]],
                  families: Sequence[str]) -> str:
     """The family whose rows the judge passes at every load, the one whose worst nominal
     band over its limit is the narrowest among those (or among all when none passes),
     the first of ``families`` on a tie."""
     def key(family: str) -> tuple[bool, float, int]:
         mine = [j for d, j in zip(loads, judged, strict=True) if d.family == family]
-        return (not all(p for _, p, _ in mine), max(b for _, _, b in mine),
+        return (not all(p for _, p, _, _ in mine), max(b for _, _, b, _ in mine),
                 families.index(family))
 
     return min({d.family for d in loads}, key=key)

@@ -47,7 +47,7 @@ __all__ = ["CONTENT_KEYS", "CONTROLLER_COLUMNS", "CONTROLLER_KEYS", "FAMILIES", 
            "FORMATS_READ", "FORMAT_VERSION", "LEARNING", "LOOP_KEYS", "OBSERVER_FAMILY",
            "ROW_UNITS", "RULES", "RULE_VALUES", "TUNER_COLUMNS", "GainsError", "check_gains",
            "content_sha256", "controller_columns", "controller_of_row", "family_of", "loop_of",
-           "net_of_row", "read_gains", "row_at", "row_units"]
+           "net_of_row", "read_gains", "row_at", "row_units", "tabled"]
 
 FORMAT_VERSION = 3
 FORMAT = f"lowg-gains/{FORMAT_VERSION}"
@@ -115,6 +115,13 @@ RULES = {
 }
 CONTENT_KEYS = ("format", "rig_id", "run_id", "controller", "rules", "loop", "units", "rows")
 LEARNING = ("adaptive", "fixed")  # a row's learning: some rate above zero, or all zero
+
+
+def tabled(v: float) -> float:
+    """``v`` as a table holds it, to 15 significant digits: the double nearest a short
+    decimal (29.4, not the 29.400000000000002 that 0.1 x 30 x 9.8 makes in binary), at
+    most 5e-16 away; a tabled value tables as itself."""
+    return float(f"{float(v):.15g}")
 
 
 def family_of(doc: Mapping) -> str:
