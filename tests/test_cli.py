@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -113,8 +114,9 @@ def test_help_has_a_description_examples_and_the_common_options(command):
 
 def test_a_closed_pipe_is_no_traceback():
     # the reader closes before lowg writes: the write fails with EPIPE
+    day = Path(__file__).resolve().parents[1] / "data" / "day"  # from any working folder
     with subprocess.Popen([sys.executable, "-m", "lowg", "inspect",
-                           "data/day/hold_30kg.mcap", "--json"], stdout=subprocess.PIPE,
+                           str(day / "hold_30kg.mcap"), "--json"], stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE) as p:
         p.stdout.close()
         err = p.stderr.read().decode()
@@ -175,7 +177,6 @@ def test_the_docs_list_the_exit_statuses_lowg_has_in_its_order_of_severity():
     # Issue 24, item 4: one list of exit statuses (rig.errors.ExitStatus); docs/nightly.md's
     # table has a row for each and no other, and its order of the worst is SEVERITY's.
     import re
-    from pathlib import Path
 
     from lowg.rig.errors import SEVERITY, ExitStatus, worst
 

@@ -92,9 +92,12 @@ def test_run_json_says_where_the_run_came_from(first, small):
     assert doc["host"] == socket.gethostname()
     assert doc["versions"]["lowg"] == version("lowg")
     root = Path(__file__).resolve().parents[1]
-    head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                          text=True, check=True).stdout.strip()
-    assert doc["source_revision"]["commit"] == head
+    if (root / ".git").exists():
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"],
+                              capture_output=True, text=True, check=True).stdout.strip()
+        assert doc["source_revision"]["commit"] == head
+    else:  # a tree that is no checkout (an unpacked sdist, a copy): no commit to name
+        assert doc["source_revision"] is None
     assert doc["seeds"] == {"tune.seed": want.tune.seed, "validate.seed": want.validate.seed,
                             "nightly.simulated_seed": want.nightly.simulated_seed}
 

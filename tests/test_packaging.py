@@ -43,9 +43,12 @@ def test_every_package_is_in_pyproject():
 
 
 def _build(src: Path, out: Path) -> Path:
-    """The wheel of the project in ``src``, built by the PyPA's builder into ``out``."""
-    built = subprocess.run([sys.executable, "-m", "build", "--wheel", "--outdir",
-                            str(out), str(src)], capture_output=True, text=True, check=False)
+    """The wheel of the project in ``src``, built by the PyPA's builder into ``out`` with
+    the backend installed here (the test extra's setuptools; no isolated environment, which
+    would download one: the test runs without a package index)."""
+    built = subprocess.run([sys.executable, "-m", "build", "--wheel", "--no-isolation",
+                            "--outdir", str(out), str(src)], capture_output=True, text=True,
+                           check=False)
     assert built.returncode == 0, built.stdout[-2000:] + built.stderr[-2000:]
     (wheel,) = out.glob("*.whl")
     return wheel

@@ -5,6 +5,7 @@ import io
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -48,9 +49,12 @@ def test_on_dask_a_task_that_kills_its_worker_is_named_by_the_time_limit(dask_cl
 
 
 def test_an_unreachable_scheduler_is_one_clear_error():
-    with pytest.raises(Exception, match=r"cannot reach the Dask scheduler at "
-                                        r"'tcp://127.0.0.1:9'") as info, \
-            Workers(1, scheduler="tcp://127.0.0.1:9"):
+    with socket.socket() as s:  # a port nothing listens on: one the system just gave back
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(Exception, match=rf"cannot reach the Dask scheduler at "
+                                        rf"'tcp://127.0.0.1:{port}'") as info, \
+            Workers(1, scheduler=f"tcp://127.0.0.1:{port}"):
         pass
     assert info.type.__name__ == "LowgError"
 
