@@ -20,7 +20,7 @@ from threadpoolctl import threadpool_limits
 
 from lowg.rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
 from lowg.rig.errors import ConfigError, ExitStatus, LowgError, cannot_write, worst, write_error
-from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS
+from lowg.rig.experiments import DEFAULT_DURATIONS_S
 from lowg.rig.jsonio import dumps
 
 from .config import load_config
@@ -117,25 +117,21 @@ def _simulate(args) -> int:
         print(f"{args.out}: {args.fleet} rigs, {len(written)} files (configs/, day/, truth.json)")
         return ExitStatus.DONE
     cfg = _config(args)
-    setup = cfg.experiments()
     if not args.day and not (args.experiment and args.mass is not None and args.out):
         raise LowgError("simulate needs --experiment, --mass and --out, or --day DIR, or "
                         "--fleet N --out DIR")
     if args.out is not None:
         out_file(args.out)
-    written = []
     if args.day:
-        for k, (mass, experiment) in enumerate(
-                (m, e) for m in args.masses for e in DEFAULT_DURATIONS_S):
-            out = args.day / f"{experiment}_{mass:g}kg.mcap"
-            simulate_experiment(setup, experiment, mass, out, duration_s=args.duration,
-                                seed=args.seed + k, start_ns=EPOCH_NS + k * 3600 * 10**9)
-            written.append(out)
-            if not args.json:
-                print(out)
+        from .stages import simulate_day
+
+        written = simulate_day(cfg, args.day, args.masses, seed=args.seed,
+                               duration_s=args.duration)
+        if not args.json:
+            print("\n".join(map(str, written)))
     else:
-        written.append(simulate_experiment(setup, args.experiment, args.mass, args.out,
-                                           duration_s=args.duration, seed=args.seed))
+        written = [simulate_experiment(cfg.experiments(), args.experiment, args.mass, args.out,
+                                       duration_s=args.duration, seed=args.seed)]
         if not args.json:
             print(written[0])
     return _print_json({"recordings": [str(w) for w in written]}) if args.json else 0
@@ -204,10 +200,10 @@ def _identify(args) -> int:
 
 
 def _tune(args) -> int:
-    from lowg.identify.result import relative_half_widths
     from lowg.tune.export import file_sha256, write_gains
     from lowg.tune.parallel import Workers
-    from lowg.tune.run import tune_loads
+
+    from .stages import tune
 
     cfg = _config(args)
     rig, identified = cfg.rig, None
@@ -218,11 +214,7 @@ def _tune(args) -> int:
         inputs.append({"path": str(path), "sha256": file_sha256(path)})
     with TaskBar("tune", quiet=args.quiet or args.json) as bar, \
             Workers(args.jobs or cfg.tune.n_jobs, scheduler=args.scheduler) as workers:
-        schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
-                              cfg.margins, cfg.stress,
-                              cfg.validate.judge(cfg.scenarios, cfg.sensors), sensors=cfg.sensors,
-                              relative_ci=relative_half_widths(identified), workers=workers,
-                              progress=bar)
+        schedule = tune(cfg, rig, identified, workers=workers, progress=bar)
     doc = write_gains(schedule, args.out, rig=rig, controller=cfg.controller, run_id=None,
                       provenance={"inputs": inputs, "config": str(cfg.path),
                                   "config_sha256": file_sha256(cfg.path), "seed": cfg.tune.seed,
@@ -357,18 +349,14 @@ def _identified_rig(rig, path: Path):
 
 
 def _validate(args) -> int:
-    from lowg.reports.validate import reach_lines, validate_gains
-    from lowg.tune.table import read_gains
+    from lowg.reports.validate import reach_lines
 
     from .nightly import write_validation
+    from .stages import read_table, validate
 
     cfg = _config(args)
     identified, rig = _identified_rig(cfg.rig, Path(args.identified))
-    gains = read_gains(args.gains, loads_kg=cfg.tune.loads_kg,
-                       sample_time_s=cfg.controller.sample_time_s)
-    doc, traces = validate_gains(gains, rig, identified,
-                                 cfg.controller, cfg.scenarios, cfg.simulator, cfg.validate,
-                                 cfg.margins, cfg.stress, cfg.sensors)
+    doc, traces = validate(cfg, read_table(cfg, args.gains), rig, identified)
     write_validation(args.out, doc, traces)
     if args.json:
         _print_json({"validation_json": str(args.out / "validation.json"),

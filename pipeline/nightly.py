@@ -30,19 +30,17 @@ from typing import Any
 
 import numpy as np
 
-from lowg.identify.result import describe_plant, read_identified, relative_half_widths, rig_with
+from lowg.identify.result import describe_plant, read_identified, rig_with
 from lowg.identify.run import IdentifyError, identify, write_outputs
-from lowg.reports.validate import reach_lines, validate_gains
+from lowg.reports.validate import reach_lines
 from lowg.rig.atomic import atomic_write
 from lowg.rig.errors import LowgError, cannot_write, write_error
-from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
 from lowg.rig.jsonio import write_json
 from lowg.rig.recording import content_sha256, find_recordings, read_recording
 from lowg.tune.export import file_sha256, write_gains
 from lowg.tune.parallel import Task, Workers
-from lowg.tune.run import tune_loads
-from lowg.tune.table import read_gains
 
+from . import stages
 from .config import LowgConfig, load_config
 from .progress import TaskBar, say, warn
 from .review import drift, drift_line, identified_values, model_check_failures
@@ -114,15 +112,6 @@ def _warn(log: logging.Logger, line: str) -> None:
     """A warning in the log and on the terminal (stderr), one line."""
     log.warning("%s", line)
     warn(line)
-
-
-def _simulate_day(cfg: LowgConfig, day: Path) -> None:
-    setup = cfg.experiments()
-    masses = cfg.nightly.simulated_masses_kg
-    for k, (mass, experiment) in enumerate((m, e) for m in masses for e in DEFAULT_DURATIONS_S):
-        simulate_experiment(setup, experiment, mass, day / f"{experiment}_{mass:g}kg.mcap",
-                            seed=cfg.nightly.simulated_seed + k,
-                            start_ns=EPOCH_NS + k * 3600 * 10**9)
 
 
 def day_recordings(logs: Path, log: logging.Logger | None = None) -> list[Path]:
@@ -375,7 +364,7 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
     """The stages, in the work folder, then the commit and the report."""
     from lowg.reports.html import render_report
 
-    stages = _Stages(log, req.quiet, cfg.rig.rig_id, workers.check)
+    clock = _Stages(log, req.quiet, cfg.rig.rig_id, workers.check)
 
     def compute(task: Task) -> Any:  # identification and validation: here, or a worker's
         if offload is None or not offload():
@@ -383,9 +372,10 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
         return workers.run([task], timeout_s=cfg.tune.task_timeout_s)[0]
 
     if req.logs is None:
-        with stages.stage("simulate"):
-            _simulate_day(cfg, work / "day")
-    with stages.stage("identify"):
+        with clock.stage("simulate"):
+            stages.simulate_day(cfg, work / "day", cfg.nightly.simulated_masses_kg,
+                                 seed=cfg.nightly.simulated_seed)
+    with clock.stage("identify"):
         identified, inputs = _identify_stage(cfg, work, req, log, compute)
     config_sha = file_sha256(cfg.path)
     digest = hashlib.sha256(json.dumps([config_sha, list(req.overrides), cfg.tune.seed,
@@ -396,24 +386,18 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
             entry["path"] = str(runs.path / run_id / Path(entry["path"]).relative_to(work))
     rig = rig_with(cfg.rig, identified)
     judged: dict[str, dict] = {}  # the tuner's judged figures, for the validation
-    with stages.stage("tune"), TaskBar(f"{cfg.rig.rig_id} tune", position=bar_line or 0,
+    with clock.stage("tune"), TaskBar(f"{cfg.rig.rig_id} tune", position=bar_line or 0,
                                        quiet=req.quiet or bar_line is None) as progress:
-        schedule = tune_loads(rig, cfg.controller, cfg.scenarios, cfg.simulator, cfg.tune,
-                              cfg.margins, cfg.stress,
-                              cfg.validate.judge(cfg.scenarios, cfg.sensors), sensors=cfg.sensors,
-                              relative_ci=relative_half_widths(identified), workers=workers,
-                              progress=progress, memo=judged)
+        schedule = stages.tune(cfg, rig, identified, workers=workers, progress=progress,
+                                memo=judged)
         write_gains(schedule, work / "tune", rig=rig, controller=cfg.controller, run_id=run_id,
                     provenance={"inputs": [i for i in inputs if i["used"]],
                                 "config": str(cfg.path), "config_sha256": config_sha,
                                 "seed": cfg.tune.seed})
-    with stages.stage("validate"):
-        gains = read_gains(work / "tune" / "gains.json", loads_kg=cfg.tune.loads_kg,
-                           sample_time_s=cfg.controller.sample_time_s)
-        validation, traces = compute(Task(
-            f"{cfg.rig.rig_id}: validate", validate_gains,
-            (gains, rig, identified, cfg.controller, cfg.scenarios, cfg.simulator,
-             cfg.validate, cfg.margins, cfg.stress, cfg.sensors, judged)))
+    with clock.stage("validate"):
+        gains = stages.read_table(cfg, work / "tune" / "gains.json")
+        validation, traces = compute(Task(f"{cfg.rig.rig_id}: validate", stages.validate,
+                                          (cfg, gains, rig, identified, judged)))
         write_validation(work / "validate", validation, traces)
     now = {"run_id": run_id, "created_at": created.isoformat(),
            "passed": bool(validation["passed"]), "parameters": identified_values(identified),
@@ -428,7 +412,7 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
            "logs": str(req.logs) if req.logs is not None else None, "inputs": inputs,
            **_provenance(cfg, work, req),
            "table": {"content_sha256": gains["content_sha256"]},  # what was validated
-           "stages": stages.seconds,
+           "stages": clock.seconds,
            "recovered": runs.recovered,  # the same list: what the deploy adds shows too
            "verdict": verdict}
     write_json(work / "run.json", run)
@@ -438,8 +422,8 @@ def _night(cfg: LowgConfig, runs: Runs, work: Path, log: logging.Logger, created
     final = runs.commit(work, run)
     for line in runs.recovered[told:]:
         _warn(log, line)
-    with stages.stage("report"):
+    with clock.stage("report"):
         render_report(final)
-    run["stages"] = stages.seconds
+    run["stages"] = clock.seconds
     write_json(final / "run.json", run)
     return EXIT_STATUS[verdict["status"]], final
