@@ -48,6 +48,7 @@ def test_on_dask_a_task_that_kills_its_worker_is_named_by_the_time_limit(dask_cl
         workers.run(_tasks(crash_at=1), timeout_s=3.0)
 
 
+@pytest.mark.slow  # Dask tries to connect until its 10 s timeout
 def test_an_unreachable_scheduler_is_one_clear_error():
     with socket.socket() as s:  # a port nothing listens on: one the system just gave back
         s.bind(("127.0.0.1", 0))

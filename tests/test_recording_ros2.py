@@ -277,6 +277,7 @@ def test_a_day_of_ros2_bags_identifies_as_its_json_recordings(cfg, ros2_day):
         assert got.parameters[key].value == pytest.approx(truth[key], rel=rel), key
 
 
+@pytest.mark.slow  # a day of bags identified end to end: 20 s
 def test_lowg_inspect_and_identify_read_bags(cfg, ros2_day, tmp_path):
     # Through the command line with the worked example's config: a split bag inspects as
     # valid (parts, sources, topics), and identify takes bag folders.
