@@ -18,10 +18,9 @@ import psutil
 import scipy.linalg  # noqa: F401 (its BLAS loaded, so that _one_blas_thread limits it)
 from threadpoolctl import threadpool_limits
 
-from lowg.rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
 from lowg.rig.errors import ConfigError, ExitStatus, LowgError, cannot_write, worst, write_error
-from lowg.rig.experiments import DEFAULT_DURATIONS_S
 from lowg.rig.jsonio import dumps
+from lowg.rig.scenarios import DEFAULT_DURATIONS_S
 
 from .config import load_config
 from .outputs import out_file, out_folder, out_path
@@ -53,6 +52,8 @@ CANDIDATE = ("a candidate table: not validated, not deployed; lowg validate judg
 
 
 def _model(args) -> int:
+    from lowg.rig import tf_buffer, tf_torque_over_voltage, tf_torque_over_voltage_minimal
+
     cfg = _config(args)
     p = cfg.rig.at_mass(args.mass)
     doc = {

@@ -1,39 +1,61 @@
-"""The rig: parameters, linear model, controllers, scenarios and the compiled simulator."""
+"""The rig: parameters, linear model, controllers, scenarios and the compiled simulator.
 
-from .controllers import (
-    Controller,
-    ControllerConfig,
-    FeedForward,
-    LearningSettings,
-    PIDGains,
-    RBFNet,
-)
-from .errors import ConfigError, LowgError, SimulationError
-from .kernel import rbf_step
-from .linear import (
-    TransferFunction,
-    discretise,
-    drum_state_space,
-    one_sample_slope_nm_per_v,
-    tf_buffer,
-    tf_torque_over_voltage,
-    tf_torque_over_voltage_minimal,
-)
-from .loop import LoopParams
-from .params import (
-    BufferGeometry,
-    BufferOverride,
-    FrictionParams,
-    Harmonic,
-    LoadCurve,
-    MotorParams,
-    RigConfig,
-    RigParams,
-    RippleParams,
-)
-from .scenarios import Scenario, ScenarioConfig
-from .sensors import SensorModel
-from .simulator import SIGNALS, SimResult, SimSettings, simulate
+Its names are imported when first asked for (``from lowg.rig import Controller``), so that
+importing one small module of the room (``lowg.rig.errors``) does not compile or load the
+kernel, scipy and pandas: a command line that needs none of them starts in a fraction of
+the time."""
+
+import importlib
+
+_WHERE = {
+    "Controller": "controllers",
+    "ControllerConfig": "controllers",
+    "FeedForward": "controllers",
+    "LearningSettings": "controllers",
+    "PIDGains": "controllers",
+    "RBFNet": "controllers",
+    "ConfigError": "errors",
+    "LowgError": "errors",
+    "SimulationError": "errors",
+    "rbf_step": "kernel",
+    "TransferFunction": "linear",
+    "discretise": "linear",
+    "drum_state_space": "linear",
+    "one_sample_slope_nm_per_v": "linear",
+    "tf_buffer": "linear",
+    "tf_torque_over_voltage": "linear",
+    "tf_torque_over_voltage_minimal": "linear",
+    "LoopParams": "loop",
+    "BufferGeometry": "params",
+    "BufferOverride": "params",
+    "FrictionParams": "params",
+    "Harmonic": "params",
+    "LoadCurve": "params",
+    "MotorParams": "params",
+    "RigConfig": "params",
+    "RigParams": "params",
+    "RippleParams": "params",
+    "Scenario": "scenarios",
+    "ScenarioConfig": "scenarios",
+    "SensorModel": "sensors",
+    "SIGNALS": "simulator",
+    "SimResult": "simulator",
+    "SimSettings": "simulator",
+    "simulate": "simulator",
+}  # each name: the module of the room that defines it
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_WHERE})
+
 
 __all__ = [
     "SIGNALS",

@@ -15,16 +15,13 @@ from .controllers import ControllerConfig
 from .errors import SimulationError
 from .params import RigConfig, RigParams
 from .recording import write_recording
-from .scenarios import ScenarioConfig
+from .scenarios import DEFAULT_DURATIONS_S, EPOCH_NS, ScenarioConfig
 from .sensors import SensorModel
 from .simulator import SimSettings, noise_streams, simulate
 
 __all__ = ["DEFAULT_DURATIONS_S", "EPOCH_NS", "ExperimentSetup", "simulate_experiment",
            "truth_of"]
 
-DEFAULT_DURATIONS_S = {"hold": 30.0, "friction_sweep": 60.0, "buffer_excitation": 30.0,
-                       "disturbance": 10.0}
-EPOCH_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: log times of simulated days
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,14 @@ import numpy as np
 from ._fields import param, validate
 from .errors import ConfigError
 
+# The experiments of a rig's day (ScenarioConfig.by_name) and their default lengths, s.
+DEFAULT_DURATIONS_S = {"hold": 30.0, "friction_sweep": 60.0, "buffer_excitation": 30.0,
+                       "disturbance": 10.0}
+EPOCH_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: log times of simulated days
+
 __all__ = [
+    "DEFAULT_DURATIONS_S",
+    "EPOCH_NS",
     "AccelNoise",
     "AccelSine",
     "AccelStep",
