@@ -214,11 +214,27 @@ def run_rigs(runs_dir: str | Path, *, logs: str | Path | None = None,
             finally:
                 bar_lines.put(line)
 
-        for night in (_side_by_side(to_run, one, workers, at_once) if at_once > 1
-                      else map(one, to_run)):
+        def on_end(night: RigNight) -> None:
             fleet.rig_ended(night.rig_id)
             ended(night)
+
+        _drain(_side_by_side(to_run, one, workers, at_once) if at_once > 1
+               else map(one, to_run), on_end)
     return nights
+
+
+def _drain(nights: Iterator[RigNight], on_end: Callable[[RigNight], None]) -> None:
+    """Each rig's night to ``on_end`` as it ends, in this (the main) thread. Whatever ends
+    the loop here, a Ctrl-C while one rig's end is handled among them, closes ``nights``
+    (:func:`_side_by_side`'s), which ends the other rigs' nights as a Ctrl-C in its wait
+    does; else their threads would run on to their ends (and deploy) before it is raised."""
+    try:
+        for night in nights:
+            on_end(night)
+    finally:
+        close = getattr(nights, "close", None)  # a generator's; one rig at a time: none
+        if close is not None:
+            close()
 
 
 def _side_by_side(configs: Sequence[LowgConfig], one: Callable[[LowgConfig], RigNight],
@@ -232,8 +248,10 @@ def _side_by_side(configs: Sequence[LowgConfig], one: Callable[[LowgConfig], Rig
     the main thread) or an error that is not one rig's ends every rig's night at its next
     stage or task, each run closed as Ctrl-C closes one night's, then is raised."""
     with ThreadPoolExecutor(max_workers=at_once, thread_name_prefix="lowg-rig") as pool:
-        running = {pool.submit(one, cfg) for cfg in configs}
-        try:
+        running = set()
+        try:  # from the first submit: a Ctrl-C may come before the second
+            for cfg in configs:
+                running.add(pool.submit(one, cfg))
             while running:
                 ended, running = wait(running, timeout=_POLL_S, return_when=FIRST_COMPLETED)
                 for future in ended:

@@ -9,6 +9,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 import tomllib
 from pathlib import Path
 
@@ -19,11 +20,12 @@ from test_identify import DAY, TOLERANCES
 
 from lowg.pipeline.config import DEFAULT_RIG_CONFIG, load_config
 from lowg.pipeline.nightly import run_nightly
-from lowg.pipeline.rigs import run_rigs
+from lowg.pipeline.rigs import _drain, _side_by_side, run_rigs
 from lowg.pipeline.runs import KILL_ENV, MARK, TABLE_FILES, history_row, open_runs, read_history
 from lowg.rig import LowgError
 from lowg.rig.experiments import EPOCH_NS, simulate_experiment
 from lowg.rig.recording import read_recording
+from lowg.tune.parallel import Workers
 
 pytestmark = pytest.mark.slow  # end to end (scripts/test -m 'not slow': the quick loop)
 
@@ -449,6 +451,30 @@ def test_a_fleet_night_leaves_each_store_as_its_rig_ended_and_the_fleet_page_say
     for rig_id, run_id in (("B-7", run_b7), ("C-2", run_c2)):
         assert f'<a href="{rig_id}/{run_id}/report.html">' in page
         assert (runs / rig_id / run_id / "report.html").is_file()
+
+
+def test_a_ctrl_c_while_one_rigs_end_is_handled_ends_the_other_rigs_nights():
+    # The fleet's main thread handles each rig's end (the fleet page, a line) between its
+    # waits for the rigs' threads: a Ctrl-C there ends every other rig's night (at its next
+    # check, or before it began), as a Ctrl-C in the wait does (one run of the suite: both
+    # rigs ran to their ends and deployed after a Ctrl-C mid-fleet, then exit 130).
+    workers, ends = Workers(2), []
+
+    def one(name: str) -> str:
+        for _ in range(200 if name == "slow" else 0):  # 10 s unless cancelled
+            workers.check()
+            time.sleep(0.05)
+        ends.append(name)
+        return name
+
+    def on_end(night: str) -> None:
+        raise KeyboardInterrupt  # while the first end is handled
+
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        _drain(_side_by_side(["quick", "slow"], one, workers, 2), on_end)
+    assert ends == ["quick"]  # the slow rig's night never reached its end
+    assert time.monotonic() - t0 < 5.0
 
 
 def test_ctrl_c_mid_fleet_closes_each_rigs_run_as_ctrl_c_closes_one_night(lab, small, tmp_path):
