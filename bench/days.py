@@ -20,9 +20,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from lowg.core.jsonio import read_json
 from lowg.pipeline.runs import judged_peaks, read_history, read_run
 from lowg.reports.fleet import band_n
-from lowg.rig.jsonio import read_json
 
 
 def _night(runs: Path, seed: int, sets: list[str]) -> dict:

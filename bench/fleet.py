@@ -27,7 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from lowg.rig.jsonio import read_json
+from lowg.core.jsonio import read_json
 from lowg.tune.table import content_sha256
 
 # The tests' small tuning (tests/conftest.py `small`, without the lab's criteria: the

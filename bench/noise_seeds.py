@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+from lowg.core.jsonio import read_json
 from lowg.identify.result import read_identified, relative_half_widths, rig_with
 from lowg.pipeline.config import load_config
 from lowg.reports.validate import judged_scenarios
 from lowg.rig import simulate
-from lowg.rig.jsonio import read_json
 from lowg.rig.metrics import averaged_peaks
 from lowg.rig.stress import stress_cases
 from lowg.tune.table import controller_of_row, read_gains

@@ -19,8 +19,8 @@ import time
 import tomllib
 from pathlib import Path
 
+from lowg.core.fields import build
 from lowg.pipeline.config import load_config
-from lowg.rig._fields import build
 from lowg.rig.experiments import simulate_experiment
 from lowg.rig.recording import (
     TOPICS,

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lowg.rig._fields import param, validate
+from lowg.core.fields import param, validate
 from lowg.rig.recording import Recording
 
 from .loads import ALPHA, LoadModel, fit_line, kind_knots, load_basis

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lowg.core.fields import param, validate
 from lowg.rig import MotorParams
-from lowg.rig._fields import param, validate
 from lowg.rig.recording import Recording
 
 from .result import Estimate

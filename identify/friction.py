@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lowg.core.fields import param, validate
 from lowg.rig import FrictionParams, MotorParams
-from lowg.rig._fields import param, validate
 from lowg.rig.recording import Recording
 
 from .loads import LoadModel, choose_kind, kind_knots, load_basis

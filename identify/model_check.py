@@ -42,8 +42,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from lowg.core.fields import param, validate
 from lowg.rig import Controller, PIDGains, RigConfig, simulate
-from lowg.rig._fields import param, validate
 from lowg.rig.recording import Recording
 from lowg.rig.scenarios import AccelTable, Scenario, StartState
 from lowg.rig.simulator import SimSettings

@@ -12,9 +12,9 @@ import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from lowg.core.errors import shown
+from lowg.core.jsonio import is_number, read_json, write_json
 from lowg.rig import LowgError, RigConfig
-from lowg.rig.errors import shown
-from lowg.rig.jsonio import is_number, read_json, write_json
 from lowg.rig.params import LOAD_CURVE_PARAMETERS, LoadCurve
 
 __all__ = ["FORMAT", "FORMATS_READ", "KINDS", "Estimate", "IdentifiedRig", "check_identified",

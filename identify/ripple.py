@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lowg.rig._fields import param, validate
-from lowg.rig.errors import ConfigError
+from lowg.core.errors import ConfigError
+from lowg.core.fields import param, validate
 
 from .friction import FrictionData, HarmonicFit
 from .loads import LoadModel, choose_kind

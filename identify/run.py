@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from lowg.core.atomic import atomic_write
+from lowg.core.errors import LowgError
+from lowg.core.fields import param, validate
 from lowg.rig import RigConfig
-from lowg.rig._fields import param, validate
-from lowg.rig.atomic import atomic_write
-from lowg.rig.errors import LowgError
 from lowg.rig.recording import Recording
 from lowg.rig.simulator import SimSettings
 

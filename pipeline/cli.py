@@ -18,8 +18,8 @@ import psutil
 import scipy.linalg  # noqa: F401 (its BLAS loaded, so that _one_blas_thread limits it)
 from threadpoolctl import threadpool_limits
 
-from lowg.rig.errors import ConfigError, ExitStatus, LowgError, cannot_write, worst, write_error
-from lowg.rig.jsonio import dumps
+from lowg.core.errors import ConfigError, ExitStatus, LowgError, cannot_write, worst, write_error
+from lowg.core.jsonio import dumps
 from lowg.rig.scenarios import DEFAULT_DURATIONS_S
 
 from .config import load_config

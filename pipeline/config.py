@@ -11,6 +11,9 @@ from pathlib import Path
 
 import tomli_w
 
+from lowg.core.atomic import atomic_write
+from lowg.core.errors import ConfigError, LowgError
+from lowg.core.fields import build, param, validate
 from lowg.identify.run import IdentifySettings
 from lowg.reports.validate import ValidateSettings
 from lowg.rig import (
@@ -26,9 +29,6 @@ from lowg.rig import (
     SensorModel,
     SimSettings,
 )
-from lowg.rig._fields import build, param, validate
-from lowg.rig.atomic import atomic_write
-from lowg.rig.errors import ConfigError, LowgError
 from lowg.rig.experiments import ExperimentSetup
 from lowg.rig.margins import MarginLimits
 from lowg.rig.recording import RecordingConfig

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lowg.core.jsonio import write_json
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
-from lowg.rig.jsonio import write_json
 
 from .config import load_config
 

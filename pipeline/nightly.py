@@ -30,12 +30,12 @@ from typing import Any
 
 import numpy as np
 
+from lowg.core.atomic import atomic_write
+from lowg.core.errors import LowgError, cannot_write, write_error
+from lowg.core.jsonio import write_json
 from lowg.identify.result import describe_plant, read_identified, rig_with
 from lowg.identify.run import IdentifyError, identify, write_outputs
 from lowg.reports.validate import reach_lines
-from lowg.rig.atomic import atomic_write
-from lowg.rig.errors import LowgError, cannot_write, write_error
-from lowg.rig.jsonio import write_json
 from lowg.rig.recording import content_sha256, find_recordings, read_recording
 from lowg.tune.export import file_sha256, write_gains
 from lowg.tune.parallel import Task, Workers

@@ -3,7 +3,7 @@ is one line naming the path, not a traceback after the work."""
 
 from pathlib import Path
 
-from lowg.rig.errors import LowgError
+from lowg.core.errors import LowgError
 
 __all__ = ["out_file", "out_folder", "out_path"]
 

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
+from lowg.core.errors import ConfigError, ExitStatus, LowgError, cannot_write, write_error
+from lowg.core.ids import is_rig_id
 from lowg.reports.fleet import fleet_rows, write_fleet_page
-from lowg.rig.errors import ConfigError, ExitStatus, LowgError, cannot_write, write_error
-from lowg.rig.ids import is_rig_id
 from lowg.rig.recording import RawRead, read_topics, summary_metadata
 from lowg.rig.recording.identity import rig_facts
 from lowg.tune.parallel import Workers

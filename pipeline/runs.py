@@ -40,12 +40,12 @@ from contextlib import closing
 from datetime import UTC, datetime
 from pathlib import Path
 
+from lowg.core.atomic import writing
+from lowg.core.errors import ExitStatus, LowgError, WriteError, cannot_write, shown, write_error
+from lowg.core.ids import is_run_id
+from lowg.core.jsonio import read_json, write_json
 from lowg.identify.result import read_identified
 from lowg.reports.validate import FORMATS_READ as VALIDATION_FORMATS
-from lowg.rig.atomic import writing
-from lowg.rig.errors import ExitStatus, LowgError, WriteError, cannot_write, shown, write_error
-from lowg.rig.ids import is_run_id
-from lowg.rig.jsonio import read_json, write_json
 from lowg.tune.table import read_gains
 
 from .outputs import out_folder

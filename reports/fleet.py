@@ -6,7 +6,7 @@ script (the rigs' reports share ``RUNS/<rig_id>/assets``)."""
 from datetime import datetime
 from pathlib import Path
 
-from lowg.rig.atomic import atomic_write
+from lowg.core.atomic import atomic_write
 from lowg.rig.judge import BANDED
 
 from ._cells import e, num

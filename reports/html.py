@@ -23,10 +23,10 @@ import plotly.graph_objects as go
 from plotly.offline import get_plotlyjs, get_plotlyjs_version
 from plotly.subplots import make_subplots
 
+from lowg.core.atomic import atomic_write
+from lowg.core.errors import LowgError
+from lowg.core.jsonio import read_json
 from lowg.identify.result import FORMATS_READ
-from lowg.rig.atomic import atomic_write
-from lowg.rig.errors import LowgError
-from lowg.rig.jsonio import read_json
 from lowg.tune.table import read_gains
 
 from . import details

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lowg.core.fields import param, validate
 from lowg.identify.result import model_parameters, relative_half_widths, rig_with
 from lowg.rig import (
     Controller,
@@ -41,7 +42,6 @@ from lowg.rig import (
     ScenarioConfig,
     SensorModel,
 )
-from lowg.rig._fields import param, validate
 from lowg.rig.criteria import SCENARIOS, Criteria, case_metrics, failures
 from lowg.rig.judge import BANDED, Judge, JudgeSettings, box_corners, frozen
 from lowg.rig.margins import LoopModel, MarginLimits

@@ -1,7 +1,7 @@
 """The rig: parameters, linear model, controllers, scenarios and the compiled simulator.
 
 Its names are imported when first asked for (``from lowg.rig import Controller``), so that
-importing one small module of the room (``lowg.rig.errors``) does not compile or load the
+importing one small module of the room (``lowg.rig.params``) does not compile or load the
 kernel, scipy and pandas: a command line that needs none of them starts in a fraction of
 the time."""
 
@@ -14,9 +14,9 @@ _WHERE = {
     "LearningSettings": "controllers",
     "PIDGains": "controllers",
     "RBFNet": "controllers",
-    "ConfigError": "errors",
-    "LowgError": "errors",
-    "SimulationError": "errors",
+    "ConfigError": "lowg.core.errors",
+    "LowgError": "lowg.core.errors",
+    "SimulationError": "lowg.core.errors",
     "rbf_step": "kernel",
     "TransferFunction": "linear",
     "discretise": "linear",
@@ -42,13 +42,15 @@ _WHERE = {
     "SimResult": "simulator",
     "SimSettings": "simulator",
     "simulate": "simulator",
-}  # each name: the module of the room that defines it
+}  # each name: the module that defines it (of this room, or the infrastructure's)
 
 
 def __getattr__(name: str):
     if name not in _WHERE:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    where = _WHERE[name]
+    module = importlib.import_module(where if "." in where else f"{__name__}.{where}")
+    value = getattr(module, name)
     globals()[name] = value
     return value
 

@@ -18,8 +18,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._fields import param, validate
-from .errors import ConfigError
+from lowg.core.errors import ConfigError
+from lowg.core.fields import param, validate
+
 from .linear import one_sample_slope_nm_per_v
 from .observer import ObserverMatrices
 from .params import MotorParams, RigParams

@@ -11,8 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from lowg.core.errors import SimulationError
+
 from .controllers import ControllerConfig
-from .errors import SimulationError
 from .params import RigConfig, RigParams
 from .recording import write_recording
 from .scenarios import DEFAULT_DURATIONS_S, EPOCH_NS, ScenarioConfig

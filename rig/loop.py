@@ -22,7 +22,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from ._fields import param, validate
+from lowg.core.fields import param, validate
 
 __all__ = ["LoopParams"]
 

@@ -27,7 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._fields import param, validate
+from lowg.core.fields import param, validate
+
 from .controllers import PIDGains
 from .linear import FORCE_SENSOR, discretise, loop_state_space
 from .observer import ObserverMatrices

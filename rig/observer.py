@@ -45,8 +45,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from ._fields import param, validate
-from .errors import ConfigError
+from lowg.core.errors import ConfigError
+from lowg.core.fields import param, validate
+
 from .linear import FORCE_SENSOR, discretise, loop_state_space
 from .params import RigParams
 from .sensors import SensorModel

@@ -15,9 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._fields import param, validate
-from .errors import ConfigError, shown
-from .ids import RIG_ID_RULE, is_rig_id
+from lowg.core.errors import ConfigError, shown
+from lowg.core.fields import param, validate
+from lowg.core.ids import RIG_ID_RULE, is_rig_id
+
 from .loop import LoopParams
 
 __all__ = [

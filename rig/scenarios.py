@@ -17,8 +17,8 @@ from typing import Protocol
 
 import numpy as np
 
-from ._fields import param, validate
-from .errors import ConfigError
+from lowg.core.errors import ConfigError
+from lowg.core.fields import param, validate
 
 # The experiments of a rig's day (ScenarioConfig.by_name) and their default lengths, s.
 DEFAULT_DURATIONS_S = {"hold": 30.0, "friction_sweep": 60.0, "buffer_excitation": 30.0,

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._fields import param, validate
+from lowg.core.fields import param, validate
 
 __all__ = ["SensorModel"]
 

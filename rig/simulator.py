@@ -12,9 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lowg.core.errors import SimulationError
+
 from . import kernel
 from .controllers import HIDDEN, INPUTS, Controller
-from .errors import SimulationError
 from .linear import discretise, loop_state_space
 from .params import RigParams
 from .scenarios import Scenario, band_limited_noise

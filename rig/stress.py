@@ -22,7 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._fields import param, validate
+from lowg.core.fields import param, validate
+
 from .params import FrictionParams, RigParams
 
 __all__ = ["StressCase", "StressSettings", "halfway_masses", "stress_cases"]

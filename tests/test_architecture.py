@@ -7,7 +7,12 @@ import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-ROOMS = ("rig", "identify", "tune", "reports", "pipeline")
+ROOMS = ("core", "rig", "identify", "tune", "reports", "pipeline")
+FOLDER = {"core": ROOT / "lowg" / "core"}  # the infrastructure's room; the others: ROOT/room
+
+
+def _folder(room: str) -> Path:
+    return FOLDER.get(room, ROOT / room)
 
 
 def _allowed() -> dict[str, set[str]]:
@@ -24,7 +29,7 @@ def _allowed() -> dict[str, set[str]]:
 def _imports(room: str) -> dict[str, set[str]]:
     """The other rooms each module of ``room`` imports, by module path."""
     found = {}
-    for path in sorted((ROOT / room).rglob("*.py")):
+    for path in sorted(_folder(room).rglob("*.py")):
         others = set()
         for node in ast.walk(ast.parse(path.read_text())):
             names = ([node.module] if isinstance(node, ast.ImportFrom) and node.module
@@ -62,8 +67,8 @@ def _module_graph() -> dict[str, set[str]]:
     imports resolved, at the top or inside functions."""
     graph = {}
     for room in ROOMS:
-        for path in (ROOT / room).rglob("*.py"):
-            parts = list(path.relative_to(ROOT).with_suffix("").parts)
+        for path in _folder(room).rglob("*.py"):
+            parts = [room, *path.relative_to(_folder(room)).with_suffix("").parts]
             package = parts if parts[-1] == "__init__" else parts[:-1]
             package = [p for p in package if p != "__init__"]
             name = ".".join(p for p in parts if p != "__init__")

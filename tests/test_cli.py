@@ -174,11 +174,11 @@ def test_simulate_json_lists_what_it_wrote(tmp_path):
 
 
 def test_the_docs_list_the_exit_statuses_lowg_has_in_its_order_of_severity():
-    # Issue 24, item 4: one list of exit statuses (rig.errors.ExitStatus); docs/nightly.md's
+    # Issue 24, item 4: one list of exit statuses (lowg.core.errors.ExitStatus); docs/nightly.md's
     # table has a row for each and no other, and its order of the worst is SEVERITY's.
     import re
 
-    from lowg.rig.errors import SEVERITY, ExitStatus, worst
+    from lowg.core.errors import SEVERITY, ExitStatus, worst
 
     text = (Path(__file__).parent.parent / "docs" / "nightly.md").read_text()
     section = text.split("## Exit statuses", 1)[1].split("\n## ", 1)[0]

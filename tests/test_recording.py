@@ -216,7 +216,7 @@ def test_jitter_drops_and_duplicates_are_repaired_within_sensor_noise(cfg, tmp_p
 
 def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
     # Atomic writes: an error while writing keeps the previous file byte for byte.
-    from lowg.rig.atomic import atomic_write
+    from lowg.core.atomic import atomic_write
 
     target = tmp_path / "gains.json"
     target.write_bytes(b"good")

@@ -19,9 +19,9 @@ from mcap.records import Schema
 from mcap.writer import Writer as McapWriter
 from rosbags.typesys import Stores, get_typestore
 
+from lowg.core.fields import build
 from lowg.identify import identify
 from lowg.pipeline.config import DEFAULT_RIG_CONFIG
-from lowg.rig._fields import build
 from lowg.rig.experiments import simulate_experiment
 from lowg.rig.recording import (
     TOPICS,

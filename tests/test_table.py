@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from lowg.rig.errors import LowgError
+from lowg.core.errors import LowgError
 from lowg.tune.export import write_gains
 from lowg.tune.table import CONTENT_KEYS, GainsError, content_sha256, read_gains
 from lowg.tune.table import ROW_UNITS as COLUMNS

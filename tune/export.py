@@ -12,9 +12,9 @@ from datetime import UTC, datetime
 from importlib.metadata import version
 from pathlib import Path
 
+from lowg.core.atomic import atomic_write
+from lowg.core.jsonio import dumps
 from lowg.rig import ConfigError, ControllerConfig, RigConfig
-from lowg.rig.atomic import atomic_write
-from lowg.rig.jsonio import dumps
 from lowg.rig.observer import COLUMNS as OBSERVER_COLUMNS
 from lowg.rig.observer import whole_delay_periods
 

@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lowg.core.errors import ConfigError
 from lowg.rig import Controller, ControllerConfig, FeedForward, LearningSettings, PIDGains, RBFNet
-from lowg.rig.errors import ConfigError
 from lowg.rig.margins import LoopModel, MarginLimits
 from lowg.rig.observer import ObserverMatrices, ObserverSettings, design
 from lowg.rig.params import RigParams

@@ -36,7 +36,7 @@ import numba
 from joblib.externals.loky import ProcessPoolExecutor
 from joblib.externals.loky.process_executor import ShutdownExecutorError
 
-from lowg.rig.errors import ExitStatus, LowgError
+from lowg.core.errors import ExitStatus, LowgError
 
 __all__ = ["Progress", "Task", "TaskError", "Workers"]
 

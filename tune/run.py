@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lowg.core.fields import param, validate
 from lowg.rig import (
     ConfigError,
     Controller,
@@ -37,7 +38,6 @@ from lowg.rig import (
     RigParams,
     ScenarioConfig,
 )
-from lowg.rig._fields import param, validate
 from lowg.rig.controllers import HIDDEN, INPUTS
 from lowg.rig.criteria import SCENARIOS, failures
 from lowg.rig.judge import BANDED, Judge, JudgeSettings, box_corners, frozen

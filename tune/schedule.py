@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lowg.rig.errors import ConfigError
+from lowg.core.errors import ConfigError
 
 __all__ = ["GainSchedule", "smooth"]
 

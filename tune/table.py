@@ -33,11 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
+from lowg.core.errors import LowgError, shown
+from lowg.core.ids import RIG_ID_RULE, is_rig_id, is_run_id
+from lowg.core.jsonio import is_number, read_json
 from lowg.rig import Controller, FeedForward, LearningSettings, LoopParams, PIDGains, RBFNet
 from lowg.rig.controllers import HIDDEN, INPUTS
-from lowg.rig.errors import LowgError, shown
-from lowg.rig.ids import RIG_ID_RULE, is_rig_id, is_run_id
-from lowg.rig.jsonio import is_number, read_json
 from lowg.rig.observer import COLUMNS as OBSERVER_COLUMNS
 from lowg.rig.observer import from_columns, whole_delay_periods
 
@@ -216,7 +216,7 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
     Complete: the format and every content key; a /3 table's controller family one of
     :data:`FAMILIES` (an observer table's ``observer_delay_periods`` the whole
     periods of its loop's delay); the rig id a rig id, the run id null or
-    a run id (:mod:`rig.ids`); the ``controller`` constants finite numbers
+    a run id (:mod:`lowg.core.ids`); the ``controller`` constants finite numbers
     (``sample_time_s`` equal to the controller's, s, when given) and its rules legal values;
     the ``loop`` numbers (a voltage limit of null: none); ``units`` naming every column of the
     family, and only those, with the unit lowg writes; ``rows`` a non-empty list, each row

@@ -12,7 +12,8 @@ from pathlib import Path, PurePosixPath
 
 import yaml
 
-from ..errors import shown
+from lowg.core.errors import shown
+
 from .result import fail
 
 __all__ = ["content_sha256", "find_recordings", "is_bag", "parts_of"]

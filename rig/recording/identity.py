@@ -14,8 +14,9 @@ import math
 import numpy as np
 import pandas as pd
 
-from ..errors import shown
-from ..ids import RIG_ID_RULE, is_rig_id
+from lowg.core.errors import shown
+from lowg.core.ids import RIG_ID_RULE, is_rig_id
+
 from .mapping import EXPERIMENTS, InferSettings, RecordingConfig
 from .result import RawRead, fail
 
@@ -62,7 +63,7 @@ def _rig_info(raw: RawRead, config: RecordingConfig) -> dict[str, str]:
 
 def rig_facts(raw: RawRead, config: RecordingConfig) -> tuple[dict[str, str], dict[str, str]]:
     """(facts, sources): rig_id, load_mass_kg, experiment (absent: to be inferred),
-    controller, each with where it came from. The rig id must be one (:mod:`rig.ids`): it
+    controller, each with where it came from. The rig id must be one (:mod:`lowg.core.ids`): it
     names folders and reaches terminals and reports."""
     facts, sources = _facts(raw, config)
     if not is_rig_id(facts["rig_id"]):

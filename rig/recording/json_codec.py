@@ -15,7 +15,8 @@ import msgspec
 import numba
 import numpy as np
 
-from ..errors import ConfigError
+from lowg.core.errors import ConfigError
+
 from .mapping import LOG_TIME, FieldPath, TopicWant, parse_path
 from .result import fail, refuse_non_finite
 

@@ -12,8 +12,9 @@ import math
 import re
 from dataclasses import dataclass, field, replace
 
-from .._fields import param, validate
-from ..errors import ConfigError
+from lowg.core.errors import ConfigError
+from lowg.core.fields import param, validate
+
 from .container import MAX_CHUNK_BYTES
 
 __all__ = ["EXPERIMENTS", "FieldPath", "InferSettings", "RecordingConfig", "RecordingDefaults",

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import LowgError
+from lowg.core.errors import LowgError
 
 __all__ = ["RawRead", "Recording", "RecordingError", "Repair", "TopicData", "fail",
            "refuse_non_finite"]

@@ -8,8 +8,9 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from lowg.core.atomic import atomic_write
+
 from .._mcap_write import write_mcap
-from ..atomic import atomic_write
 from .identity import FORMAT
 from .result import RecordingError
 

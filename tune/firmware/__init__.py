@@ -13,8 +13,8 @@ from dataclasses import dataclass
 from importlib.resources import files
 from pathlib import Path
 
+from lowg.core.jsonio import dumps
 from lowg.rig import LowgError, RigConfig, ScenarioConfig, SensorModel, SimSettings
-from lowg.rig.jsonio import dumps
 
 from .golden import GoldenVector, golden_vectors, write_vector
 from .header import gains_header

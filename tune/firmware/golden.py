@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lowg.core.atomic import atomic_write
 from lowg.rig import LowgError, RigConfig, ScenarioConfig, SensorModel, SimSettings, simulate
-from lowg.rig.atomic import atomic_write
 from lowg.rig.simulator import start_current_a
 
 from ..table import controller_of_row, loop_of, row_at

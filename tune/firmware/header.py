@@ -14,9 +14,9 @@ either way. The tuner's margins and scores stay in gains.json and gains.csv.
 import json
 from collections.abc import Mapping
 
+from lowg.core.errors import shown
+from lowg.core.ids import is_rig_id, is_run_id
 from lowg.rig.controllers import HIDDEN, INPUTS
-from lowg.rig.errors import shown
-from lowg.rig.ids import is_rig_id, is_run_id
 from lowg.rig.observer import MATRICES, SCALARS
 
 from ..table import CONTROLLER_COLUMNS, OBSERVER_FAMILY, family_of
