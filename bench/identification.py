@@ -25,8 +25,8 @@ from pathlib import Path
 
 from lowg.identify import identify
 from lowg.pipeline.config import load_config
+from lowg.recording import read_recording
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
-from lowg.rig.recording import read_recording
 
 DAY_S = {"friction_sweep": 300.0, "buffer_excitation": 150.0, "hold": 140.0, "disturbance": 10.0}
 DEMO_S = dict.fromkeys(DEFAULT_DURATIONS_S, 6.0)

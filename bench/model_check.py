@@ -15,8 +15,8 @@ from pathlib import Path
 
 from lowg.identify.run import identify
 from lowg.pipeline.config import load_config
+from lowg.recording import read_recording
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
-from lowg.rig.recording import read_recording
 
 RIGS = {"configured": [],
         "other": ["friction.coulomb_pos_nm=3.0", "friction.coulomb_neg_nm=1.2",

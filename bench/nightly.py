@@ -34,9 +34,9 @@ from pathlib import Path
 from lowg.pipeline.config import load_config
 from lowg.pipeline.rigs import rig_of
 from lowg.pipeline.runs import open_runs, read_history
+from lowg.recording import read_topics
 from lowg.reports.html import render_report
 from lowg.rig.experiments import simulate_experiment
-from lowg.rig.recording import read_topics
 
 DRAWN = """return [...document.querySelectorAll('.plotly-graph-div')].filter(
     d => d.classList.contains('js-plotly-plot') && d.querySelector('svg.main-svg')).length"""

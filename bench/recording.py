@@ -2,7 +2,7 @@
 
 A simulated friction sweep at 30 kg (default 120 s) is written once as lowg-rig-log/1
 (five 1 kHz JSON topics: about 600 thousand messages) and once as the worked example's
-rosbag2 bag (rig/recording/ros2bag.py: seven ROS 2 CDR topics, about 720 thousand
+rosbag2 bag (lowg/recording/ros2bag.py: seven ROS 2 CDR topics, about 720 thousand
 messages). Then timed, in the same run: ``read_topics`` (container walk, chunk splitting,
 bulk decoding: msgspec for JSON, the compiled CDR layout program for ROS 2; best of
 three), ``read_recording`` (plus alignment), and the generic decoders through the mcap
@@ -21,15 +21,15 @@ from pathlib import Path
 
 from lowg.core.fields import build
 from lowg.pipeline.config import load_config
-from lowg.rig.experiments import simulate_experiment
-from lowg.rig.recording import (
+from lowg.recording import (
     TOPICS,
     RecordingConfig,
     read_recording,
     read_topics,
     read_topics_generic,
 )
-from lowg.rig.recording.ros2bag import write_bag
+from lowg.recording.ros2bag import write_bag
+from lowg.rig.experiments import simulate_experiment
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "recordings.md"
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lowg.core.fields import param, validate
-from lowg.rig.recording import Recording
+from lowg.recording import Recording
 
 from .loads import ALPHA, LoadModel, fit_line, kind_knots, load_basis
 from .result import Estimate

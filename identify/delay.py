@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from lowg.core.fields import param, validate
+from lowg.recording import Recording
 from lowg.rig import MotorParams
-from lowg.rig.recording import Recording
 
 from .result import Estimate
 from .signals import fit_linear

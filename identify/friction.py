@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from lowg.core.fields import param, validate
+from lowg.recording import Recording
 from lowg.rig import FrictionParams, MotorParams
-from lowg.rig.recording import Recording
 
 from .loads import LoadModel, choose_kind, kind_knots, load_basis
 from .result import Estimate

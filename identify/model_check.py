@@ -43,8 +43,8 @@ import numpy as np
 import pandas as pd
 
 from lowg.core.fields import param, validate
+from lowg.recording import Recording
 from lowg.rig import Controller, PIDGains, RigConfig, simulate
-from lowg.rig.recording import Recording
 from lowg.rig.scenarios import AccelTable, Scenario, StartState
 from lowg.rig.simulator import SimSettings
 

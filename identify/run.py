@@ -21,8 +21,8 @@ import pandas as pd
 from lowg.core.atomic import atomic_write
 from lowg.core.errors import LowgError
 from lowg.core.fields import param, validate
+from lowg.recording import Recording
 from lowg.rig import RigConfig
-from lowg.rig.recording import Recording
 from lowg.rig.simulator import SimSettings
 
 from .buffer import BufferSettings, fit_buffer

@@ -139,7 +139,7 @@ def _simulate(args) -> int:
 
 
 def _inspect(args) -> int:
-    from lowg.rig.recording import read_recording
+    from lowg.recording import read_recording
 
     cfg = _config(args)
     rec = read_recording(args.file, cfg.recording, salvage=args.salvage)
@@ -175,7 +175,7 @@ def _inspect(args) -> int:
 
 def _identify(args) -> int:
     from lowg.identify.run import identify, write_outputs
-    from lowg.rig.recording import read_recording
+    from lowg.recording import read_recording
 
     cfg = _config(args)
     recs = [read_recording(path, cfg.recording) for path in args.recordings]

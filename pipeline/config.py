@@ -15,6 +15,7 @@ from lowg.core.atomic import atomic_write
 from lowg.core.errors import ConfigError, LowgError
 from lowg.core.fields import build, param, validate
 from lowg.identify.run import IdentifySettings
+from lowg.recording import RecordingConfig
 from lowg.reports.validate import ValidateSettings
 from lowg.rig import (
     BufferGeometry,
@@ -31,7 +32,6 @@ from lowg.rig import (
 )
 from lowg.rig.experiments import ExperimentSetup
 from lowg.rig.margins import MarginLimits
-from lowg.rig.recording import RecordingConfig
 from lowg.rig.stress import StressSettings
 from lowg.tune.run import TuneSettings
 from lowg.tune.table import MAX_ROWS

@@ -35,8 +35,8 @@ from lowg.core.errors import LowgError, cannot_write, write_error
 from lowg.core.jsonio import write_json
 from lowg.identify.result import describe_plant, read_identified, rig_with
 from lowg.identify.run import IdentifyError, identify, write_outputs
+from lowg.recording import content_sha256, find_recordings, read_recording
 from lowg.reports.validate import reach_lines
-from lowg.rig.recording import content_sha256, find_recordings, read_recording
 from lowg.tune.export import file_sha256, write_gains
 from lowg.tune.parallel import Task, Workers
 

@@ -24,9 +24,9 @@ from pathlib import Path
 
 from lowg.core.errors import ConfigError, ExitStatus, LowgError, cannot_write, write_error
 from lowg.core.ids import is_rig_id
+from lowg.recording import RawRead, read_topics, summary_metadata
+from lowg.recording.identity import rig_facts
 from lowg.reports.fleet import fleet_rows, write_fleet_page
-from lowg.rig.recording import RawRead, read_topics, summary_metadata
-from lowg.rig.recording.identity import rig_facts
 from lowg.tune.parallel import Workers
 
 from .config import LowgConfig, load_config

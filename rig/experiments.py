@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 
 from lowg.core.errors import SimulationError
+from lowg.recording import write_recording
 
 from .controllers import ControllerConfig
 from .params import RigConfig, RigParams
-from .recording import write_recording
 from .scenarios import DEFAULT_DURATIONS_S, EPOCH_NS, ScenarioConfig
 from .sensors import SensorModel
 from .simulator import SimSettings, noise_streams, simulate

@@ -7,8 +7,9 @@ import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-ROOMS = ("core", "rig", "identify", "tune", "reports", "pipeline")
-FOLDER = {"core": ROOT / "lowg" / "core"}  # the infrastructure's room; the others: ROOT/room
+ROOMS = ("core", "recording", "rig", "identify", "tune", "reports", "pipeline")
+FOLDER = {"core": ROOT / "lowg" / "core",  # the namespace's own rooms; the others: ROOT/room
+          "recording": ROOT / "lowg" / "recording"}
 
 
 def _folder(room: str) -> Path:

@@ -196,7 +196,7 @@ def test_simulate_fleet_writes_each_rig_a_config_and_a_day_of_its_truth(tmp_path
     # recording naming its rig and simulated with the truth truth.json records.
     from lowg.pipeline.config import load_config
     from lowg.pipeline.rigs import rig_of
-    from lowg.rig.recording import summary_metadata
+    from lowg.recording import summary_metadata
 
     done = lowg("simulate", "--fleet", "3", "--out", str(tmp_path / "a"), "--duration", "12",
                 "--seed", "5", "--json")

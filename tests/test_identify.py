@@ -8,8 +8,8 @@ import pytest
 
 from lowg.identify import identify
 from lowg.pipeline.config import load_config
+from lowg.recording import read_recording
 from lowg.rig.experiments import EPOCH_NS, simulate_experiment
-from lowg.rig.recording import read_recording
 
 DAY = {"friction_sweep": 60.0, "buffer_excitation": 30.0, "disturbance": 10.0}
 
@@ -130,7 +130,7 @@ def test_what_the_recordings_cannot_determine_is_reported_not_fitted(tmp_path):
 
 def test_a_recording_that_contradicts_its_experiment_is_an_error(tmp_path):
     # A friction sweep labelled buffer_excitation: one line naming the file, exit 2.
-    from lowg.rig.recording import read_topics, write_recording
+    from lowg.recording import read_topics, write_recording
 
     cfg = load_config()
     src = simulate_experiment(cfg.experiments(), "friction_sweep", 30.0,

@@ -15,10 +15,10 @@ from test_identify import TOLERANCES
 from lowg.identify import identify, rig_with
 from lowg.identify.result import Estimate, check_identified, describe_plant, model_parameters
 from lowg.pipeline.config import load_config
+from lowg.recording import read_recording
 from lowg.reports.validate import _draws
 from lowg.rig import LowgError
 from lowg.rig.experiments import EPOCH_NS, simulate_experiment
-from lowg.rig.recording import read_recording
 
 pytestmark = pytest.mark.slow  # end to end (scripts/test -m 'not slow': the quick loop)
 

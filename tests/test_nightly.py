@@ -18,8 +18,8 @@ import pytest
 from lowg.pipeline.config import load_config
 from lowg.pipeline.nightly import run_nightly
 from lowg.pipeline.runs import MARK, TABLE_FILES, open_runs, read_history
+from lowg.recording import read_topics, write_recording
 from lowg.rig import LowgError
-from lowg.rig.recording import read_topics, write_recording
 
 pytestmark = pytest.mark.slow  # end to end (scripts/test -m 'not slow': the quick loop)
 

@@ -12,9 +12,7 @@ from mcap.records import Chunk, DataEnd, Footer, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from lowg.rig import simulate
-from lowg.rig.experiments import EPOCH_NS, simulate_experiment
-from lowg.rig.recording import (
+from lowg.recording import (
     FORMAT,
     SignalMap,
     find_recordings,
@@ -23,6 +21,8 @@ from lowg.rig.recording import (
     read_topics_generic,
     write_recording,
 )
+from lowg.rig import simulate
+from lowg.rig.experiments import EPOCH_NS, simulate_experiment
 
 
 @pytest.fixture(scope="module")

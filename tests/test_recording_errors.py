@@ -20,7 +20,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, IndexType, Writer
 
-from lowg.rig.recording import FORMAT, TOPICS, RecordingError, read_recording
+from lowg.recording import FORMAT, TOPICS, RecordingError, read_recording
 
 REPO = Path(__file__).resolve().parents[1]
 T0_NS = 1_767_225_600 * 10**9  # log time of the first sample

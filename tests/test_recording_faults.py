@@ -12,8 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from lowg.recording import RecordingError, read_recording, read_topics, write_recording
 from lowg.rig.experiments import simulate_experiment
-from lowg.rig.recording import RecordingError, read_recording, read_topics, write_recording
 
 REPO = Path(__file__).resolve().parents[1]
 SEED = 20261215  # the positions of every damage below

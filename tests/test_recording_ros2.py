@@ -22,8 +22,7 @@ from rosbags.typesys import Stores, get_typestore
 from lowg.core.fields import build
 from lowg.identify import identify
 from lowg.pipeline.config import DEFAULT_RIG_CONFIG
-from lowg.rig.experiments import simulate_experiment
-from lowg.rig.recording import (
+from lowg.recording import (
     TOPICS,
     RecordingConfig,
     RecordingError,
@@ -32,8 +31,9 @@ from lowg.rig.recording import (
     read_topics,
     read_topics_generic,
 )
-from lowg.rig.recording.cdr import CdrDecoder
-from lowg.rig.recording.ros2bag import write_bag
+from lowg.recording.cdr import CdrDecoder
+from lowg.recording.ros2bag import write_bag
+from lowg.rig.experiments import simulate_experiment
 
 REPO = Path(__file__).resolve().parents[1]
 STORE = get_typestore(Stores.ROS2_HUMBLE)

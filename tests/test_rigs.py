@@ -22,9 +22,9 @@ from lowg.pipeline.config import DEFAULT_RIG_CONFIG, load_config
 from lowg.pipeline.nightly import run_nightly
 from lowg.pipeline.rigs import _drain, _side_by_side, run_rigs
 from lowg.pipeline.runs import KILL_ENV, MARK, TABLE_FILES, history_row, open_runs, read_history
+from lowg.recording import read_recording
 from lowg.rig import LowgError
 from lowg.rig.experiments import EPOCH_NS, simulate_experiment
-from lowg.rig.recording import read_recording
 from lowg.tune.parallel import Workers
 
 pytestmark = pytest.mark.slow  # end to end (scripts/test -m 'not slow': the quick loop)

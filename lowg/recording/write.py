@@ -1,6 +1,6 @@
 """Writing lowg-rig-log/1 files (shared/spec/rig-log-format.md): JSON messages with
 jsonschema schemas, zstd chunks, the ``rig`` and ``truth`` metadata before the messages,
-through the bulk container writer (rig/_mcap_write.py)."""
+through the bulk container writer (mcap_write.py)."""
 
 from collections.abc import Mapping
 from pathlib import Path
@@ -10,8 +10,8 @@ import numpy as np
 
 from lowg.core.atomic import atomic_write
 
-from .._mcap_write import write_mcap
 from .identity import FORMAT
+from .mcap_write import write_mcap
 from .result import RecordingError
 
 __all__ = ["ON_CHANGE", "TOPICS", "write_recording"]
