@@ -136,12 +136,17 @@ class LoopModel:
 
     def _controller_responses(self, many: Sequence[PIDGains]) -> np.ndarray:
         """:meth:`controller_response` of each of many gains, (len(many), w)."""
+        kp, ki_s, kd_s, beta = self._laws(many)
+        return (kp + ki_s / self._one_minus_q + kd_s * beta * self._one_minus_q
+                / np.array([self._filter_denominator(b) for b in beta[:, 0].tolist()]))
+
+    def _laws(self, many: Sequence[PIDGains]) -> tuple[np.ndarray, ...]:
+        """k_p, k_i T, k_d / T (the incremental law's gains) and the derivative filter's
+        beta = T / (T_f + T) of each of many gains, as columns (len(many), 1)."""
         ts = self.sample_time_s
         kp, ki_s, kd_s = np.array([g.incremental(ts) for g in many]).T[:, :, None]
-        betas = [ts / (g.derivative_filter_s + ts) for g in many]
-        beta = np.array(betas)[:, None]
-        return (kp + ki_s / self._one_minus_q + kd_s * beta * self._one_minus_q
-                / np.array([self._filter_denominator(b) for b in betas]))
+        beta = np.array([ts / (g.derivative_filter_s + ts) for g in many])[:, None]
+        return kp, ki_s, kd_s, beta
 
     def _filter_denominator(self, beta: float) -> np.ndarray:
         """1 - (1 - beta) q on the grid, q = e^{-j w T}: the derivative filter's (kept per
@@ -167,9 +172,7 @@ class LoopModel:
 
     def _closed_loops(self, many: Sequence[PIDGains]) -> np.ndarray:
         """:meth:`closed_loop` of each of many gains, (len(many), size, size)."""
-        ts = self.sample_time_s
-        kp, ki_s, kd_s = np.array([g.incremental(ts) for g in many]).T[:, :, None]
-        beta = np.array([ts / (g.derivative_filter_s + ts) for g in many])[:, None]
+        kp, ki_s, kd_s, beta = self._laws(many)
         nx, n = len(self.c), self.n_delay
         iu, ie = nx, nx + n + 1  # u(k-1) first, then older; e(k-1), e_f(k-1), e_f(k-2)
         size = ie + 3

@@ -39,7 +39,7 @@ from lowg.rig.simulator import SimSettings
 
 from .objective import Objective
 
-__all__ = ["GridPoint", "box_columns", "box_of", "finalists", "fixed", "grid_points",
+__all__ = ["GridPoint", "box_columns", "box_ends", "box_of", "finalists", "fixed", "grid_points",
            "learned_bounds", "learned_ranges", "margin_limited_kp", "observer_points",
            "row_box", "score_candidates", "shrunk", "with_box", "worst_margins"]
 
@@ -212,14 +212,20 @@ def box_columns(model: LoopModel, gains: PIDGains, learning: LearningSettings,
                 observer: ObserverMatrices | None = None) -> dict[str, float]:
     """The columns of a table row for the box ``learning`` holds (continuous units), the
     start's margins and the worst over the box (``observer``'s compensation in the loop)."""
-    box = box_of(learning, model.sample_time_s)
     start = model.margins(gains, observer)
     worst = worst_margins(model, gains, learning, model.sample_time_s, observer)
-    return {"kp_min_v_per_nm": box["kp"][0], "kp_max_v_per_nm": box["kp"][1],
-            "ki_min_v_per_nm_s": box["ki"][0], "ki_max_v_per_nm_s": box["ki"][1],
-            "kd_min_v_s_per_nm": box["kd"][0], "kd_max_v_s_per_nm": box["kd"][1],
+    return {**box_ends(learning, model.sample_time_s),
             **{k: float(getattr(start, k)) for k in MARGIN_KEYS},
             **{f"worst_{k}": float(worst[k]) for k in MARGIN_KEYS}}
+
+
+def box_ends(learning: LearningSettings, sample_time_s: float) -> dict[str, float]:
+    """The columns of a table row for the box ``learning`` holds: each learned gain's
+    least and greatest value, continuous units."""
+    box = box_of(learning, sample_time_s)
+    return {"kp_min_v_per_nm": box["kp"][0], "kp_max_v_per_nm": box["kp"][1],
+            "ki_min_v_per_nm_s": box["ki"][0], "ki_max_v_per_nm_s": box["ki"][1],
+            "kd_min_v_s_per_nm": box["kd"][0], "kd_max_v_s_per_nm": box["kd"][1]}
 
 
 def shrunk(point: GridPoint, fraction: float, sample_time_s: float) -> GridPoint:

@@ -51,6 +51,7 @@ from .export import table_header
 from .grid import (
     GridPoint,
     box_columns,
+    box_ends,
     box_of,
     finalists,
     fixed,
@@ -396,14 +397,13 @@ def _checked(load: _Load, point: GridPoint, net: RBFNet, judge: Judge | None = N
     PID it starts from. The first variant that passes and its verdict, or the point and
     its (first failing) verdict."""
     ts = load.controller.sample_time_s
-    v = _verdict(load, _tabled(load, _controller_columns(load, point, net)), judge=judge)
+    v = _verdict(load, _tabled_point(load, point, net), judge=judge)
     if v.passed or not point.adaptive:
         return point, v
     variants = [shrunk(point, f, ts) for f in SHRINK] if not (
         v.failures or v.worse_than_frozen) else []
     for variant in [*variants, fixed(point, ts)]:
-        w = _verdict(load, _tabled(load, _controller_columns(load, variant, net)),
-                     judge=judge)
+        w = _verdict(load, _tabled_point(load, variant, net), judge=judge)
         if w.passed:
             return variant, w
     return point, v
@@ -466,7 +466,7 @@ def _nominal_band(load: _Load, point: GridPoint, net: RBFNet) -> float:
     limit (inf: diverged): how near the limit it comes."""
     plant = load.plant
     band = Judge(load.judge, load.simulator).band_n(
-        plant, _tabled(load, _controller_columns(load, point, net)))
+        plant, _tabled_point(load, point, net))
     limit = load.judge.criteria.peak_limit_n(plant.mass_kg, plant.weight_n)
     return np.inf if band is None else band / limit
 
@@ -479,18 +479,20 @@ def _tabled(load: _Load, row: Mapping[str, float]) -> Controller:
     return controller_of_row(load.header, {k: tabled(row[k]) for k in columns})
 
 
+def _tabled_point(load: _Load, point: GridPoint, net: RBFNet) -> Controller:
+    """The controller of ``point`` with ``net`` as the table would hold its row."""
+    return _tabled(load, _controller_columns(load, point, net))
+
+
 def _controller_columns(load: _Load, point: GridPoint, net: RBFNet) -> dict[str, float]:
     """The controller's columns of the row of ``point`` with ``net`` (its gains, learning
     and box, feed-forward, net and observer)."""
     gains, learning, ff = point.gains, point.learning, load.ff
-    box = box_of(learning, load.controller.sample_time_s)
     row = {"mass_kg": load.plant.mass_kg, "kp_v_per_nm": gains.kp_v_per_nm,
            "ki_v_per_nm_s": gains.ki_v_per_nm_s, "kd_v_s_per_nm": gains.kd_v_s_per_nm,
            "derivative_filter_s": gains.derivative_filter_s, "eta_p": learning.eta_p,
            "eta_i": learning.eta_i, "eta_d": learning.eta_d, "dead_zone_n": learning.dead_zone_n,
-           "kp_min_v_per_nm": box["kp"][0], "kp_max_v_per_nm": box["kp"][1],
-           "ki_min_v_per_nm_s": box["ki"][0], "ki_max_v_per_nm_s": box["ki"][1],
-           "kd_min_v_s_per_nm": box["kd"][0], "kd_max_v_s_per_nm": box["kd"][1],
+           **box_ends(learning, load.controller.sample_time_s),
            "ff_accel_v_s2_per_m": ff.accel_gain_v_s2_per_m,
            "ff_velocity_v_s_per_m": ff.velocity_gain_v_s_per_m}
     for j in range(HIDDEN):
