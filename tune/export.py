@@ -1,7 +1,7 @@
 """Writing the gain table: gains.json (lowg-gains/3), gains.csv and gains.h, each atomically,
 from a tuned schedule (its schema, reader and row interpolation: :mod:`tune.table`). Values
-are written to 15 significant digits (:func:`tune.table.tabled`); ``content_sha256`` is the table's
-(:func:`tune.table.content_sha256`).
+are written to 15 significant digits (:func:`tune.table.tabled`); ``content_sha256`` is the
+table's (:func:`tune.table.content_sha256`).
 """
 
 import hashlib
