@@ -21,6 +21,7 @@ import numpy as np
 
 from lowg.core.fields import param, validate
 from lowg.recording import Recording
+from lowg.rig.parameters import PARAMETERS
 
 from .loads import ALPHA, LoadModel, fit_line, kind_knots, load_basis
 from .result import Estimate
@@ -28,8 +29,7 @@ from .signals import first_order_lag, fit_linear
 
 __all__ = ["BufferFit", "BufferSettings", "fit_buffer"]
 
-UNITS = {"buffer.inertia_kg_m": "kg m", "buffer.damping_n_s_per_rad": "N s/rad",
-         "buffer.stiffness_n_per_rad": "N/rad"}
+UNITS = {p.name: p.unit for p in PARAMETERS if p.name.startswith("buffer.")}
 KEPT = "the configured buffer kept"
 
 

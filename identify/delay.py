@@ -22,6 +22,7 @@ import numpy as np
 from lowg.core.fields import param, validate
 from lowg.recording import Recording
 from lowg.rig import MotorParams
+from lowg.rig.parameters import PARAMETER
 
 from .result import Estimate
 from .signals import fit_linear
@@ -67,7 +68,7 @@ def fit_delay(recs: list[Recording], motor: MotorParams, configured_periods: flo
     sources = tuple(sorted(r.path.name for r in usable))
 
     def kept(why: str) -> dict[str, Estimate]:
-        return {NAME: Estimate(configured_periods, None, "control periods", False, sources,
+        return {NAME: Estimate(configured_periods, None, PARAMETER[NAME].unit, False, sources,
                                f"not identified ({why}); configured value kept")}
 
     if not usable:
@@ -98,4 +99,4 @@ def fit_delay(recs: list[Recording], motor: MotorParams, configured_periods: flo
     if hi - lo > 2 * s.max_half_width_periods:
         return kept(f"the voltage moves too little: the interval [{lo:.2f}, {hi:.2f}] "
                     "periods is too wide")
-    return {NAME: Estimate(value, (lo, hi), "control periods", True, sources)}
+    return {NAME: Estimate(value, (lo, hi), PARAMETER[NAME].unit, True, sources)}

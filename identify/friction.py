@@ -24,6 +24,7 @@ import numpy as np
 from lowg.core.fields import param, validate
 from lowg.recording import Recording
 from lowg.rig import FrictionParams, MotorParams
+from lowg.rig.parameters import PARAMETERS
 
 from .loads import LoadModel, choose_kind, kind_knots, load_basis
 from .result import Estimate
@@ -32,9 +33,8 @@ from .signals import Fit, correlation_window, derivative, fit_linear, segments
 __all__ = ["TERMS", "FrictionData", "FrictionFit", "FrictionSettings", "HarmonicFit",
            "fit_friction", "torque_balance"]
 
-TERMS = {"friction.coulomb_pos_nm": "N m", "friction.coulomb_neg_nm": "N m",
-         "friction.viscous_nm_s_per_rad": "N m s/rad", "friction.stribeck_pos_nm": "N m",
-         "friction.stribeck_neg_nm": "N m"}
+# The friction terms of the registry (rig.parameters), each a column of the fit (_regressors)
+TERMS = {p.name: p.unit for p in PARAMETERS if p.name.startswith("friction.")}
 SPEED_TERMS = ("friction.viscous_nm_s_per_rad", "friction.stribeck_pos_nm",
                "friction.stribeck_neg_nm")  # fitted with the earlier speed as instrument
 KEPT = "configured value kept"

@@ -15,7 +15,8 @@ from pathlib import Path
 from lowg.core.errors import shown
 from lowg.core.jsonio import is_number, read_json, write_json
 from lowg.rig import LowgError, RigConfig
-from lowg.rig.params import LOAD_CURVE_PARAMETERS, LoadCurve
+from lowg.rig.parameters import LOAD_CURVE_NAMES, PARAMETER, PARAMETERS
+from lowg.rig.params import LoadCurve
 
 __all__ = ["FORMAT", "FORMATS_READ", "KINDS", "Estimate", "IdentifiedRig", "check_identified",
            "describe_plant", "model_parameters", "read_identified", "relative_half_widths",
@@ -24,7 +25,6 @@ __all__ = ["FORMAT", "FORMATS_READ", "KINDS", "Estimate", "IdentifiedRig", "chec
 MAX_ORDER = 1000  # the highest harmonic order of the drum angle identified or read
 
 FORMAT = "lowg-identified/2"
-ZERO_ALLOWED = ("loop.delay_periods",)  # parameters a rig may have at zero
 FORMATS_READ = ("lowg-identified/1", FORMAT)
 KINDS = ("pooled", "linear", "per_load")  # load models (identify.loads)
 
@@ -139,7 +139,7 @@ def _numbers(x, n: int | None = None) -> bool:
 
 def _load_model_problem(name: str, m) -> str | None:
     """What is wrong with one entry of ``load_models``, or None."""
-    if name not in LOAD_CURVE_PARAMETERS:
+    if name not in LOAD_CURVE_NAMES:
         return "is not a parameter that can depend on the load"
     if not isinstance(m, dict) or m.get("kind") not in KINDS:
         return f"kind is not one of {', '.join(KINDS)}"
@@ -218,13 +218,13 @@ def read_identified(path: Path) -> dict:
 
 def model_parameters(doc: dict) -> dict[str, dict]:
     """The entries of a lowg-identified document that were identified, are parameters of
-    the rig model, and that a rig can have (an older file's value or interval reaching to
-    zero or below is left out, its configured value kept). The ripple's std is a
-    measurement, not a parameter, and stays out."""
+    the rig model (:data:`rig.parameters.PARAMETERS`; the ripple's std is a measurement and
+    stays out, a name lowg does not know too), and that a rig can have (an older file's
+    value or interval reaching to zero or below is left out, its configured value kept)."""
     return {k: v for k, v in doc["parameters"].items()
-            if v.get("identified") and k != "ripple.std_nm" and Estimate(
+            if v.get("identified") and k in PARAMETER and PARAMETER[k].model and Estimate(
                 v["value"], tuple(v["ci95"]) if v.get("ci95") else None, v.get("unit", ""),
-                True).implausible(zero_allowed=k in ZERO_ALLOWED) is None}
+                True).implausible(zero_allowed=PARAMETER[k].zero_allowed) is None}
 
 
 def rig_with(rig: RigConfig, doc: dict, values: dict[str, float] | None = None) -> RigConfig:
@@ -258,15 +258,7 @@ def describe_plant(rig: RigConfig, doc: dict, mass_kg: float) -> list[dict]:
     """The plant of load ``mass_kg`` from ``rig_with(rig, doc)``: each model parameter's
     value (SI, its unit) and where it came from (for the report's table of per-row plants)."""
     p = rig.at_mass(mass_kg)
-    values = {"friction.coulomb_pos_nm": p.friction.coulomb_pos_nm,
-              "friction.coulomb_neg_nm": p.friction.coulomb_neg_nm,
-              "friction.viscous_nm_s_per_rad": p.friction.viscous_nm_s_per_rad,
-              "friction.stribeck_pos_nm": p.friction.stribeck_pos_nm,
-              "friction.stribeck_neg_nm": p.friction.stribeck_neg_nm,
-              "ripple.noise_power": p.ripple.noise_power,
-              "buffer.inertia_kg_m": p.buffer_inertia_kg_m,
-              "buffer.damping_n_s_per_rad": p.buffer_damping_n_s_per_rad,
-              "buffer.stiffness_n_per_rad": p.buffer_stiffness_n_per_rad}
+    values = {q.name: q.of(p) for q in PARAMETERS if q.model}
     identified = model_parameters(doc)
     curves = {c.name: c for c in rig.load_curves}
     loads = [x["load_mass_kg"] for x in doc.get("loads", [])]
@@ -283,7 +275,7 @@ def describe_plant(rig: RigConfig, doc: dict, mass_kg: float) -> list[dict]:
                       if len(loads) > 1 else "identified")
         else:
             source = "configured" + (" (geometry)" if name.startswith("buffer.") else "")
-        rows.append({"parameter": name, "value": value, "unit": entry.get("unit", ""),
+        rows.append({"parameter": name, "value": value, "unit": PARAMETER[name].unit,
                      "source": source})
     return rows
 
@@ -291,12 +283,11 @@ def describe_plant(rig: RigConfig, doc: dict, mass_kg: float) -> list[dict]:
 def relative_half_widths(doc: dict | None) -> dict[str, float]:
     """The widest identified 95 % interval, as a fraction of its value, of the friction terms
     and of the buffer damping (``rig.stress`` widens its spreads to them)."""
-    out = {"friction": 0.0, "damping": 0.0}
+    out = {q.spread: 0.0 for q in PARAMETERS if q.spread}
     if doc is None:
         return out
     for name, entry in model_parameters(doc).items():
-        group = ("friction" if name.startswith("friction.")
-                 else "damping" if name == "buffer.damping_n_s_per_rad" else None)
+        group = PARAMETER[name].spread
         if group and entry.get("ci95") and entry["value"]:
             lo, hi = entry["ci95"]
             out[group] = max(out[group], (hi - lo) / 2 / abs(entry["value"]))

@@ -24,6 +24,7 @@ import numpy as np
 
 from lowg.core.errors import ConfigError
 from lowg.core.fields import param, validate
+from lowg.rig.parameters import PARAMETER
 
 from .friction import FrictionData, HarmonicFit
 from .loads import LoadModel, choose_kind
@@ -93,7 +94,7 @@ class _Band:
                                           "hold)")}
 
 
-UNITS = ("(N m)^2 s", "N m")
+UNITS = (PARAMETER["ripple.noise_power"].unit, PARAMETER["ripple.std_nm"].unit)
 
 
 def _band(pieces: list[np.ndarray], s: RippleSettings, ts: float) -> _Band | None:

@@ -23,6 +23,7 @@ from lowg.core.errors import LowgError
 from lowg.core.fields import param, validate
 from lowg.recording import Recording
 from lowg.rig import RigConfig
+from lowg.rig.parameters import PARAMETERS
 from lowg.rig.simulator import SimSettings
 
 from .buffer import BufferSettings, fit_buffer
@@ -35,12 +36,6 @@ from .signals import derivative
 
 __all__ = ["IdentifyError", "IdentifySettings", "identify", "unique_recordings",
            "write_outputs"]
-
-ORDER = ("friction.coulomb_pos_nm", "friction.coulomb_neg_nm", "friction.viscous_nm_s_per_rad",
-         "friction.stribeck_pos_nm", "friction.stribeck_neg_nm", "ripple.noise_power",
-         "ripple.std_nm", "buffer.inertia_kg_m",
-         "buffer.damping_n_s_per_rad", "buffer.stiffness_n_per_rad")
-
 
 class IdentifyError(LowgError, ValueError):
     """The recordings cannot be identified as given (one line, names the file; ``path``:
@@ -175,7 +170,7 @@ def identify(recs: list[Recording], rig: RigConfig, s: IdentifySettings,
 
     def at(mass_kg):
         values = {**friction.at(mass_kg), **ripple.at(mass_kg), **buffer.at(mass_kg)}
-        return {k: values[k] for k in ORDER}
+        return {p.name: values[p.name] for p in PARAMETERS if p.name in values}
 
     params = at(loads[-1]) | delay  # the reference load: the heaviest of the day
     if buffer.load_mass_kg is not None:

@@ -18,14 +18,16 @@ compared with itself from then on).
 
 import statistics
 
+from lowg.rig.parameters import PARAMETERS
+
 __all__ = ["drift", "drift_line", "harmonic_amplitudes", "identified_values", "load_values",
            "model_check_failures", "reference_runs"]
 
-NOT_WATCHED = ("ripple.std_nm",)  # sqrt(noise_power / hold time): the same change twice
-# The scale a change is measured against where the value itself may be near zero: the
-# delay against at least one control period (0.1 -> 0.2 periods is no doubling that
+# The model's parameters are watched (not the ripple's std, sqrt(noise_power / hold time):
+# the same change twice), each change against the parameter's drift scale where its value
+# may be near zero (the delay against one period: 0.1 -> 0.2 periods is no doubling that
 # matters; 0.25 periods is a quarter of a period either way).
-SCALE = {"loop.delay_periods": 1.0}
+WATCHED = {p.name: p for p in PARAMETERS if p.model}
 
 
 def identified_values(identified: dict) -> dict[str, float]:
@@ -65,7 +67,7 @@ def _flag(name: str, load: str | None, value: float, past: list[float], fraction
     if not past:
         return []
     ref = float(statistics.median(past))
-    change = abs(value - ref) / max(abs(ref), SCALE.get(name, 0.0))  # identified: ref > 0
+    change = abs(value - ref) / max(abs(ref), WATCHED[name].drift_scale)  # identified: ref > 0
     if change <= fraction:
         return []
     return [{"parameter": name, "load_kg": None if load is None else float(load),
@@ -108,12 +110,12 @@ def drift(identified: dict, history: list[dict], fraction: float, n_runs: int,
     per_load = {name for values in loads.values() for name in values}
     for load, values in loads.items():
         for name, value in values.items():
-            if name not in NOT_WATCHED:
+            if name in WATCHED:
                 flags += _flag(name, load, value, [h["loads"][load][name] for h in window
                                                    if name in h["loads"].get(load, {})],
                                fraction)
     for name, value in identified_values(identified).items():
-        if name not in per_load and name not in NOT_WATCHED:
+        if name not in per_load and name in WATCHED:
             flags += _flag(name, None, value, [h["parameters"][name] for h in window
                                                if name in h["parameters"]], fraction)
     harmonics = harmonic_amplitudes(identified)

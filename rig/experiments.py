@@ -15,6 +15,7 @@ from lowg.core.errors import SimulationError
 from lowg.recording import write_recording
 
 from .controllers import ControllerConfig
+from .parameters import PARAMETERS
 from .params import RigConfig, RigParams
 from .scenarios import DEFAULT_DURATIONS_S, EPOCH_NS, ScenarioConfig
 from .sensors import SensorModel
@@ -37,7 +38,8 @@ class ExperimentSetup:
 
 
 def truth_of(p: RigParams, sensors: SensorModel, seed: int) -> dict[str, float]:
-    """Every parameter the simulation used, by the names identification reports."""
+    """Every parameter the simulation used, by the names identification reports (the
+    identified ones from rig.parameters)."""
     m, f, r = p.motor, p.friction, p.ripple
     truth = {
         "load.mass_kg": p.mass_kg, "load.gravity_m_s2": p.gravity_m_s2,
@@ -46,16 +48,9 @@ def truth_of(p: RigParams, sensors: SensorModel, seed: int) -> dict[str, float]:
         "motor.torque_constant_n_m_per_a": m.torque_constant_n_m_per_a,
         "motor.back_emf_v_s_per_rad": m.back_emf_v_s_per_rad,
         "motor.drum_radius_m": m.drum_radius_m,
-        "friction.coulomb_pos_nm": f.coulomb_pos_nm, "friction.coulomb_neg_nm": f.coulomb_neg_nm,
-        "friction.viscous_nm_s_per_rad": f.viscous_nm_s_per_rad,
-        "friction.stribeck_pos_nm": f.stribeck_pos_nm,
-        "friction.stribeck_neg_nm": f.stribeck_neg_nm,
+        **{q.name: q.of(p) for q in PARAMETERS},
         "friction.stribeck_velocity_rad_s": f.stribeck_velocity_rad_s,
-        "ripple.noise_power": r.noise_power, "ripple.sample_time_s": r.sample_time_s,
-        "ripple.std_nm": r.std_nm,
-        "buffer.inertia_kg_m": p.buffer_inertia_kg_m,
-        "buffer.damping_n_s_per_rad": p.buffer_damping_n_s_per_rad,
-        "buffer.stiffness_n_per_rad": p.buffer_stiffness_n_per_rad,
+        "ripple.sample_time_s": r.sample_time_s,
         "buffer.rod_length_m": p.rod_length_m,
         "buffer.k1_n_per_m": p.k1_n_per_m, "buffer.k2_n_per_m": p.k2_n_per_m,
         "sensors.force_noise_std_n": sensors.force_noise_std_n,
@@ -63,7 +58,6 @@ def truth_of(p: RigParams, sensors: SensorModel, seed: int) -> dict[str, float]:
         "sensors.current_noise_std_a": sensors.current_noise_std_a,
         "sensors.encoder_counts_per_rev": sensors.encoder_counts_per_rev,
         "sensors.code_disk_counts_per_rev": sensors.code_disk_counts_per_rev,
-        "loop.delay_periods": p.loop.delay_periods,
         "loop.force_sensor_lag_s": p.loop.force_sensor_lag_s,
         "loop.accel_sensor_lag_s": p.loop.accel_sensor_lag_s,
         "loop.voltage_limit_v": p.loop.voltage_limit_v,

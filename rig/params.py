@@ -20,9 +20,9 @@ from lowg.core.fields import param, validate
 from lowg.core.ids import RIG_ID_RULE, is_rig_id
 
 from .loop import LoopParams
+from .parameters import LOAD_CURVE_NAMES, PARAMETER, with_fields
 
 __all__ = [
-    "LOAD_CURVE_PARAMETERS",
     "BufferGeometry",
     "BufferOverride",
     "FrictionParams",
@@ -34,10 +34,6 @@ __all__ = [
     "RippleParams",
 ]
 
-LOAD_CURVE_PARAMETERS = ("friction.coulomb_pos_nm", "friction.coulomb_neg_nm",
-                         "friction.viscous_nm_s_per_rad", "friction.stribeck_pos_nm",
-                         "friction.stribeck_neg_nm", "ripple.noise_power",
-                         "buffer.stiffness_n_per_rad")
 
 @dataclass(frozen=True)
 class BufferGeometry:
@@ -133,9 +129,9 @@ class LoadCurve:
 
     def __post_init__(self) -> None:
         validate(self, f"load_curves.{self.name}")
-        if self.name not in LOAD_CURVE_PARAMETERS:
+        if self.name not in LOAD_CURVE_NAMES:
             raise ConfigError(f"[load_curves] {self.name!r} is not one of "
-                              f"{', '.join(LOAD_CURVE_PARAMETERS)}")
+                              f"{', '.join(LOAD_CURVE_NAMES)}")
         k = self.knots_kg
         if not k or len(self.values) != len(k) or any(a >= b for a, b in itertools.pairwise(k)):
             raise ConfigError(f"[load_curves.{self.name}] knots_kg {list(k)} and values "
@@ -274,13 +270,6 @@ class RigParams:
         return dataclasses.replace(self, **changes)
 
 
-def _keys_of(table: str, values: dict[str, float]) -> dict[str, float]:
-    """The values of one config table among dotted names, by their key in it
-    (``{"friction.coulomb_pos_nm": x}`` -> ``{"coulomb_pos_nm": x}`` for "friction")."""
-    return {k.removeprefix(f"{table}."): v for k, v in values.items()
-            if k.startswith(f"{table}.")}
-
-
 @dataclass(frozen=True)
 class RigConfig:
     """The rig as configured: geometry, motor, friction and ripple for any load."""
@@ -321,23 +310,14 @@ class RigConfig:
         those that hold at every load (friction and ripple at the reference load, buffer
         inertia and damping), ``load_curves`` those that depend on it (the stiffness
         always: it holds at a load)."""
-        if "buffer.stiffness_n_per_rad" in values:
-            raise ConfigError("buffer.stiffness_n_per_rad holds at a load: give it as a "
-                              "load curve")
-        ripple = self.ripple
-        if "ripple.noise_power" in values:
-            ripple = dataclasses.replace(ripple, noise_power=values["ripple.noise_power"])
+        held = [k for k in values if PARAMETER[k].config_field is None]
+        if held:
+            raise ConfigError(f"{held[0]} holds at a load: give it as a load curve")
+        rig = with_fields(self, {PARAMETER[k].config_field: v for k, v in values.items()})
         if harmonics:
-            ripple = dataclasses.replace(ripple, harmonics=tuple(
-                Harmonic(int(h["order"]), h["amplitude_nm"], h["phase_rad"]) for h in harmonics))
-        ov = self.buffer_override
-        ov = dataclasses.replace(
-            ov, inertia_kg_m=values.get("buffer.inertia_kg_m", ov.inertia_kg_m),
-            damping_n_s_per_rad=values.get("buffer.damping_n_s_per_rad", ov.damping_n_s_per_rad))
-        friction = dataclasses.replace(self.friction, **_keys_of("friction", values))
-        loop = self.loop.replace(**_keys_of("loop", values))
-        return dataclasses.replace(self, friction=friction, ripple=ripple, buffer_override=ov,
-                                   loop=loop, load_curves=tuple(load_curves))
+            rig = dataclasses.replace(rig, ripple=dataclasses.replace(rig.ripple, harmonics=tuple(
+                Harmonic(int(h["order"]), h["amplitude_nm"], h["phase_rad"]) for h in harmonics)))
+        return dataclasses.replace(rig, load_curves=tuple(load_curves))
 
     def at_mass(self, mass_kg: float) -> RigParams:
         """The plant holding a load of ``mass_kg`` (the spring seat set so T_p = m g), the
@@ -349,11 +329,6 @@ class RigConfig:
         geo, ov = self.buffer, self.buffer_override
         weight_n = mass_kg * self.gravity_m_s2
         curve = {c.name: c.at(mass_kg) for c in self.load_curves}
-        friction, ripple = self.friction, self.ripple
-        if f := _keys_of("friction", curve):
-            friction = dataclasses.replace(friction, **f)
-        if "ripple.noise_power" in curve:
-            ripple = dataclasses.replace(ripple, noise_power=curve["ripple.noise_power"])
         if "buffer.stiffness_n_per_rad" in curve:
             stiffness = curve["buffer.stiffness_n_per_rad"]
         elif ov.stiffness_n_per_rad is None:
@@ -366,12 +341,12 @@ class RigConfig:
                     f"[buffer.override] stiffness carried to {mass_kg:g} kg is "
                     f"{stiffness:.3g} N/rad"
                 )
-        return RigParams(
+        plant = RigParams(
             mass_kg=mass_kg,
             gravity_m_s2=self.gravity_m_s2,
             motor=self.motor,
-            friction=friction,
-            ripple=ripple,
+            friction=self.friction,
+            ripple=self.ripple,
             rod_length_m=geo.rod_length_m,
             buffer_inertia_kg_m=ov.inertia_kg_m if ov.inertia_kg_m is not None
             else geo.inertia_kg_m,
@@ -382,3 +357,5 @@ class RigConfig:
             k2_n_per_m=geo.balance_stiffness_n_per_m,
             loop=self.loop,
         )
+        return with_fields(plant, {PARAMETER[k].plant_field: v for k, v in curve.items()
+                                   if k != "buffer.stiffness_n_per_rad"})

@@ -16,7 +16,6 @@ rows (``halfway_masses``). One definition, used by the tuner's objective and by 
 validation alike.
 """
 
-import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -24,12 +23,10 @@ import numpy as np
 
 from lowg.core.fields import param, validate
 
-from .params import FrictionParams, RigParams
+from .parameters import PARAMETERS, with_fields
+from .params import RigParams
 
 __all__ = ["StressCase", "StressSettings", "halfway_masses", "stress_cases"]
-
-FRICTION_TERMS = ("coulomb_pos_nm", "coulomb_neg_nm", "viscous_nm_s_per_rad",
-                  "stribeck_pos_nm", "stribeck_neg_nm")
 
 
 @dataclass(frozen=True)
@@ -54,8 +51,10 @@ class StressCase:
     plant: RigParams
 
 
-def _scaled_friction(f: FrictionParams, factor: float) -> FrictionParams:
-    return dataclasses.replace(f, **{k: getattr(f, k) * factor for k in FRICTION_TERMS})
+def _scaled(plant: RigParams, spread: str, factor: float) -> RigParams:
+    """The plant with every parameter of one spread (rig.parameters) scaled by ``factor``."""
+    return with_fields(plant, {p.plant_field: p.of(plant) * factor for p in PARAMETERS
+                               if p.spread == spread})
 
 
 def stress_cases(plant: RigParams, s: StressSettings,
@@ -76,13 +75,10 @@ def stress_cases(plant: RigParams, s: StressSettings,
             force_sensor_lag_s=min(0.1, loop.force_sensor_lag_s * k),
             accel_sensor_lag_s=min(0.1, loop.accel_sensor_lag_s * k)))))
     for sign, name in ((-1.0, "-"), (1.0, "+")):
-        if fs > 0:
-            cases.append(StressCase(f"friction{name}", plant.replace(
-                friction=_scaled_friction(plant.friction, 1.0 + sign * fs))))
-        if ds > 0:
-            cases.append(StressCase(f"damping{name}", plant.replace(
-                buffer_damping_n_s_per_rad=plant.buffer_damping_n_s_per_rad
-                * (1.0 + sign * ds))))
+        for spread, size in (("friction", fs), ("damping", ds)):
+            if size > 0:
+                cases.append(StressCase(f"{spread}{name}",
+                                        _scaled(plant, spread, 1.0 + sign * size)))
     if s.ideal_loop and not (loop.delay_periods == 0 and loop.force_sensor_lag_s == 0
                              and loop.accel_sensor_lag_s == 0):
         cases.append(StressCase("ideal_loop", plant.replace(loop=loop.replace(

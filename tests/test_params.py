@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from lowg.pipeline.config import DEFAULT_RIG_CONFIG, load_config
-from lowg.rig import BufferOverride, ConfigError
+from lowg.rig import BufferOverride, ConfigError, LoadCurve
+from lowg.rig.parameters import PARAMETERS
+from lowg.rig.stress import stress_cases
 
 
 def test_springs_section_3_1(cfg):
@@ -45,6 +47,45 @@ def test_measured_stiffness_carried_by_spring_model(cfg, k_h, m0):
                          - rig.at_mass(m0).buffer_stiffness_n_per_rad)
         assert measured.at_mass(m).buffer_stiffness_n_per_rad == pytest.approx(
             k_h + derived_shift, rel=1e-12)
+
+
+@pytest.mark.parametrize("p", PARAMETERS, ids=lambda p: p.name)
+def test_each_registered_parameter_reaches_the_plant_where_it_says(cfg, p):
+    # rig.parameters is the one list: a value given by its name (as identification writes
+    # it) must come out of the plant of every load by its plant field, exactly, and leave
+    # every other registered value as it was; a value that holds at a load only (no config
+    # field) goes in as a load curve and is refused as a single value.
+    if not p.model:
+        return
+    value = 2.5 * (p.of(cfg.rig.at_mass(30.0)) or 0.25) + 0.125
+    if p.config_field is None:
+        with pytest.raises(ConfigError, match=p.name):
+            cfg.rig.with_identified({p.name: value})
+        rig = cfg.rig.with_identified({}, load_curves=(LoadCurve(p.name, (20.0, 40.0),
+                                                                 (value, 2 * value)),))
+        expect = {20.0: value, 30.0: 1.5 * value, 40.0: 2 * value}
+    else:
+        rig = cfg.rig.with_identified({p.name: value})
+        expect = dict.fromkeys((10.0, 30.0, 50.0), value)
+    for mass, v in expect.items():
+        plant, before = rig.at_mass(mass), cfg.rig.at_mass(mass)
+        assert p.of(plant) == pytest.approx(v, rel=1e-15)
+        assert [q.of(plant) for q in PARAMETERS if q.model and q is not p] == \
+            [q.of(before) for q in PARAMETERS if q.model and q is not p]
+
+
+def test_stress_spreads_scale_the_registered_parameters_of_their_group(cfg):
+    # friction+-: every friction term times 1 +- spread, nothing else; damping+-: the buffer
+    # damping (the registry's spread groups), at the configured 0.3.
+    plant = cfg.rig.at_mass(30.0).replace(friction=cfg.rig.friction.__class__(
+        2.0, 1.5, 0.05, 0.4, 0.3))
+    cases = {c.name: c.plant for c in stress_cases(plant, cfg.stress)}
+    for group in ("friction", "damping"):
+        for sign, name in ((-1, "-"), (1, "+")):
+            stressed = cases[f"{group}{name}"]
+            for q in PARAMETERS:
+                factor = 1 + sign * 0.3 if q.spread == group else 1.0
+                assert q.of(stressed) == pytest.approx(q.of(plant) * factor, rel=1e-15), q.name
 
 
 def test_mass_outside_range_is_rejected(cfg):
