@@ -12,9 +12,9 @@ import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lowg.core.errors import shown
+from lowg.core.errors import DocumentError, shown
 from lowg.core.jsonio import is_number, read_json, write_json
-from lowg.rig import LowgError, RigConfig
+from lowg.rig import RigConfig
 from lowg.rig.parameters import LOAD_CURVE_NAMES, PARAMETER, PARAMETERS
 from lowg.rig.params import LoadCurve
 
@@ -160,57 +160,57 @@ def _load_model_problem(name: str, m) -> str | None:
 
 
 def _check_parameters(parameters: dict, where: str) -> None:
-    """Each entry of a ``parameters`` object valid, or a LowgError at ``where.<name>``."""
+    """Each entry of a ``parameters`` object valid, or a DocumentError at ``where.<name>``."""
     for name, entry in parameters.items():
         problem = _parameter_problem(entry)
         if problem:
-            raise LowgError(f"{where}.{name} {problem}")
+            raise DocumentError(f"{where}.{name} {problem}")
 
 
 def check_identified(doc, path: Path) -> dict:
-    """``doc`` if it is a valid lowg-identified/1 or /2 document; a LowgError naming the file
+    """``doc`` if it is a valid lowg-identified/1 or /2 document; a DocumentError naming the file
     and the key otherwise."""
     if not isinstance(doc, dict) or doc.get("format") not in FORMATS_READ \
             or not isinstance(doc.get("parameters"), dict):
-        raise LowgError(f"{path}: not a {' or '.join(FORMATS_READ)} file")
+        raise DocumentError(f"{path}: not a {' or '.join(FORMATS_READ)} file")
     _check_parameters(doc["parameters"], f"{path}: parameters")
     loads = doc.get("loads", [])
     if not isinstance(loads, list):
-        raise LowgError(f"{path}: loads is not a list")
+        raise DocumentError(f"{path}: loads is not a list")
     for k, load in enumerate(loads):
         if not (isinstance(load, dict) and is_number(load.get("load_mass_kg"))
                 and load["load_mass_kg"] > 0 and isinstance(load.get("parameters"), dict)):
-            raise LowgError(f"{path}: loads[{k}] is not {{load_mass_kg, parameters}}")
+            raise DocumentError(f"{path}: loads[{k}] is not {{load_mass_kg, parameters}}")
         _check_parameters(load["parameters"], f"{path}: loads[{k}].parameters")
     models = doc.get("load_models", {})
     if not isinstance(models, dict):
-        raise LowgError(f"{path}: load_models is not an object")
+        raise DocumentError(f"{path}: load_models is not an object")
     for name, model in models.items():
         problem = _load_model_problem(name, model)
         if problem:
-            raise LowgError(f"{path}: load_models.{name} {problem}")
+            raise DocumentError(f"{path}: load_models.{name} {problem}")
     harmonics = doc.get("ripple_harmonics", [])
     if not isinstance(harmonics, list):
-        raise LowgError(f"{path}: ripple_harmonics is not a list")
+        raise DocumentError(f"{path}: ripple_harmonics is not a list")
     if len(harmonics) > MAX_ORDER:
-        raise LowgError(f"{path}: ripple_harmonics holds {len(harmonics)} harmonics, more "
-                        f"than orders 1..{MAX_ORDER} give")
+        raise DocumentError(f"{path}: ripple_harmonics holds {len(harmonics)} harmonics, more "
+                            f"than orders 1..{MAX_ORDER} give")
     for k, h in enumerate(harmonics):
         if not (isinstance(h, dict) and isinstance(h.get("order"), int)
                 and 1 <= h["order"] <= MAX_ORDER
                 and is_number(h.get("amplitude_nm")) and is_number(h.get("phase_rad"))):
-            raise LowgError(f"{path}: ripple_harmonics[{k}] is not {{order, amplitude_nm, "
-                            "phase_rad}")
+            raise DocumentError(f"{path}: ripple_harmonics[{k}] is not {{order, amplitude_nm, "
+                                "phase_rad}")
     for key, value in (("buffer.load_mass_kg", (doc.get("buffer") or {}).get("load_mass_kg")
                         if isinstance(doc.get("buffer", {}), dict) else "?"),
                        ("reference_load_mass_kg", doc.get("reference_load_mass_kg"))):
         if not (value is None or (is_number(value) and value > 0)):
-            raise LowgError(f"{path}: {key} {shown(value)} is not a load in kg or null")
+            raise DocumentError(f"{path}: {key} {shown(value)} is not a load in kg or null")
     return doc
 
 
 def read_identified(path: Path) -> dict:
-    """A lowg-identified/1 or /2 document, checked; a LowgError naming the file and key if
+    """A lowg-identified/1 or /2 document, checked; a DocumentError naming the file and key if
     it is not one."""
     path = Path(path)
     return check_identified(read_json(path), path)
@@ -265,7 +265,6 @@ def describe_plant(rig: RigConfig, doc: dict, mass_kg: float) -> list[dict]:
     kinds = {k: m["kind"].replace("_", "-") for k, m in doc.get("load_models", {}).items()}
     rows = []
     for name, value in values.items():
-        entry = doc["parameters"].get(name, {})
         if name in curves:
             source = curves[name].describe(mass_kg)
             if name in kinds:

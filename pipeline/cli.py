@@ -18,7 +18,15 @@ import psutil
 import scipy.linalg  # noqa: F401 (its BLAS loaded, so that _one_blas_thread limits it)
 from threadpoolctl import threadpool_limits
 
-from lowg.core.errors import ConfigError, ExitStatus, LowgError, cannot_write, worst, write_error
+from lowg.core.errors import (
+    ConfigError,
+    ExitStatus,
+    LowgError,
+    UsageError,
+    cannot_write,
+    worst,
+    write_error,
+)
 from lowg.core.jsonio import dumps
 from lowg.rig.scenarios import DEFAULT_DURATIONS_S
 
@@ -108,8 +116,8 @@ def _simulate(args) -> int:
         from .fleet import simulate_fleet
 
         if args.day or args.experiment or args.mass is not None or args.out is None:
-            raise LowgError("simulate --fleet N needs --out DIR, and neither --day, "
-                            "--experiment nor --mass")
+            raise UsageError("simulate --fleet N needs --out DIR, and neither --day, "
+                             "--experiment nor --mass")
         written = simulate_fleet(out_folder(args.out), args.fleet, seed=args.seed,
                                  masses=args.masses, config=_config_path(args),
                                  overrides=args.set, duration_s=args.duration)
@@ -119,8 +127,8 @@ def _simulate(args) -> int:
         return ExitStatus.DONE
     cfg = _config(args)
     if not args.day and not (args.experiment and args.mass is not None and args.out):
-        raise LowgError("simulate needs --experiment, --mass and --out, or --day DIR, or "
-                        "--fleet N --out DIR")
+        raise UsageError("simulate needs --experiment, --mass and --out, or --day DIR, or "
+                         "--fleet N --out DIR")
     if args.out is not None:
         out_file(args.out)
     if args.day:
@@ -395,7 +403,7 @@ def _report(args) -> int:
 
     run = Path(args.run_dir)
     if not (run / "run.json").is_file():
-        raise LowgError(f"{run}: not a run folder (no run.json)")
+        raise UsageError(f"{run}: not a run folder (no run.json)")
     assets = run.resolve().parent / ASSETS
     had = assets.exists()
     page = render_report(run, standalone=args.standalone)

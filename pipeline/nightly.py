@@ -35,7 +35,7 @@ from lowg.core.errors import LowgError, cannot_write, write_error
 from lowg.core.jsonio import write_json
 from lowg.identify.result import describe_plant, read_identified, rig_with
 from lowg.identify.run import IdentifyError, identify, write_outputs
-from lowg.recording import content_sha256, find_recordings, read_recording
+from lowg.recording import RecordingError, content_sha256, find_recordings, read_recording
 from lowg.reports.validate import reach_lines
 from lowg.tune.export import file_sha256, write_gains
 from lowg.tune.parallel import Task, Workers
@@ -118,13 +118,13 @@ def day_recordings(logs: Path, log: logging.Logger | None = None) -> list[Path]:
     """The recordings of a day's folder (other entries ignored, and logged to ``log``); a
     LowgError when it is no folder or holds no recording."""
     if not logs.is_dir():
-        raise LowgError(f"{logs}: no such folder of recordings")
+        raise RecordingError(f"{logs}: no such folder of recordings")
     paths, others = find_recordings(logs)
     if log is not None:
         for other in others:
             log.warning("%s: not a recording (.mcap file or rosbag2 folder): ignored", other)
     if not paths:
-        raise LowgError(f"{logs}: no recording in the folder (.mcap files, rosbag2 folders)")
+        raise RecordingError(f"{logs}: no recording in the folder (.mcap files, rosbag2 folders)")
     return paths
 
 
@@ -142,8 +142,8 @@ def _read_day(cfg: LowgConfig, logs: Path, paths: Sequence[Path], log: logging.L
             _warn(log, f"{path}: left out: {exc}")
             inputs.append({"path": str(path), "read": False, "used": False, "error": str(exc)})
     if not recs:
-        raise LowgError(f"{logs}: none of the {len(paths)} recordings can be read "
-                        f"(first: {inputs[0]['error']})")
+        raise RecordingError(f"{logs}: none of the {len(paths)} recordings can be read "
+                             f"(first: {inputs[0]['error']})")
     return recs, inputs
 
 
@@ -171,7 +171,7 @@ def _identify_day(cfg: LowgConfig, recs: list, inputs: list[dict], log: logging.
             _left_out(inputs, exc.path, str(exc), log)
             recs = [r for r in recs if r.path != exc.path]
             if not recs:
-                raise LowgError(f"no recording of the day can be used (last: {exc})") from None
+                raise RecordingError(f"no recording of the day can be used (last: {exc})") from None
     for dup in result.diagnostics["duplicates"]:
         _left_out(inputs, dup["recording"], f"{dup['why']} as {dup['same_as']}", log)
     return result, fit_data
@@ -292,7 +292,7 @@ def run_nightly(runs_dir: Path, *, logs: Path | None = None,
     LowgError, before any computation where it can be seen then (config, runs folder)."""
     cfg = load_config(config, overrides)
     if logs is not None and not Path(logs).is_dir():
-        raise LowgError(f"{logs}: no such folder of recordings")
+        raise RecordingError(f"{logs}: no such folder of recordings")
     req = _Request(None if logs is None else Path(logs),
                    None if recordings is None else tuple(recordings), tuple(overrides),
                    accept_drift, tuple(command), quiet)

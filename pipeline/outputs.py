@@ -3,7 +3,7 @@ is one line naming the path, not a traceback after the work."""
 
 from pathlib import Path
 
-from lowg.core.errors import LowgError
+from lowg.core.errors import UsageError
 
 __all__ = ["out_file", "out_folder", "out_path"]
 
@@ -11,7 +11,7 @@ __all__ = ["out_file", "out_folder", "out_path"]
 def _parents_are_folders(path: Path) -> None:
     for parent in reversed(path.parents):
         if parent.exists() and not parent.is_dir():
-            raise LowgError(f"{path}: cannot be written, {parent} is a file, not a folder")
+            raise UsageError(f"{path}: cannot be written, {parent} is a file, not a folder")
 
 
 def out_path(path: str | Path) -> Path:
@@ -26,7 +26,7 @@ def out_folder(path: str | Path) -> Path:
     path = Path(path)
     _parents_are_folders(path)
     if path.exists() and not path.is_dir():
-        raise LowgError(f"{path}: is a file, not a folder")
+        raise UsageError(f"{path}: is a file, not a folder")
     return path
 
 
@@ -35,5 +35,5 @@ def out_file(path: str | Path) -> Path:
     path = Path(path)
     _parents_are_folders(path)
     if path.is_dir():
-        raise LowgError(f"{path}: is a folder, not a file to write")
+        raise UsageError(f"{path}: is a folder, not a file to write")
     return path

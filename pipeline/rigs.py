@@ -24,7 +24,7 @@ from pathlib import Path
 
 from lowg.core.errors import ConfigError, ExitStatus, LowgError, cannot_write, write_error
 from lowg.core.ids import is_rig_id
-from lowg.recording import RawRead, read_topics, summary_metadata
+from lowg.recording import RawRead, RecordingError, read_topics, summary_metadata
 from lowg.recording.identity import rig_facts
 from lowg.reports.fleet import fleet_rows, write_fleet_page
 from lowg.tune.parallel import Workers
@@ -33,7 +33,7 @@ from .config import LowgConfig, load_config
 from .nightly import day_recordings, run_nightly
 from .outputs import out_folder
 from .progress import FleetBar, above_bars, warn
-from .runs import deployed_run, open_runs, read_history
+from .runs import StoreError, deployed_run, open_runs, read_history
 
 __all__ = ["RigNight", "fleet_page", "rig_configs", "rig_of", "rig_stores", "rigs_history",
            "rollback", "run_rigs"]
@@ -126,10 +126,10 @@ def _refuse_old_layout(runs_dir: Path) -> None:
     """A runs folder of one rig as lowg wrote it before rig ids: its controller reads
     RUNS/deployed, which no night would update any more."""
     if (runs_dir / "history.sqlite").is_file() or (runs_dir / "deployed").is_symlink():
-        raise LowgError(f"{runs_dir}: a runs folder of one rig as lowg wrote it before rig ids "
-                        f"(RUNS/deployed, RUNS/history.sqlite); each rig's runs now live in "
-                        f"{runs_dir}/<rig_id>/: move them there and point its controller at "
-                        f"{runs_dir}/<rig_id>/deployed (docs/nightly.md)")
+        raise StoreError(f"{runs_dir}: a runs folder of one rig as lowg wrote it before rig ids "
+                         f"(RUNS/deployed, RUNS/history.sqlite); each rig's runs now live in "
+                         f"{runs_dir}/<rig_id>/: move them there and point its controller at "
+                         f"{runs_dir}/<rig_id>/deployed (docs/nightly.md)")
 
 
 def run_rigs(runs_dir: str | Path, *, logs: str | Path | None = None,
@@ -164,9 +164,9 @@ def run_rigs(runs_dir: str | Path, *, logs: str | Path | None = None,
             (mine, cfg), = configs.items()
             foreign = next(((p, r) for r, ps in by_rig.items() for p in ps if r != mine), None)
             if foreign:
-                raise LowgError(f"{foreign[0]}: a recording of rig {foreign[1]}, not of rig "
-                                f"{mine} ({cfg.path} [rig] rig_id); a folder of several rigs' "
-                                "recordings needs --config a folder of <rig_id>.toml")
+                raise RecordingError(f"{foreign[0]}: a recording of rig {foreign[1]}, not of rig "
+                                     f"{mine} ({cfg.path} [rig] rig_id); a folder of several rigs' "
+                                     "recordings needs --config a folder of <rig_id>.toml")
         else:
             for path, why in unknown:
                 warn(f"{path}: left out of every rig's night: its rig cannot be told ({why})")
@@ -319,15 +319,15 @@ def rig_stores(runs_dir: str | Path, rig: str | None = None) -> dict[str, Path]:
     """The rigs' runs folders in RUNS by rig id (``rig``: that one, which must exist)."""
     runs_dir = Path(runs_dir)
     if not runs_dir.is_dir():
-        raise LowgError(f"{runs_dir}: no such runs folder")
+        raise StoreError(f"{runs_dir}: no such runs folder")
     _refuse_old_layout(runs_dir)
     stores = {p.name: p for p in sorted(runs_dir.iterdir())
               if p.is_dir() and is_rig_id(p.name) and (p / _LOCK).exists()}
     if rig is None:
         return stores
     if rig not in stores:
-        raise LowgError(f"{runs_dir / rig}: no runs of rig {rig} (rigs with runs here: "
-                        f"{', '.join(stores) or 'none'})")
+        raise StoreError(f"{runs_dir / rig}: no runs of rig {rig} (rigs with runs here: "
+                         f"{', '.join(stores) or 'none'})")
     return {rig: stores[rig]}
 
 
@@ -337,8 +337,8 @@ def rollback(runs_dir: str | Path, rig: str | None = None) -> tuple[str, str, st
     id, the run rolled back from, the run whose table is deployed now)."""
     stores = rig_stores(runs_dir, rig)
     if len(stores) != 1:
-        raise LowgError(f"{runs_dir}: holds the runs of rigs {', '.join(stores) or 'none'}: "
-                        "name one with --rig")
+        raise StoreError(f"{runs_dir}: holds the runs of rigs {', '.join(stores) or 'none'}: "
+                         "name one with --rig")
     (rig_id, store), = stores.items()
     with open_runs(store, rig_id) as runs:
         for line in runs.recovered:

@@ -41,7 +41,15 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from lowg.core.atomic import writing
-from lowg.core.errors import ExitStatus, LowgError, WriteError, cannot_write, shown, write_error
+from lowg.core.errors import (
+    DocumentError,
+    ExitStatus,
+    LowgError,
+    WriteError,
+    cannot_write,
+    shown,
+    write_error,
+)
 from lowg.core.ids import is_run_id
 from lowg.core.jsonio import read_json, write_json
 from lowg.identify.result import read_identified
@@ -52,7 +60,7 @@ from .outputs import out_folder
 from .review import harmonic_amplitudes, identified_values, load_values
 
 __all__ = ["DEPLOYED_FORMAT", "EXIT_STATUS", "KILL_ENV", "MARK", "RUN_FORMAT", "TABLE_FILES",
-           "Runs", "RunsBusyError", "deployed_run", "deployment_mark", "history_row",
+           "Runs", "RunsBusyError", "StoreError", "deployed_run", "deployment_mark", "history_row",
            "judged_peaks", "kill_point", "open_runs", "read_history", "read_run", "verdict_status"]
 
 RUN_FORMAT = "lowg-run/1"
@@ -81,7 +89,12 @@ _JSON = ("rolled_back", "parameters", "loads", "harmonics", "metrics")  # stored
 _OBJECTS = ("parameters", "loads", "metrics")  # JSON objects; rolled_back, harmonics: or null
 
 
-class RunsBusyError(LowgError, RuntimeError):
+class StoreError(LowgError):
+    """A runs folder cannot do what is asked: another rig's, a deployment the history does
+    not record or whose files are not the table's, nothing to roll back to (exit 2)."""
+
+
+class RunsBusyError(StoreError, RuntimeError):
     """Another nightly holds the runs folder (exit 75, EX_TEMPFAIL: try again later)."""
 
     exit_code = ExitStatus.BUSY
@@ -97,21 +110,21 @@ def kill_point(step: str) -> None:
 
 
 def read_run(path: Path) -> dict:
-    """A run folder's run.json (lowg-run/1), checked; a LowgError naming file and key."""
+    """A run folder's run.json (lowg-run/1), checked; a DocumentError naming file and key."""
     doc = read_json(path)
     if not isinstance(doc, dict) or doc.get("format") != RUN_FORMAT:
-        raise LowgError(f"{path}: not a {RUN_FORMAT} file")
+        raise DocumentError(f"{path}: not a {RUN_FORMAT} file")
     verdict = doc.get("verdict")
     if not (isinstance(verdict, dict) and all(isinstance(verdict.get(k), bool)
                                               for k in ("passed", "deployed"))):
-        raise LowgError(f"{path}: verdict has no true/false passed and deployed")
+        raise DocumentError(f"{path}: verdict has no true/false passed and deployed")
     if verdict.get("status", "passed") not in EXIT_STATUS:
-        raise LowgError(f"{path}: verdict.status {verdict['status']!r} is not one of "
-                        f"{', '.join(EXIT_STATUS)}")
+        raise DocumentError(f"{path}: verdict.status {verdict['status']!r} is not one of "
+                            f"{', '.join(EXIT_STATUS)}")
     if not isinstance(verdict.get("rolled_back", {}), dict | None):
-        raise LowgError(f"{path}: verdict.rolled_back is not an object or null")
+        raise DocumentError(f"{path}: verdict.rolled_back is not an object or null")
     if not isinstance(doc.get("created_at"), str):
-        raise LowgError(f"{path}: created_at is not a time")
+        raise DocumentError(f"{path}: created_at is not a time")
     return doc
 
 
@@ -143,8 +156,8 @@ def _judged_peaks(path: Path) -> dict[str, float | None]:
             raise TypeError
         return judged_peaks(doc)
     except (KeyError, TypeError, ValueError):
-        raise LowgError(f"{path}: not a {' or '.join(VALIDATION_FORMATS)} file with judged "
-                        "cases") from None
+        raise DocumentError(f"{path}: not a {' or '.join(VALIDATION_FORMATS)} file with judged "
+                            "cases") from None
 
 
 def history_row(folder: Path, *, deployed: bool | None = None) -> dict:
@@ -192,10 +205,10 @@ def read_history(runs_dir: Path) -> list[dict]:
         out = [{k: (json.loads(v) if k in _JSON else bool(v) if k in _FLAGS else v)
                 for k, v in zip(_COLUMNS, r, strict=True)} for r in rows]
     except (sqlite3.Error, ValueError, TypeError) as exc:
-        raise LowgError(f"{db}: damaged ({exc})") from None
+        raise DocumentError(f"{db}: damaged ({exc})") from None
     problem = next(filter(None, map(_row_problem, out)), None)
     if problem:
-        raise LowgError(f"{db}: damaged ({problem})")
+        raise DocumentError(f"{db}: damaged ({problem})")
     return out
 
 
@@ -293,16 +306,16 @@ class Runs:
         back from, the run whose table is deployed now); SIGINT waits until the end."""
         current = self._deployed_run()
         if current is None or not self.link.exists():
-            raise LowgError(f"{self.link}: no table deployed by lowg here, nothing to roll "
-                            "back")
+            raise StoreError(f"{self.link}: no table deployed by lowg here, nothing to roll "
+                             "back")
         chain = self._deployed_chain()
         if current not in chain:
-            raise LowgError(f"{self.link} points to the table of {current}, which the history "
-                            "does not record as deployed")
+            raise StoreError(f"{self.link} points to the table of {current}, which the history "
+                             "does not record as deployed")
         before = chain[:chain.index(current)]
         if not before:
-            raise LowgError(f"{self.path}: no table was deployed before that of {current}: "
-                            "nothing to roll back to")
+            raise StoreError(f"{self.path}: no table was deployed before that of {current}: "
+                             "nothing to roll back to")
         run = read_run(self.path / current / "run.json")
         target = self._table_of(before[-1])
         with _sigint_deferred():
@@ -331,12 +344,12 @@ class Runs:
                                 ("run_id", run["run_id"], "its run's"),
                                 ("content_sha256", validated, "the table its run validated")):
             if table[key] != want:
-                raise LowgError(f"{folder / 'gains.json'}: {key} {table[key]!r} is not "
-                                f"{want!r}, {what}")
+                raise StoreError(f"{folder / 'gains.json'}: {key} {table[key]!r} is not "
+                                 f"{want!r}, {what}")
         for name in TABLE_FILES[1:]:
             if table["content_sha256"] not in (folder / name).read_text(errors="replace"):
-                raise LowgError(f"{folder / name}: not made from the table's gains.json "
-                                f"(content_sha256 {table['content_sha256'][:12]}... absent)")
+                raise StoreError(f"{folder / name}: not made from the table's gains.json "
+                                 f"(content_sha256 {table['content_sha256'][:12]}... absent)")
         return table
 
     def _table_of(self, run_id: str) -> Path:
@@ -350,8 +363,8 @@ class Runs:
         if target.is_dir():
             table = self._checked_table(target, run)
             if read_json(target / MARK) != deployment_mark(run, table):
-                raise LowgError(f"{target / MARK}: does not say that {run_id} let this table "
-                                "through")
+                raise StoreError(f"{target / MARK}: does not say that {run_id} let this table "
+                                 "through")
             return target
         return self._copy_table(self.path / run_id)
 
@@ -366,8 +379,8 @@ class Runs:
         if not (ok and mark.get("format") == DEPLOYED_FORMAT and mark.get("run_id") == run_id
                 and mark.get("rig_id") == self.rig_id and mark["verdict"].get("passed") is True
                 and mark.get("content_sha256") == table["content_sha256"]):
-            raise LowgError(f"{target / MARK}: does not say that {run_id} let this table "
-                            "through (its run folder is gone: the mark is all there is)")
+            raise StoreError(f"{target / MARK}: does not say that {run_id} let this table "
+                             "through (its run folder is gone: the mark is all there is)")
         return target
 
     def _copy_table(self, folder: Path) -> Path:
@@ -451,8 +464,8 @@ class Runs:
         for path, what in said:
             other = _rig_named(path)
             if other is not None and other != self.rig_id:
-                raise LowgError(f"{self.path}: the runs folder of rig {other} ({what}), not of "
-                                f"rig {self.rig_id}: a runs folder serves one rig")
+                raise StoreError(f"{self.path}: the runs folder of rig {other} ({what}), not of "
+                                 f"rig {self.rig_id}: a runs folder serves one rig")
             if other is not None:
                 return
 
@@ -666,7 +679,7 @@ def open_runs(path: str | Path, rig_id: str) -> Iterator[Runs]:
         except OSError as exc:
             if cannot_write(exc):
                 raise
-            raise LowgError(f"{path}: cannot be made ({exc.strerror})") from None
+            raise StoreError(f"{path}: cannot be made ({exc.strerror})") from None
         with _locked(path / "nightly.lock"):
             runs._refuse_another_rig()
             runs._recover()

@@ -7,7 +7,7 @@ plotly.js is one copy per runs folder, ``RUNS/assets/plotly-<version>.min.js`` b
 run folders, referenced relatively (the page still opens offline); ``standalone=True``
 writes ``run_dir/report-standalone.html`` with plotly.js inside, one file to mail. Any piece
 that is absent (a file, or a null in a document) is shown as "not available"; a damaged
-one (not strict JSON, another format, a truncated traces.npz) is a LowgError naming the
+one (not strict JSON, another format, a truncated traces.npz) is a DocumentError naming the
 file.
 """
 
@@ -24,7 +24,7 @@ from plotly.offline import get_plotlyjs, get_plotlyjs_version
 from plotly.subplots import make_subplots
 
 from lowg.core.atomic import atomic_write
-from lowg.core.errors import LowgError
+from lowg.core.errors import DocumentError
 from lowg.core.jsonio import read_json
 from lowg.identify.result import FORMATS_READ
 from lowg.tune.table import read_gains
@@ -343,7 +343,7 @@ class _Report:
 
     def npz(self, *keys: str) -> tuple[np.ndarray, ...] | None:
         """Arrays of validate/traces.npz by key; None if the file or a key is absent, a
-        LowgError naming it if it is damaged."""
+        DocumentError naming it if it is damaged."""
         path = self.dir / "validate" / "traces.npz"
         if not path.is_file():
             return None
@@ -557,22 +557,22 @@ class _Report:
 
 @contextlib.contextmanager
 def _traces(path: Path) -> Iterator[np.lib.npyio.NpzFile]:
-    """validate/traces.npz open; a LowgError naming it if it is damaged."""
+    """validate/traces.npz open; a DocumentError naming it if it is damaged."""
     try:
         with np.load(path, allow_pickle=False) as npz:
             yield npz
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise LowgError(f"{path}: cannot be read as validation traces ({exc})") from None
+        raise DocumentError(f"{path}: cannot be read as validation traces ({exc})") from None
 
 
 def _json(path: Path, formats: tuple[str, ...] = ()):
     """A strict JSON object's content (of one of ``formats`` when given); None if the file
-    is absent, a LowgError naming it if it is damaged."""
+    is absent, a DocumentError naming it if it is damaged."""
     if not path.is_file():
         return None
     doc = read_json(path)
     if not isinstance(doc, dict) or (formats and doc.get("format") not in formats):
-        raise LowgError(f"{path}: not a {' or '.join(formats) or 'JSON object'} file")
+        raise DocumentError(f"{path}: not a {' or '.join(formats) or 'JSON object'} file")
     return doc
 
 

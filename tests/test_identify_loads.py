@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from test_identify import TOLERANCES
 
+from lowg.core.errors import DocumentError
 from lowg.identify import identify, rig_with
 from lowg.identify.result import Estimate, check_identified, describe_plant, model_parameters
 from lowg.pipeline.config import load_config
 from lowg.recording import read_recording
 from lowg.reports.validate import _draws
-from lowg.rig import LowgError
 from lowg.rig.experiments import EPOCH_NS, simulate_experiment
 
 pytestmark = pytest.mark.slow  # end to end (scripts/test -m 'not slow': the quick loop)
@@ -299,7 +299,7 @@ def test_a_damaged_identified_file_is_named_with_its_key(three_loads, tmp_path, 
     change(doc)
     path = tmp_path / "identified.json"
     path.write_text(json.dumps(doc))
-    with pytest.raises(LowgError, match="^" + str(path).replace("/", r"\/") + ": "
+    with pytest.raises(DocumentError, match="^" + str(path).replace("/", r"\/") + ": "
                        + message.replace("[", r"\[").replace("{", r"\{")):
         read_identified(path)
 

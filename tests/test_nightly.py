@@ -18,8 +18,7 @@ import pytest
 from lowg.pipeline.config import load_config
 from lowg.pipeline.nightly import run_nightly
 from lowg.pipeline.runs import MARK, TABLE_FILES, open_runs, read_history
-from lowg.recording import read_topics, write_recording
-from lowg.rig import LowgError
+from lowg.recording import RecordingError, read_topics, write_recording
 
 pytestmark = pytest.mark.slow  # end to end (scripts/test -m 'not slow': the quick loop)
 
@@ -161,7 +160,7 @@ def test_an_unreadable_recording_is_named_and_left_out(first, small, tmp_path, c
     assert warnings[0].startswith(f"lowg: warning: {logs / 'broken.mcap'}: left out: ")
     for p in logs.glob("*_30kg.mcap"):
         p.write_bytes(b"\x89MCAP0\r\n truncated")
-    with pytest.raises(LowgError, match=r"none of the 5 recordings can be read"):
+    with pytest.raises(RecordingError, match=r"none of the 5 recordings can be read"):
         run_nightly(tmp_path / "runs", logs=logs, overrides=small)
     # The bad-input night is kept as .failed, its log ending with the error (issue 15,
     # item 9); nothing is left .partial.

@@ -13,6 +13,7 @@ import time
 import pytest
 from checks import proc_stat
 
+from lowg.core.errors import UsageError
 from lowg.pipeline.progress import FleetBar, TaskBar
 from lowg.tune.parallel import Task, TaskError, Workers
 
@@ -53,11 +54,11 @@ def test_an_unreachable_scheduler_is_one_clear_error():
     with socket.socket() as s:  # a port nothing listens on: one the system just gave back
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    with pytest.raises(Exception, match=rf"cannot reach the Dask scheduler at "
-                                        rf"'tcp://127.0.0.1:{port}'") as info, \
+    with pytest.raises(Exception, match=rf"^--scheduler tcp://127.0.0.1:{port}: cannot reach "
+                                        r"the Dask scheduler there \(") as info, \
             Workers(1, scheduler=f"tcp://127.0.0.1:{port}"):
         pass
-    assert info.type.__name__ == "LowgError"
+    assert info.type is UsageError
 
 
 def _draw(quiet: bool, stream) -> None:

@@ -21,9 +21,16 @@ from test_identify import DAY, TOLERANCES
 from lowg.pipeline.config import DEFAULT_RIG_CONFIG, load_config
 from lowg.pipeline.nightly import run_nightly
 from lowg.pipeline.rigs import _drain, _side_by_side, run_rigs
-from lowg.pipeline.runs import KILL_ENV, MARK, TABLE_FILES, history_row, open_runs, read_history
+from lowg.pipeline.runs import (
+    KILL_ENV,
+    MARK,
+    TABLE_FILES,
+    StoreError,
+    history_row,
+    open_runs,
+    read_history,
+)
 from lowg.recording import read_recording
-from lowg.rig import LowgError
 from lowg.rig.experiments import EPOCH_NS, simulate_experiment
 from lowg.tune.parallel import Workers
 
@@ -381,7 +388,7 @@ def test_a_runs_folder_serves_one_rig(lab, tmp_path):
     runs = tmp_path / "C-2"
     shutil.copytree(tmp / "runs" / "B-7", runs, symlinks=True)
     before = _tree(runs)
-    with pytest.raises(LowgError, match=f"^{runs}: the runs folder of rig B-7 \\(its deployed "
+    with pytest.raises(StoreError, match=f"^{runs}: the runs folder of rig B-7 \\(its deployed "
                                         "table\\), not of rig C-2: a runs folder serves one rig$"):
         run_nightly(runs, logs=tmp / "day", recordings=sorted((tmp / "day").glob("C-2_*")),
                     config=tmp / "configs" / "C-2.toml")

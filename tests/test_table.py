@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from lowg.core.errors import LowgError
+from lowg.core.errors import DocumentError
 from lowg.tune.export import write_gains
 from lowg.tune.table import CONTENT_KEYS, GainsError, content_sha256, read_gains
 from lowg.tune.table import ROW_UNITS as COLUMNS
@@ -138,8 +138,8 @@ def test_a_table_that_is_not_strict_json_is_refused(table, tmp_path):
     text = table[0].read_text()
     path = tmp_path / "gains.json"
     path.write_text(text.replace(f"{table[1]['rows'][0]['eta_p']!r}", "NaN", 1))
-    with pytest.raises(LowgError, match=r"cannot be read as JSON \(NaN is not a "):
+    with pytest.raises(DocumentError, match=r"cannot be read as JSON \(NaN is not a "):
         read_gains(path)
     path.write_text(text[: len(text) // 2])
-    with pytest.raises(LowgError, match=r"cannot be read as JSON"):
+    with pytest.raises(DocumentError, match=r"cannot be read as JSON"):
         read_gains(path)

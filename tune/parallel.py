@@ -36,7 +36,7 @@ import numba
 from joblib.externals.loky import ProcessPoolExecutor
 from joblib.externals.loky.process_executor import ShutdownExecutorError
 
-from lowg.core.errors import ExitStatus, LowgError
+from lowg.core.errors import ExitStatus, LowgError, UsageError
 
 __all__ = ["Progress", "Task", "TaskError", "Workers"]
 
@@ -118,8 +118,8 @@ class Workers:
             try:
                 self._client = Client(self.scheduler, timeout="10s")
             except (OSError, ValueError, TypeError) as exc:
-                raise LowgError(f"cannot reach the Dask scheduler at {self.scheduler!r}: "
-                                f"{exc}") from None
+                raise UsageError(f"--scheduler {self.scheduler}: cannot reach the Dask "
+                                 f"scheduler there ({exc})") from None
             self.n_jobs = max(1, sum(w["nthreads"] for w in
                                      self._client.scheduler_info()["workers"].values()))
         return self

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lowg.core.errors import LowgError, shown
+from lowg.core.errors import DocumentError, LowgError, shown
 from lowg.core.ids import RIG_ID_RULE, is_rig_id, is_run_id
 from lowg.core.jsonio import is_number, read_json
 from lowg.rig import Controller, FeedForward, LearningSettings, LoopParams, PIDGains, RBFNet
@@ -197,7 +197,7 @@ def controller_of_row(doc: Mapping, row: Mapping[str, float]) -> Controller:
 MAX_ROWS = 100  # loads in one table ([tune] loads_kg): the firmware's golden vectors grow with it
 
 
-class GainsError(LowgError, ValueError):
+class GainsError(DocumentError):
     """A gain table that is not a complete, intact lowg-gains table (names file and key)."""
 
 

@@ -5,9 +5,9 @@ import enum
 import errno
 from collections.abc import Iterable
 
-__all__ = ["CANNOT_WRITE", "REFUSED", "SEVERITY", "ConfigError", "ExitStatus", "LowgError",
-           "RefusedWrite", "SimulationError", "WriteError", "cannot_write", "shown", "worst",
-           "write_error"]
+__all__ = ["CANNOT_WRITE", "REFUSED", "SEVERITY", "ConfigError", "DocumentError", "ExitStatus",
+           "LowgError", "RefusedWrite", "SimulationError", "UsageError", "WriteError",
+           "cannot_write", "shown", "worst", "write_error"]
 
 
 class ExitStatus(enum.IntEnum):
@@ -49,7 +49,19 @@ class ConfigError(LowgError, ValueError):
 
 
 class SimulationError(LowgError, ValueError):
-    """A simulation was asked for with inputs that do not fit together."""
+    """A simulation was asked for with inputs that do not fit together, or a controller
+    that must not diverge did."""
+
+
+class DocumentError(LowgError, ValueError):
+    """A document lowg reads (identified.json, gains.json, validation.json, run.json, the
+    history, the traces) is not valid JSON, not of its format, or damaged: the line names
+    the file and the key."""
+
+
+class UsageError(LowgError):
+    """A command's arguments do not fit together, or name a place lowg will not write (a
+    file where a folder goes, a folder that is not lowg's)."""
 
 
 class WriteError(LowgError):

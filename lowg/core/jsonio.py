@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from .atomic import atomic_write
-from .errors import LowgError
+from .errors import DocumentError
 
 __all__ = ["dumps", "is_number", "read_json", "write_json"]
 
@@ -44,9 +44,9 @@ def _reject(constant: str) -> float:
 
 
 def read_json(path: str | Path) -> Any:
-    """The strict JSON document in ``path``; a LowgError naming the file if it is not one."""
+    """The strict JSON document in ``path``; a DocumentError naming the file if it is not one."""
     path = Path(path)
     try:
         return json.loads(path.read_bytes(), parse_constant=_reject)
     except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise LowgError(f"{path}: cannot be read as JSON ({exc})") from None
+        raise DocumentError(f"{path}: cannot be read as JSON ({exc})") from None

@@ -13,8 +13,9 @@ from dataclasses import dataclass
 from importlib.resources import files
 from pathlib import Path
 
+from lowg.core.errors import UsageError
 from lowg.core.jsonio import dumps
-from lowg.rig import LowgError, RigConfig, ScenarioConfig, SensorModel, SimSettings
+from lowg.rig import RigConfig, ScenarioConfig, SensorModel, SimSettings
 
 from .golden import GoldenVector, golden_vectors, write_vector
 from .header import gains_header
@@ -45,7 +46,7 @@ def write_firmware(doc: dict, out: Path, *, rig: RigConfig, scenarios: ScenarioC
     out = Path(out)
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (
             (out / "gains.h").is_file() and (out / "lowg_controller.c").is_file()))):
-        raise LowgError(f"{out}: exists and is not a lowg firmware folder; not replaced")
+        raise UsageError(f"{out}: exists and is not a lowg firmware folder; not replaced")
     vectors = golden_vectors(doc, rig, scenarios, simulator, sensors, seed)
     tmp = out.parent / f".{out.name}.{os.getpid()}.tmp"
     old = out.parent / f".{out.name}.{os.getpid()}.old"

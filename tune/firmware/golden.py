@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from lowg.core.atomic import atomic_write
-from lowg.rig import LowgError, RigConfig, ScenarioConfig, SensorModel, SimSettings, simulate
+from lowg.rig import RigConfig, ScenarioConfig, SensorModel, SimSettings, SimulationError, simulate
 from lowg.rig.simulator import start_current_a
 
 from ..table import controller_of_row, loop_of, row_at
@@ -82,8 +82,8 @@ def golden_vectors(doc: Mapping, rig: RigConfig, scenarios: ScenarioConfig,
         for j, (i, p) in enumerate(zip(which, plants, strict=True)):
             mass, _, name = cases[i]
             if np.isfinite(r.diverged_at_s[j]):
-                raise LowgError(f"golden vector {name}: the table's controller diverged at "
-                                f"{r.diverged_at_s[j]:.3f} s on the configured plant")
+                raise SimulationError(f"golden vector {name}: the table's controller diverged at "
+                                      f"{r.diverged_at_s[j]:.3f} s on the configured plant")
             out[i] = GoldenVector(name, mass, p.motor.resistance_ohm * start_current_a(p, sc),
                                   min(round(sc.static_until_s / ts), len(r.time_s)),
                                   {s: r[s][j] for s in INPUTS + OUTPUTS})
