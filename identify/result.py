@@ -49,6 +49,12 @@ class Estimate:
             d["note"] = self.note
         return d
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "Estimate":
+        """An entry of identified.json's ``parameters`` (checked: :func:`check_identified`)."""
+        return cls(d["value"], tuple(d["ci95"]) if d.get("ci95") else None, d.get("unit", ""),
+                   d["identified"], tuple(d.get("sources", ())), d.get("note", ""))
+
     def covers(self, truth: float) -> bool:
         """Whether the interval holds ``truth``."""
         return self.ci95 is not None and self.ci95[0] <= truth <= self.ci95[1]
@@ -109,9 +115,27 @@ class IdentifiedRig:
                 "buffer": {"load_mass_kg": self.buffer_load_mass_kg},
                 "diagnostics": self.diagnostics}
 
+    @classmethod
+    def from_dict(cls, doc: dict) -> "IdentifiedRig":
+        """The typed document of a lowg-identified/1 or /2 dict (checked:
+        :func:`check_identified`; a /1 document has no loads and no load models)."""
+        def estimates(parameters: dict) -> dict[str, Estimate]:
+            return {k: Estimate.from_dict(v) for k, v in parameters.items()}
+        return cls(estimates(doc["parameters"]), tuple(doc.get("ripple_harmonics", ())),
+                   (doc.get("buffer") or {}).get("load_mass_kg"), doc.get("diagnostics", {}),
+                   doc.get("reference_load_mass_kg"),
+                   tuple((x["load_mass_kg"], estimates(x["parameters"]))
+                         for x in doc.get("loads", [])),
+                   doc.get("load_models", {}), doc.get("model_check"))
+
     def write(self, path: Path) -> Path:
         """Write identified.json atomically (strict JSON)."""
         return write_json(path, self.as_dict())
+
+    def at_load(self, mass_kg: float) -> dict[str, Estimate]:
+        """The estimates at a load of the day (its entry of ``loads``), else the document's
+        parameters (a load not seen, or a /1 document)."""
+        return next((p for m, p in self.loads if m == mass_kg), self.parameters)
 
 
 def _parameter_problem(entry) -> str | None:
@@ -209,60 +233,60 @@ def check_identified(doc, path: Path) -> dict:
     return doc
 
 
-def read_identified(path: Path) -> dict:
-    """A lowg-identified/1 or /2 document, checked; a DocumentError naming the file and key if
-    it is not one."""
+def read_identified(path: Path) -> IdentifiedRig:
+    """A lowg-identified/1 or /2 document, checked, as the typed document; a DocumentError
+    naming the file and key if it is not one."""
     path = Path(path)
-    return check_identified(read_json(path), path)
+    return IdentifiedRig.from_dict(check_identified(read_json(path), path))
 
 
-def model_parameters(doc: dict) -> dict[str, dict]:
+def model_parameters(doc: IdentifiedRig) -> dict[str, Estimate]:
     """The entries of a lowg-identified document that were identified, are parameters of
     the rig model (:data:`rig.parameters.PARAMETERS`; the ripple's std is a measurement and
     stays out, a name lowg does not know too), and that a rig can have (an older file's
     value or interval reaching to zero or below is left out, its configured value kept)."""
-    return {k: v for k, v in doc["parameters"].items()
-            if v.get("identified") and k in PARAMETER and PARAMETER[k].model and Estimate(
-                v["value"], tuple(v["ci95"]) if v.get("ci95") else None, v.get("unit", ""),
-                True).implausible(zero_allowed=PARAMETER[k].zero_allowed) is None}
+    return {k: e for k, e in doc.parameters.items()
+            if e.identified and k in PARAMETER and PARAMETER[k].model
+            and e.implausible(zero_allowed=PARAMETER[k].zero_allowed) is None}
 
 
-def rig_with(rig: RigConfig, doc: dict, values: dict[str, float] | None = None) -> RigConfig:
+def rig_with(rig: RigConfig, doc: IdentifiedRig, values: dict[str, float] | None = None
+             ) -> RigConfig:
     """The rig with a lowg-identified document's model parameters put in (or ``values``
     for them: a draw within the intervals), so that ``at_mass(m)`` is the plant of load m:
     the parameters fitted over several loads as load curves through their knots (a draw
     takes the same place in every knot's interval as in the reference load's), the
     stiffness of a single load carried by the spring model's slope."""
-    chosen = {k: v["value"] for k, v in model_parameters(doc).items()} | (values or {})
+    chosen = {k: e.value for k, e in model_parameters(doc).items()} | (values or {})
     curves = []
-    for name, model in doc.get("load_models", {}).items():
+    for name, model in doc.load_models.items():
         if model["kind"] == "pooled" or name not in chosen:
             continue
         knot_values = model["values"]
         if values and name in values and model["ci95"]:
-            lo, hi = doc["parameters"][name]["ci95"]
+            lo, hi = doc.parameters[name].ci95
             u = (values[name] - lo) / (hi - lo) if hi > lo else 0.5
             knot_values = [a + u * (b - a) for a, b in model["ci95"]]
         curves.append(LoadCurve(name, tuple(model["knots_kg"]), tuple(knot_values),
                                 model.get("outside_slope_per_kg", 0.0)))
     stiffness = chosen.pop("buffer.stiffness_n_per_rad", None)
-    load_kg = (doc.get("buffer") or {}).get("load_mass_kg")
+    load_kg = doc.buffer_load_mass_kg
     if stiffness is not None and load_kg is not None \
             and not any(c.name == "buffer.stiffness_n_per_rad" for c in curves):
         curves.append(LoadCurve("buffer.stiffness_n_per_rad", (load_kg,), (stiffness,),
                                 rig.spring_slope_n_per_rad_per_kg))
-    return rig.with_identified(chosen, tuple(doc.get("ripple_harmonics", ())), tuple(curves))
+    return rig.with_identified(chosen, doc.ripple_harmonics, tuple(curves))
 
 
-def describe_plant(rig: RigConfig, doc: dict, mass_kg: float) -> list[dict]:
+def describe_plant(rig: RigConfig, doc: IdentifiedRig, mass_kg: float) -> list[dict]:
     """The plant of load ``mass_kg`` from ``rig_with(rig, doc)``: each model parameter's
     value (SI, its unit) and where it came from (for the report's table of per-row plants)."""
     p = rig.at_mass(mass_kg)
     values = {q.name: q.of(p) for q in PARAMETERS if q.model}
     identified = model_parameters(doc)
     curves = {c.name: c for c in rig.load_curves}
-    loads = [x["load_mass_kg"] for x in doc.get("loads", [])]
-    kinds = {k: m["kind"].replace("_", "-") for k, m in doc.get("load_models", {}).items()}
+    loads = [m for m, _ in doc.loads]
+    kinds = {k: m["kind"].replace("_", "-") for k, m in doc.load_models.items()}
     rows = []
     for name, value in values.items():
         if name in curves:
@@ -279,7 +303,7 @@ def describe_plant(rig: RigConfig, doc: dict, mass_kg: float) -> list[dict]:
     return rows
 
 
-def relative_half_widths(doc: dict | None) -> dict[str, float]:
+def relative_half_widths(doc: IdentifiedRig | None) -> dict[str, float]:
     """The widest identified 95 % interval, as a fraction of its value, of the friction terms
     and of the buffer damping (``rig.stress`` widens its spreads to them)."""
     out = {q.spread: 0.0 for q in PARAMETERS if q.spread}
@@ -287,7 +311,7 @@ def relative_half_widths(doc: dict | None) -> dict[str, float]:
         return out
     for name, entry in model_parameters(doc).items():
         group = PARAMETER[name].spread
-        if group and entry.get("ci95") and entry["value"]:
-            lo, hi = entry["ci95"]
-            out[group] = max(out[group], (hi - lo) / 2 / abs(entry["value"]))
+        if group and entry.ci95 and entry.value:
+            lo, hi = entry.ci95
+            out[group] = max(out[group], (hi - lo) / 2 / abs(entry.value))
     return out

@@ -192,10 +192,10 @@ def identify(recs: list[Recording], rig: RigConfig, s: IdentifySettings,
                            load_models={m.name: m.as_dict() for m in models if m.groups})
     if simulator is not None:
         def refit(others: list[Recording]) -> RigConfig:
-            return rig_with(rig, identify(others, rig, s)[0].as_dict())
+            return rig_with(rig, identify(others, rig, s)[0])
 
         check, fit_data["model_check"] = check_model(
-            recs, rig_with(rig, result.as_dict()), rig, simulator, s.check, refit)
+            recs, rig_with(rig, result), rig, simulator, s.check, refit)
         result = dataclasses.replace(result, model_check=check)
     return result, fit_data
 

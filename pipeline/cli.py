@@ -284,13 +284,13 @@ def _rig_told(night) -> None:
         return
     doc = read_run(night.run / "run.json")
     v = doc["verdict"]
-    params = read_identified(night.run / "identify" / "identified.json")["parameters"]
+    params = read_identified(night.run / "identify" / "identified.json").parameters
     for failure in v["failures"]:
         print(f"  FAILED {failure}")
     for line in v.get("reach", []):
         print(f"  reach {line}")
     for name in v["unidentified"]:
-        note = params[name].get("note") or "no reason given"
+        note = params[name].note or "no reason given"
         print(f"  {name}: {note if 'not identified' in note else 'not identified: ' + note}")
     for line in v.get("drift", []):
         print(f"  drift{' (accepted)' if v.get('accepted_drift') else ''}: {line}")

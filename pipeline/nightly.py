@@ -33,7 +33,7 @@ import numpy as np
 from lowg.core.atomic import atomic_write
 from lowg.core.errors import LowgError, cannot_write, write_error
 from lowg.core.jsonio import write_json
-from lowg.identify.result import describe_plant, read_identified, rig_with
+from lowg.identify.result import IdentifiedRig, describe_plant, read_identified, rig_with
 from lowg.identify.run import IdentifyError, identify, write_outputs
 from lowg.recording import RecordingError, content_sha256, find_recordings, read_recording
 from lowg.reports.validate import reach_lines
@@ -177,7 +177,7 @@ def _identify_day(cfg: LowgConfig, recs: list, inputs: list[dict], log: logging.
     return result, fit_data
 
 
-def _context(cfg: LowgConfig, runs: Runs, work: Path, now: dict, identified: dict,
+def _context(cfg: LowgConfig, runs: Runs, work: Path, now: dict, identified: IdentifiedRig,
              plants: list[dict], log: logging.Logger) -> list[dict]:
     """Write context.json, what the report shows beside tonight's run (``now``: its
     history entry; ``plants``: each row's plant, ``identify.result.describe_plant``);
@@ -192,9 +192,10 @@ def _context(cfg: LowgConfig, runs: Runs, work: Path, now: dict, identified: dic
              "ci95": _intervals(_earlier(runs.path / h["folder"] / "identify" /
                                          "identified.json", read_identified, log))}
             for h in history]
+    before = _earlier(previous, read_identified, log)
     write_json(work / "context.json", {
         "history": [*past, now],
-        "previous_identified": _earlier(previous, read_identified, log),
+        "previous_identified": None if before is None else before.as_dict(),
         "deployed_before": runs.deployed_table,
         "drift": flags, "plants": plants})
     return flags
@@ -246,10 +247,11 @@ def _provenance(cfg: LowgConfig, work: Path, req: _Request) -> dict:
             "source_revision": _source_revision(), "seed": cfg.tune.seed, "seeds": seeds}
 
 
-def _intervals(identified: dict | None) -> dict[str, list[float]]:
+def _intervals(identified: IdentifiedRig | None) -> dict[str, list[float]]:
     """The 95 % intervals of the identified values (none of a run whose file is gone)."""
-    return {k: v["ci95"] for k, v in (identified or {"parameters": {}})["parameters"].items()
-            if v.get("identified") and v.get("ci95")}
+    return {} if identified is None else {k: list(e.ci95) for k, e in
+                                          identified.parameters.items()
+                                          if e.identified and e.ci95}
 
 
 class _LogFile(logging.FileHandler):
@@ -340,7 +342,8 @@ def _identify_stage(cfg: LowgConfig, work: Path, req: _Request, log: logging.Log
     return read_identified(work / "identify" / "identified.json"), inputs
 
 
-def _verdict(validation: dict, identified: dict, flags: list[dict], accept_drift: bool) -> dict:
+def _verdict(validation: dict, identified: IdentifiedRig, flags: list[dict],
+             accept_drift: bool) -> dict:
     """run.json's verdict: validation first, then the review gates (drift, accepted or
     not, and the identified model's check)."""
     check = model_check_failures(identified)
@@ -352,8 +355,8 @@ def _verdict(validation: dict, identified: dict, flags: list[dict], accept_drift
     return {"status": status, "passed": bool(validation["passed"]),
             "deployed": False,  # until it is (Runs.commit)
             "failures": validation["failures"], "reach": reach_lines(validation),
-            "unidentified": sorted(k for k, v in identified["parameters"].items()
-                                   if not v.get("identified")),
+            "unidentified": sorted(k for k, e in identified.parameters.items()
+                                   if not e.identified),
             "drift": lines, "accepted_drift": accepted, "review": review}
 
 

@@ -18,6 +18,7 @@ compared with itself from then on).
 
 import statistics
 
+from lowg.identify.result import IdentifiedRig
 from lowg.rig.parameters import PARAMETERS
 
 __all__ = ["drift", "drift_line", "harmonic_amplitudes", "identified_values", "load_values",
@@ -30,27 +31,26 @@ __all__ = ["drift", "drift_line", "harmonic_amplitudes", "identified_values", "l
 WATCHED = {p.name: p for p in PARAMETERS if p.model}
 
 
-def identified_values(identified: dict) -> dict[str, float]:
+def identified_values(identified: IdentifiedRig) -> dict[str, float]:
     """The values a lowg-identified document identified, by parameter name (at the
     reference load for the load-dependent ones)."""
-    return {k: v["value"] for k, v in identified["parameters"].items() if v.get("identified")}
+    return {k: e.value for k, e in identified.parameters.items() if e.identified}
 
 
-def load_values(identified: dict) -> dict[str, dict[str, float]]:
+def load_values(identified: IdentifiedRig) -> dict[str, dict[str, float]]:
     """Each load's identified values, ``{"<kg>": {name: value}}`` (``loads`` of a
     lowg-identified/2 document; a /1 document of one load has none)."""
-    return {f"{load['load_mass_kg']:g}": {k: v["value"] for k, v in load["parameters"].items()
-                                           if v.get("identified")}
-            for load in identified.get("loads", [])}
+    return {f"{mass:g}": {k: e.value for k, e in params.items() if e.identified}
+            for mass, params in identified.loads}
 
 
-def harmonic_amplitudes(identified: dict) -> dict[str, float] | None:
+def harmonic_amplitudes(identified: IdentifiedRig) -> dict[str, float] | None:
     """The ripple's harmonics, ``{"<order>": amplitude N m}``; None when the day could not
     resolve harmonics (its ripple power has no interval: the sliding spanned under the two
     drum revolutions that tell an angle-locked ripple from friction, docs/identify.md)."""
-    found = {str(h["order"]): h["amplitude_nm"] for h in identified.get("ripple_harmonics", [])}
-    power = identified["parameters"].get("ripple.noise_power") or {}
-    resolved = bool(found) or bool(power.get("identified") and power.get("ci95"))
+    found = {str(h["order"]): h["amplitude_nm"] for h in identified.ripple_harmonics}
+    power = identified.parameters.get("ripple.noise_power")
+    resolved = bool(found) or bool(power and power.identified and power.ci95)
     return found if resolved else None
 
 
@@ -96,7 +96,7 @@ def _harmonic_flags(now: dict[str, float], window: list[dict], fraction: float,
     return flags
 
 
-def drift(identified: dict, history: list[dict], fraction: float, n_runs: int,
+def drift(identified: IdentifiedRig, history: list[dict], fraction: float, n_runs: int,
           harmonic_floor_nm: float) -> list[dict]:
     """The drift flags of tonight's identified rig against its reference runs (history rows
     of :func:`pipeline.runs.history_row`): ``parameter``, ``load_kg`` (None: not a per-load
@@ -132,11 +132,11 @@ def drift_line(flag: dict) -> str:
             f"{'s' if flag['runs'] > 1 else ''} (threshold {flag['threshold']:.0%})")
 
 
-def model_check_failures(identified: dict) -> list[str]:
+def model_check_failures(identified: IdentifiedRig) -> list[str]:
     """Why the identified model's check on held-out recordings failed (identified.json
     ``model_check``: ``passed`` false, its ``failures`` if it lists them); [] when it passed
     or the document has no check."""
-    check = identified.get("model_check")
+    check = identified.model_check
     if not isinstance(check, dict) or check.get("passed") is not False:
         return []
     reasons = [r for r in check.get("failures", []) if isinstance(r, str)]

@@ -8,7 +8,7 @@ provenance, the lines on the terminal) stays with it.
 from collections.abc import Sequence
 from pathlib import Path
 
-from lowg.identify.result import relative_half_widths
+from lowg.identify.result import IdentifiedRig, relative_half_widths
 from lowg.reports.validate import validate_gains
 from lowg.rig import RigConfig
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
@@ -35,7 +35,7 @@ def simulate_day(cfg: LowgConfig, day: Path, masses_kg: Sequence[float], *, seed
             for k, (m, e) in enumerate(order)]
 
 
-def tune(cfg: LowgConfig, rig: RigConfig, identified: dict | None, *, workers: Workers,
+def tune(cfg: LowgConfig, rig: RigConfig, identified: IdentifiedRig | None, *, workers: Workers,
          progress: Progress | None = None, memo: dict | None = None) -> GainSchedule:
     """The gain schedule of ``rig`` (the configured rig, with ``identified``'s values where
     there are some: its stress set widened by their intervals), the tasks on ``workers``;
@@ -53,7 +53,7 @@ def read_table(cfg: LowgConfig, path: Path) -> dict:
                       sample_time_s=cfg.controller.sample_time_s)
 
 
-def validate(cfg: LowgConfig, gains: dict, rig: RigConfig, identified: dict | None,
+def validate(cfg: LowgConfig, gains: dict, rig: RigConfig, identified: IdentifiedRig | None,
              memo: dict | None = None) -> tuple[dict, dict]:
     """The validation document of ``gains`` on ``rig`` and its traces
     (:func:`reports.validate.validate_gains`; ``memo``: the tuner's judged figures)."""

@@ -2,6 +2,7 @@
 the adaptation's effect, robustness, each row's plant, the identified parameters, the gain
 table against the deployed one."""
 
+from lowg.identify.result import IdentifiedRig
 from lowg.tune.objective import Objective
 
 from ._cells import DIVERGED, NA, change, e, interval, metric, num, pct, settle, table, text
@@ -190,18 +191,19 @@ def plants_table(plants: list[dict] | None) -> str:
             + table(["parameter", *(f"{r['mass_kg']:g} kg" for r in plants)], rows))
 
 
-def parameters_table(identified: dict | None, context: dict) -> str:
-    params = (identified or {}).get("parameters")
+def parameters_table(identified: IdentifiedRig | None, previous: IdentifiedRig | None) -> str:
+    """Tonight's identified values beside the last passed run's (``previous``)."""
+    params = identified.parameters if identified else None
     if not params:
         return NA
-    prev = ((context.get("previous_identified") or {}).get("parameters")) or {}
+    prev = previous.parameters if previous else {}
     rows = []
     for name, p in params.items():
-        q = prev.get(name) or {}
-        note = ("yes", "") if p.get("identified") else (f"no: {p.get('note', '')}", "fail note")
-        rows.append([name, num(p.get("value")), interval(p.get("ci95")), p.get("unit", ""),
-                     note, num(q.get("value")), interval(q.get("ci95")),
-                     change(p.get("value"), q.get("value"))])
+        q = prev.get(name)
+        was, was_ci = (q.value, q.ci95) if q else (None, None)
+        note = ("yes", "") if p.identified else (f"no: {p.note}", "fail note")
+        rows.append([name, num(p.value), interval(p.ci95), p.unit, note, num(was),
+                     interval(was_ci), change(p.value, was)])
     intro = ("<p>Beside the last passed run's values.</p>" if prev else
              "<p>Previous run's values: not available.</p>")
     return intro + "\n" + table(["parameter", "value", "95 % interval", "unit", "identified",

@@ -26,7 +26,7 @@ from plotly.subplots import make_subplots
 from lowg.core.atomic import atomic_write
 from lowg.core.errors import DocumentError
 from lowg.core.jsonio import read_json
-from lowg.identify.result import FORMATS_READ
+from lowg.identify.result import IdentifiedRig, check_identified, read_identified
 from lowg.tune.table import read_gains
 
 from . import details
@@ -149,10 +149,14 @@ class _Report:
         self.run = _json(run_dir / "run.json", ("lowg-run/1",)) or {}
         self.validation = _json(run_dir / "validate" / "validation.json",
                                 VALIDATION_FORMATS)
-        self.identified = _json(run_dir / "identify" / "identified.json", FORMATS_READ)
+        identified = run_dir / "identify" / "identified.json"
+        self.identified = read_identified(identified) if identified.is_file() else None
         gains = run_dir / "tune" / "gains.json"  # through the one reader: intact or refused
         self.gains = read_gains(gains) if gains.is_file() else None
         self.context = _json(run_dir / "context.json") or {}
+        before = self.context.get("previous_identified")  # the last passed run's
+        self.previous = None if before is None else IdentifiedRig.from_dict(
+            check_identified(before, run_dir / "context.json: previous_identified"))
         self.cases = self.traces()
         self.criteria = Limits.of(self.validation, self.cases)
 
@@ -190,7 +194,7 @@ class _Report:
             ("Needs review: what stopped the deployment", (v or {}).get("review"), None),
             ("Recordings left out", left_out, None),
             ("Runs folder: found and repaired", self.run.get("recovered"), None)))
-        changed = changes(self.gains, self.identified, self.context)
+        changed = changes(self.gains, self.identified, self.previous, self.context)
         return (f'{self.facts_line()}{verdict}<div class="first"><div>{reasons}</div><div>'
                 f'<h3 id="changes">What changed against the deployed table</h3>{changed}'
                 f"{notes}</div></div>\n"
@@ -372,7 +376,7 @@ class _Report:
 
     def ripple(self) -> str:
         df = _csv(self.dir / "identify" / "ripple_spectrum.csv")
-        harmonics = (self.identified or {}).get("ripple_harmonics")
+        harmonics = self.identified.ripple_harmonics if self.identified else None
         parts = [NA]
         if df is not None:
             df = df[df["frequency_hz"] > 0]  # a log axis has no 0 Hz
@@ -429,7 +433,7 @@ class _Report:
         return self.plot(fig, "buffer", 520)
 
     def model_check(self) -> str:
-        check = (self.identified or {}).get("model_check")
+        check = self.identified.model_check if self.identified else None
         df = _csv(self.dir / "identify" / "model_check.csv")
         if not check:
             return ('<p class="na">not available (identified.json has no model check: '
@@ -537,7 +541,7 @@ class _Report:
         return details.plants_table(self.context.get("plants"))
 
     def parameters(self) -> str:
-        return details.parameters_table(self.identified, self.context)
+        return details.parameters_table(self.identified, self.previous)
 
     def gain_table(self) -> str:
         return details.gain_table(self.gains, self.context.get("deployed_before"))
@@ -576,13 +580,10 @@ def _json(path: Path, formats: tuple[str, ...] = ()):
     return doc
 
 
-def _parameters_at(identified: dict | None, mass_kg: float) -> dict[str, float]:
-    """The identified (or kept) values at a load of the day: its entry of ``loads``, else
-    the document's parameters."""
-    doc = identified or {}
-    entry = next((x["parameters"] for x in doc.get("loads", [])
-                  if x["load_mass_kg"] == mass_kg), doc.get("parameters") or {})
-    return {k: v["value"] for k, v in entry.items() if v.get("value") is not None}
+def _parameters_at(identified: IdentifiedRig | None, mass_kg: float) -> dict[str, float]:
+    """The identified (or kept) values at a load of the day (IdentifiedRig.at_load)."""
+    entry = identified.at_load(mass_kg) if identified else {}
+    return {k: e.value for k, e in entry.items() if e.value is not None}
 
 
 def _friction_model(d: pd.DataFrame, values: dict[str, float]) -> tuple[list, list]:

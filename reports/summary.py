@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lowg.identify.result import IdentifiedRig
+
 from ._cells import DIVERGED, NA, e, metric, num, pct, settle, table
 from .validate import JUDGED
 
@@ -326,9 +328,11 @@ def _pair(tuned: dict, pid: dict, key: str) -> str:
     return f"{one(tuned)} / {one(pid)}"
 
 
-def changes(gains: dict | None, identified: dict | None, context: dict) -> str:
-    """What changed against the deployed table: gains, identified values, judged peaks,
-    each old -> new."""
+def changes(gains: dict | None, identified: IdentifiedRig | None,
+            previous: IdentifiedRig | None, context: dict) -> str:
+    """What changed against the deployed table: gains, identified values (``previous``: the
+    last passed run's document, where the history row has none), judged peaks, each
+    old -> new."""
     old = context.get("deployed_before")
     if not old:
         return "<p>No table was deployed before this run: nothing to compare.</p>"
@@ -358,7 +362,7 @@ def changes(gains: dict | None, identified: dict | None, context: dict) -> str:
         items.append("gains: none changed")
     history = context.get("history") or []
     then = next((h for h in history if h.get("run_id") == old.get("run_id")), None)
-    items += _identified_changes(identified, then, context.get("previous_identified"))
+    items += _identified_changes(identified, then, previous)
     now = history[-1] if history else None
     if then and now and then.get("metrics") and now.get("metrics"):
         by_load: dict[float, list[str]] = {}
@@ -380,27 +384,26 @@ def _peak(x) -> str:
     return DIVERGED if x is None else f"{x:.3g}"
 
 
-def _identified_changes(identified: dict | None, then: dict | None,
-                        previous: dict | None) -> list[str]:
+def _identified_changes(identified: IdentifiedRig | None, then: dict | None,
+                        previous: IdentifiedRig | None) -> list[str]:
     """Identified values that moved beyond tonight's 95 % interval since the deployed
     run (or the last passed one), each old -> new; the rest counted."""
     if not identified:
         return []
-    old = (then or {}).get("parameters") or {
-        k: v["value"] for k, v in ((previous or {}).get("parameters") or {}).items()
-        if v.get("identified")}
+    old = (then or {}).get("parameters") or ({} if previous is None else {
+        k: e.value for k, e in previous.parameters.items() if e.identified})
     if not old:
         return ["identified values of the deployed run: not available"]
     out, within = [], 0
-    for name, p in identified["parameters"].items():
-        if not p.get("identified") or name not in old or p.get("value") is None:
+    for name, p in identified.parameters.items():
+        if not p.identified or name not in old or p.value is None:
             continue
-        new, was, ci = p["value"], old[name], p.get("ci95")
+        new, was, ci = p.value, old[name], p.ci95
         beyond = abs(new - was) > (ci[1] - ci[0]) / 2 if ci else new != was
         if beyond:
-            out.append(f"{name}: {num(was)} → {num(new)} {p.get('unit', '')} "
+            out.append(f"{name}: {num(was)} → {num(new)} {p.unit} "
                        f"({100 * (new - was) / abs(was):+.1f} %)" if was else
-                       f"{name}: {num(was)} → {num(new)} {p.get('unit', '')}")
+                       f"{name}: {num(was)} → {num(new)} {p.unit}")
         else:
             within += 1
     out.append(f"{within} other identified values moved within their 95 % intervals"

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lowg.core.fields import param, validate
-from lowg.identify.result import model_parameters, relative_half_widths, rig_with
+from lowg.identify.result import IdentifiedRig, model_parameters, relative_half_widths, rig_with
 from lowg.rig import (
     Controller,
     ControllerConfig,
@@ -108,17 +108,18 @@ def judged_scenarios(sc: ScenarioConfig, s: ValidateSettings) -> dict[str, tuple
             "step": (sc.reference_step(s.step_s), 0.0)}
 
 
-def _draws(doc: dict, n: int, seed: int) -> list[dict[str, float]]:
+def _draws(doc: IdentifiedRig, n: int, seed: int) -> list[dict[str, float]]:
     """n sets of identified values, each drawn uniformly within its 95 % interval."""
     rng = np.random.default_rng(seed)
-    names = sorted(k for k, v in model_parameters(doc).items() if v.get("ci95"))
-    lo = np.array([doc["parameters"][k]["ci95"][0] for k in names])
-    hi = np.array([doc["parameters"][k]["ci95"][1] for k in names])
+    estimates = model_parameters(doc)
+    names = sorted(k for k, e in estimates.items() if e.ci95)
+    lo = np.array([estimates[k].ci95[0] for k in names])
+    hi = np.array([estimates[k].ci95[1] for k in names])
     u = rng.random((n, len(names)))
     return [dict(zip(names, (lo + row * (hi - lo)).tolist(), strict=True)) for row in u]
 
 
-def validate_gains(gains: dict, rig: RigConfig, identified: dict | None,
+def validate_gains(gains: dict, rig: RigConfig, identified: IdentifiedRig | None,
                    controller: ControllerConfig, scenarios: ScenarioConfig,
                    simulator: SimSettings, s: ValidateSettings, limits: MarginLimits,
                    stress: StressSettings, sensors: SensorModel,
@@ -338,7 +339,7 @@ def _gain(pid: float | None, tuned: float | None) -> float | None:
     return 100.0 * (1.0 - tuned / pid)
 
 
-def _robustness(gains: dict, rig: RigConfig, identified: dict | None, runner: Judge,
+def _robustness(gains: dict, rig: RigConfig, identified: IdentifiedRig | None, runner: Judge,
                 s: ValidateSettings) -> list:
     """The judged controller on plants drawn within the identified intervals, per row and
     scenario: pass rate and the worst case (the largest peak; a diverged draw is the

@@ -192,7 +192,7 @@ def test_the_loop_delay_is_identified_from_the_computed_voltage_and_the_current(
     # ... and it is the delay the tables are then tuned and validated for.
     from lowg.identify.result import rig_with
 
-    assert rig_with(cfg.rig, result.as_dict()).loop.delay_periods == est.value
+    assert rig_with(cfg.rig, result).loop.delay_periods == est.value
 
 
 def test_without_the_computed_voltage_the_configured_delay_is_kept(tmp_path):

@@ -14,7 +14,13 @@ from test_identify import TOLERANCES
 
 from lowg.core.errors import DocumentError
 from lowg.identify import identify, rig_with
-from lowg.identify.result import Estimate, check_identified, describe_plant, model_parameters
+from lowg.identify.result import (
+    Estimate,
+    IdentifiedRig,
+    check_identified,
+    describe_plant,
+    model_parameters,
+)
 from lowg.pipeline.config import load_config
 from lowg.recording import read_recording
 from lowg.reports.validate import _draws
@@ -109,7 +115,9 @@ def test_three_loads_friction_per_load_and_the_buffer_from_one_joint_fit(three_l
 
 
 def test_every_row_gets_the_plant_of_its_own_load(three_loads, cfg):
-    _, result, truth, doc = three_loads
+    _, result, truth, raw = three_loads
+    doc = IdentifiedRig.from_dict(raw)
+    assert doc == result  # the typed document read back is the one identification wrote
     rig = rig_with(cfg.rig, doc)
     loads = {m: p for m, p in result.loads}
     for mass in COULOMB:
@@ -136,7 +144,7 @@ def test_every_row_gets_the_plant_of_its_own_load(three_loads, cfg):
         .buffer_stiffness_n_per_rad
     # The validation's Monte Carlo draws (reports.validate) move every load's friction
     # within that load's interval, never below zero.
-    models = doc["load_models"]["friction.coulomb_pos_nm"]
+    models = doc.load_models["friction.coulomb_pos_nm"]
     for draw in _draws(doc, 8, seed=3):
         drawn = rig_with(cfg.rig, doc, draw)
         for mass, (lo, hi) in zip(models["knots_kg"], models["ci95"], strict=True):
@@ -269,7 +277,8 @@ def test_an_older_file_with_an_interval_below_zero_is_never_handed_on(three_load
            "ripple_harmonics": [], "buffer": {"load_mass_kg": 50.0}, "diagnostics": {}}
     old["parameters"]["friction.stribeck_pos_nm"] |= {"value": 0.1, "ci95": [-2.4, 2.6],
                                                        "identified": True}
-    check_identified(old, "old.json")
+    old = IdentifiedRig.from_dict(check_identified(old, "old.json"))
+    doc = IdentifiedRig.from_dict(doc)
     assert "friction.stribeck_pos_nm" not in model_parameters(old)
     for draw in _draws(old, 16, seed=1):
         assert "friction.stribeck_pos_nm" not in draw

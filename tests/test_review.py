@@ -2,8 +2,11 @@
 hand: like compared with like, the reference runs, the thresholds, the harmonics, the model
 check. End to end (a drifted rig, --accept-drift): tests/test_rigs.py."""
 
+from dataclasses import replace
+
 import pytest
 
+from lowg.identify.result import IdentifiedRig, check_identified
 from lowg.pipeline.nightly import _verdict
 from lowg.pipeline.review import (
     drift,
@@ -24,7 +27,7 @@ def _entry(value: float, unit: str = "N m", ci95=True) -> dict:
 
 
 def _identified(loads: dict[float, dict[str, float]], *, delay: float = 1.0,
-                harmonics: dict[int, float] | None = None) -> dict:
+                harmonics: dict[int, float] | None = None) -> IdentifiedRig:
     """A lowg-identified/2 document: per load the given values, ``parameters`` at the
     heaviest load with the delay; harmonics None: not resolved (a ripple power without an
     interval)."""
@@ -33,13 +36,14 @@ def _identified(loads: dict[float, dict[str, float]], *, delay: float = 1.0,
     heaviest = dict(per_load[-1]["parameters"])
     heaviest["ripple.noise_power"] = _entry(3e-4, "(N m)^2 s", ci95=harmonics is not None)
     heaviest["loop.delay_periods"] = _entry(delay, "periods")
-    return {"format": "lowg-identified/2", "reference_load_mass_kg": max(loads),
-            "parameters": heaviest, "loads": per_load,
-            "ripple_harmonics": [{"order": k, "amplitude_nm": a, "phase_rad": 0.0}
-                                 for k, a in (harmonics or {}).items()]}
+    return IdentifiedRig.from_dict(check_identified(
+        {"format": "lowg-identified/2", "reference_load_mass_kg": max(loads),
+         "parameters": heaviest, "loads": per_load,
+         "ripple_harmonics": [{"order": k, "amplitude_nm": a, "phase_rad": 0.0}
+                              for k, a in (harmonics or {}).items()]}, "identified.json"))
 
 
-def _row(doc: dict, status: str = "passed", *, accepted: bool = False,
+def _row(doc: IdentifiedRig, status: str = "passed", *, accepted: bool = False,
          rolled_back: dict | None = None) -> dict:
     """A history row of a run that identified ``doc`` (the keys the gates read)."""
     return {"status": status, "accepted_drift": accepted, "rolled_back": rolled_back,
@@ -134,12 +138,12 @@ def test_the_ripple_std_is_not_watched_twice():
 def test_the_model_check_gate():
     doc = _identified({30.0: {C: 2.0}})
     assert model_check_failures(doc) == []
-    assert model_check_failures({**doc, "model_check": {"passed": True}}) == []
-    failed = {**doc, "model_check": {"passed": False,
-                                     "failures": ["disturbance_30kg.mcap: fit 41 % below 70 %"]}}
+    assert model_check_failures(replace(doc, model_check={"passed": True})) == []
+    failed = replace(doc, model_check={"passed": False, "failures": [
+        "disturbance_30kg.mcap: fit 41 % below 70 %"]})
     assert model_check_failures(failed) == ["model check: disturbance_30kg.mcap: fit 41 % "
                                             "below 70 %"]
-    bare = model_check_failures({**doc, "model_check": {"passed": False}})
+    bare = model_check_failures(replace(doc, model_check={"passed": False}))
     assert len(bare) == 1
     assert "model_check.passed is false" in bare[0]
 
@@ -149,7 +153,7 @@ def test_the_verdict_of_each_gate():
     passed = {"passed": True, "failures": []}
     doc = _identified({30.0: {C: 2.0}})
     flag = drift(_identified({30.0: {C: 3.0}}), [_row(doc)], FRACTION, RUNS, FLOOR)
-    failed_check = {**doc, "model_check": {"passed": False, "failures": ["fit 41 %"]}}
+    failed_check = replace(doc, model_check={"passed": False, "failures": ["fit 41 %"]})
     assert _verdict(passed, doc, [], False)["status"] == "passed"
     review = _verdict(passed, doc, flag, False)
     assert (review["status"], review["review"]) == ("needs review", [drift_line(flag[0])])
