@@ -134,12 +134,29 @@ def drift_line(flag: dict) -> str:
 
 def model_check_failures(identified: IdentifiedRig) -> list[str]:
     """Why the identified model's check on held-out recordings failed (identified.json
-    ``model_check``: ``passed`` false, its ``failures`` if it lists them); [] when it passed
-    or the document has no check."""
+    ``model_check``, as identify.model_check writes it: ``passed`` false, the ``failing``
+    recordings and each one's figures), a line per failing recording; [] when it passed or
+    the document has no check."""
     check = identified.model_check
     if not isinstance(check, dict) or check.get("passed") is not False:
         return []
-    reasons = [r for r in check.get("failures", []) if isinstance(r, str)]
-    return [f"model check: {r}" for r in reasons] or [
+    figures = {e.get("recording"): e for e in check.get("recordings", []) if isinstance(e, dict)}
+    lines = []
+    for name in check.get("failing", []):
+        e = figures.get(name, {})
+        fit, ratio = e.get("fit_tension_pct"), e.get("error_over_ripple")
+        lines.append(f"model check: {name}: the identified model's tension fit "
+                     f"{_pct(fit)} (floor {_pct(check.get('floor_pct'))}), its error "
+                     f"{_times(ratio)} the ripple's ({_times(check.get('max_error_over_ripple'))}"
+                     " allowed)")
+    return lines or [
         "model check: the identified model failed its check on recordings it was not fitted "
         "to (identified.json model_check.passed is false)"]
+
+
+def _pct(x) -> str:
+    return "?" if not isinstance(x, int | float) else f"{x:.3g} %"
+
+
+def _times(x) -> str:
+    return "? times" if not isinstance(x, int | float) else f"{x:.3g} times"

@@ -19,6 +19,7 @@ from lowg.pipeline.config import load_config
 from lowg.pipeline.nightly import run_nightly
 from lowg.pipeline.runs import MARK, TABLE_FILES, open_runs, read_history
 from lowg.recording import RecordingError, read_topics, write_recording
+from lowg.rig.experiments import EPOCH_NS, simulate_experiment
 
 pytestmark = pytest.mark.slow  # end to end (scripts/test -m 'not slow': the quick loop)
 
@@ -142,6 +143,34 @@ def test_a_failing_night_deploys_nothing_and_names_the_case(first, small, tmp_pa
     assert "10 kg, nominal, paper: peak error" in verdict["failures"][0]
     assert "10 kg, nominal, paper: peak error" in (failed / "report.html").read_text()
     assert [h["passed"] for h in read_history(runs)] == [True, False]
+
+
+def test_a_failed_model_check_needs_review_and_deploys_nothing(first, small, tmp_path):
+    # The rig changed during the day: its disturbance recording is of a drum with more
+    # friction (3.5 N m each way, the configured 2) than the other recordings'. The
+    # identified model fails its check on that recording (the held-out replay's error many
+    # times the ripple's): validation passes, the review gate stops the table, exit 4.
+    runs = tmp_path / "runs"
+    shutil.copytree(first[0], runs, symlinks=True)
+    before = _tree_bytes(runs / "deployed")
+    logs = tmp_path / "logs"
+    shutil.copytree(first[2] / "day", logs)
+    (logs / "disturbance_30kg.mcap").unlink()
+    stiff = load_config(overrides=["friction.coulomb_pos_nm=3.5", "friction.coulomb_neg_nm=3.5"])
+    simulate_experiment(stiff.experiments(), "disturbance", 30.0, logs / "disturbance_30kg.mcap",
+                        seed=7, start_ns=EPOCH_NS)
+    code, night = run_nightly(runs, logs=logs, overrides=small)
+    assert code == 4
+    verdict = json.loads((night / "run.json").read_text())["verdict"]
+    assert (verdict["status"], verdict["passed"], verdict["deployed"]) == \
+        ("needs review", True, False)
+    (line,) = verdict["review"]  # the recording named, with its error against the limit
+    assert line.startswith("model check: disturbance_30kg.mcap: the identified model's "
+                           "tension fit ")
+    assert line.endswith("the ripple's (1.5 times allowed)")
+    check = json.loads((night / "identify" / "identified.json").read_text())["model_check"]
+    assert (check["passed"], check["failing"]) == (False, ["disturbance_30kg.mcap"])
+    assert _tree_bytes(runs / "deployed") == before
 
 
 def test_an_unreadable_recording_is_named_and_left_out(first, small, tmp_path, capsys):

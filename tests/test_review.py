@@ -135,14 +135,28 @@ def test_the_ripple_std_is_not_watched_twice():
                  FLOOR) == []
 
 
+def _checked(passed: bool, failing: dict[str, tuple[float, float]]) -> dict:
+    """identified.json's model_check as identify.model_check writes it: the failing
+    recordings' tension fit (%) and error over the ripple's, the rest passing."""
+    return {"floor_pct": 0.0, "max_error_over_ripple": 1.5, "passed": passed,
+            "failing": list(failing),
+            "recordings": [{"recording": "hold_30kg.mcap", "checked": True,
+                            "fit_tension_pct": 12.0, "error_over_ripple": 1.02},
+                           *({"recording": name, "checked": True, "fit_tension_pct": fit,
+                              "error_over_ripple": ratio}
+                             for name, (fit, ratio) in failing.items())]}
+
+
 def test_the_model_check_gate():
+    # A line per failing recording with its figures beside the limits; a passed check or
+    # none: no line; a failed check that names no recording: the one general line.
     doc = _identified({30.0: {C: 2.0}})
     assert model_check_failures(doc) == []
-    assert model_check_failures(replace(doc, model_check={"passed": True})) == []
-    failed = replace(doc, model_check={"passed": False, "failures": [
-        "disturbance_30kg.mcap: fit 41 % below 70 %"]})
-    assert model_check_failures(failed) == ["model check: disturbance_30kg.mcap: fit 41 % "
-                                            "below 70 %"]
+    assert model_check_failures(replace(doc, model_check=_checked(True, {}))) == []
+    failed = replace(doc, model_check=_checked(False, {"disturbance_30kg.mcap": (-1449.2, 25.55)}))
+    assert model_check_failures(failed) == [
+        "model check: disturbance_30kg.mcap: the identified model's tension fit -1.45e+03 % "
+        "(floor 0 %), its error 25.6 times the ripple's (1.5 times allowed)"]
     bare = model_check_failures(replace(doc, model_check={"passed": False}))
     assert len(bare) == 1
     assert "model_check.passed is false" in bare[0]
@@ -153,13 +167,15 @@ def test_the_verdict_of_each_gate():
     passed = {"passed": True, "failures": []}
     doc = _identified({30.0: {C: 2.0}})
     flag = drift(_identified({30.0: {C: 3.0}}), [_row(doc)], FRACTION, RUNS, FLOOR)
-    failed_check = replace(doc, model_check={"passed": False, "failures": ["fit 41 %"]})
+    failed_check = replace(doc, model_check=_checked(False, {"disturbance_30kg.mcap": (-3.0, 4.0)}))
     assert _verdict(passed, doc, [], False)["status"] == "passed"
     review = _verdict(passed, doc, flag, False)
     assert (review["status"], review["review"]) == ("needs review", [drift_line(flag[0])])
     accepted = _verdict(passed, doc, flag, True)
     assert (accepted["status"], accepted["accepted_drift"]) == ("passed", True)
     assert accepted["drift"] == [drift_line(flag[0])]
-    assert _verdict(passed, failed_check, flag, True)["review"] == ["model check: fit 41 %"]
+    assert _verdict(passed, failed_check, flag, True)["review"] == \
+        model_check_failures(failed_check)
+    assert _verdict(passed, failed_check, [], False)["status"] == "needs review"
     assert _verdict({"passed": False, "failures": ["x"]}, doc, flag, True)["status"] == (
         "validation failed")
