@@ -7,6 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from lowg.rig.margins import LoopModel
+from lowg.rig.paper import figures
+from lowg.tune.table import controller_of_row, read_gains
+
 
 def lowg(*args):
     return subprocess.run([sys.executable, "-m", "lowg", *args], capture_output=True,
@@ -86,6 +90,45 @@ def test_python_m_lowg_runs_the_cli():
 COMMANDS = ("model", "reproduce", "simulate", "inspect", "identify", "tune", "nightly",
             "history", "rollback", "validate", "firmware", "report")
 NO_CONFIG = ("report", "history", "rollback")  # they read run folders, not the rig config
+
+
+def test_reproduce_prints_the_papers_figures_beside_ours_as_the_library_computes_them(setup):
+    # The command is rig.paper.figures of the default config, row for row; and its rows
+    # against the paper's section 3.1 (K2 0.688, K1 2.506 N/mm at 50 kg: 0.1 %).
+    run = lowg("reproduce", "--json")
+    assert run.returncode == 0, run.stderr
+    rows = json.loads(run.stdout)
+    assert rows == [r.__dict__ for r in figures(setup)]
+    by_what = {r["what"]: r for r in rows}
+    assert float(by_what["K2 (N/mm)"]["ours"]) == pytest.approx(0.688, rel=1e-3)
+    assert float(by_what["K1 at 50 kg (N/mm)"]["ours"]) == pytest.approx(2.506, rel=1e-3)
+    text = lowg("reproduce")
+    assert text.returncode == 0, text.stderr
+    assert all(f"ours:  {r['ours']}" in text.stdout for r in rows)
+
+
+def test_tune_as_a_command_writes_a_table_the_controller_reads_within_the_margins(tmp_path,
+                                                                                  tiny, cfg):
+    # `lowg tune` on the configured rig (the tiny budget): gains.json intact for the one
+    # reader (its content hash), gains.csv and gains.h of that content, the JSON printed
+    # is the file's, and every row's margins recomputed from the row as the controller
+    # reads it keep the [margins] limits.
+    out = tmp_path / "tuned"
+    run = lowg("tune", *[a for o in tiny for a in ("--set", o)], "--out", str(out), "--json")
+    assert run.returncode == 0, run.stderr
+    table = read_gains(out / "gains.json")
+    printed = json.loads(run.stdout)
+    assert printed.pop("gains_json") == str(out / "gains.json")
+    assert printed == table
+    assert [r["mass_kg"] for r in table["rows"]] == [10.0, 50.0]
+    assert f'"{table["content_sha256"]}"' in (out / "gains.h").read_text()
+    csv = (out / "gains.csv").read_text().splitlines()  # the hash line, the header, the rows
+    assert f"content_sha256={table['content_sha256']}" in csv[0]
+    assert len(csv) == 2 + len(table["rows"])
+    for row in table["rows"]:
+        ctrl = controller_of_row(table, row)
+        model = LoopModel(cfg.rig.at_mass(row["mass_kg"]), cfg.controller.sample_time_s)
+        assert model.margins(ctrl.gains, ctrl.observer).failures(cfg.margins) == []
 
 
 def test_every_subcommand_is_listed_and_tested():

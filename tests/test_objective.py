@@ -7,7 +7,7 @@ import pytest
 
 from lowg.rig import FeedForward, FrictionParams, RippleParams
 from lowg.rig.criteria import failures
-from lowg.rig.metrics import averaged_peaks
+from lowg.rig.metrics import averaged_peaks, settling_time_s, steady_error
 from lowg.tune.objective import Objective
 
 
@@ -43,6 +43,31 @@ def test_a_broken_criterion_names_a_value_that_differs_from_its_limit(cfg):
     assert failures({**base, "peak_error_n": 0.9999}, "sweep", 30.0, 294.0, crit) == []
     assert failures({**base, "peak_error_n": 1.0, "steady_error_n": -1.00002}, "step",
                     30.0, 294.0, crit) == ["steady error -1.00002 N beyond 1 N"]
+
+
+@pytest.mark.parametrize(("amplitude_n", "tau_s", "band_n", "offset_n"),
+                         [(5.0, 0.2, 1.0, 0.0), (3.0, 0.05, 0.2, 0.3), (-4.0, 0.5, 0.98, -0.1)])
+def test_settling_and_steady_error_closed_form(amplitude_n, tau_s, band_n, offset_n):
+    # e(t) = c + A exp(-t/tau) at 1 kHz for 4 s: it stays within band of c from the first
+    # sample after tau ln(|A|/band) on; its mean over the last 0.5 s (501 samples, a
+    # geometric series) is c + A sum_k exp(-t_k/tau) / 501. Tolerances: a sample (1 ms),
+    # 1e-12 relative.
+    ts = 1e-3
+    t = np.arange(4001) * ts
+    e = offset_n + amplitude_n * np.exp(-t / tau_s)
+    crossing = tau_s * np.log(abs(amplitude_n) / band_n)
+    settle = settling_time_s(e, t, band_n, target=offset_n)
+    assert crossing <= settle < crossing + ts
+    # from after_s on: the same crossing, counted from after_s; already inside: 0
+    assert settling_time_s(e, t, band_n, after_s=0.1, target=offset_n) == \
+        pytest.approx(settle - 0.1, abs=1e-12)
+    assert settling_time_s(e, t, band_n, after_s=crossing + ts, target=offset_n) == 0.0
+    # a band around zero it never stays in (narrower than the offset; 0 for none): infinite
+    assert settling_time_s(e, t, abs(offset_n) / 2) == float("inf")
+    k = np.arange(3500, 4001)
+    mean = offset_n + amplitude_n * np.exp(-k[0] * ts / tau_s) * (
+        1 - np.exp(-len(k) * ts / tau_s)) / (1 - np.exp(-ts / tau_s)) / len(k)
+    assert steady_error(e, t) == pytest.approx(mean, rel=1e-12, abs=1e-15)
 
 
 def test_averaged_peaks_closed_form():
