@@ -126,8 +126,9 @@ def validate_gains(gains: dict, rig: RigConfig, identified: IdentifiedRig | None
                    memo: dict[str, dict] | None = None) -> tuple[dict, dict]:
     """The lowg-validation/3 document and the traces (key -> array, docs/nightly.md).
     ``memo``: the judge's figures the tuning of this table left (:meth:`Judge.figures`),
-    used for the stress set's cases where the same controller meets the same plant (the
-    same document as without it, sooner)."""
+    used wherever the same controller meets the same plant in the same case (the same
+    document as without it, sooner); a nominal case's traces are its first realisation,
+    run again with the gains' signals."""
     runner = Judge(s.judge(scenarios, sensors), simulator, memo)
     cases, improvement, margins, corners, traces = [], [], [], [], {}
     relative_ci = relative_half_widths(identified)
@@ -152,10 +153,11 @@ def validate_gains(gains: dict, rig: RigConfig, identified: IdentifiedRig | None
                 many = {k: c for k, c in ctrls.items() if k == JUDGED or (
                     k == "frozen" and learns) or (nominal and k != "frozen")}
                 batch = [*many.values(), *pinned.values()]
-                if nominal:  # its traces are the report's
-                    ms, r, e, first = runner.run(case.plant, batch, name, GAIN_SIGNALS)
-                else:
-                    ms, first = runner.figures(case.plant, batch, name, stress=True), ()
+                ms = runner.figures(case.plant, batch, name, stress=not nominal)
+                first = ()
+                if nominal:  # its traces are the report's: each controller's first realisation
+                    _, r, e, first = runner.run(case.plant, list(many.values()), name,
+                                                GAIN_SIGNALS, realisations=False)
                 got = dict(zip(many, ms, strict=False))
                 at = dict(zip(many, first, strict=False))
                 if not nominal:

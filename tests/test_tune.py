@@ -223,8 +223,8 @@ def test_the_validation_finds_the_tuners_judged_cases_and_decides_as_without_the
     # The tuner judges each row's controller as the table will hold it (every value to 15
     # digits, read back as the validation reads it), so the figures it leaves (the memo)
     # are those of the exported table's controllers: the validation of that table finds
-    # every stress-set case of its judged controllers there (it simulates none of them
-    # again) and writes the same document as a validation that simulates them all.
+    # every case of its judged controllers there (it simulates none of them again) and
+    # writes the same document and traces as a validation that simulates them all.
     from lowg.reports.validate import validate_gains
     from lowg.tune.table import read_gains
 
@@ -242,13 +242,16 @@ def test_the_validation_finds_the_tuners_judged_cases_and_decides_as_without_the
                 provenance={})
     args = (read_gains(tmp_path / "gains.json"), cfg.rig, None, cfg.controller, cfg.scenarios,
             cfg.simulator, validate, cfg.margins, cfg.stress, cfg.sensors)
-    left = len(memo)
-    assert left > 0
-    with_memo, _ = validate_gains(*args, memo)
+    judged = set(memo)
+    assert judged
+    with_memo, traces = validate_gains(*args, memo)
     assert with_memo["passed"]
-    assert len(memo) == left  # nothing the tuner judged was simulated again
     alone = {}
-    without, _ = validate_gains(*args, alone)
-    assert len(alone) > 0  # the same cases, simulated
-    assert set(alone) <= set(memo)
+    without, traces_alone = validate_gains(*args, alone)
+    # It simulated exactly what the tuner had not judged (the paper's controllers, ...) and
+    # found the rest, nominal and stress cases alike, in the memo.
+    assert set(memo) - judged == set(alone) - judged
+    assert judged & set(alone)
     assert json.dumps(with_memo, sort_keys=True) == json.dumps(without, sort_keys=True)
+    assert traces.keys() == traces_alone.keys()
+    assert all(np.array_equal(traces[k], traces_alone[k]) for k in traces)
