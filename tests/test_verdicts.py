@@ -10,13 +10,18 @@ import sys
 import numpy as np
 import pytest
 
+from lowg.identify.result import Estimate, IdentifiedRig, rig_with
+from lowg.pipeline.config import load_config
+from lowg.reports.validate import validate_gains
 from lowg.rig import FeedForward, PIDGains, RBFNet
 from lowg.rig.criteria import Criteria, case_statistics, failures
 from lowg.rig.judge import Judge
 from lowg.rig.margins import LoopModel
+from lowg.rig.parameters import PARAMETER
 from lowg.tune import run
-from lowg.tune.export import table_header
+from lowg.tune.export import table_header, write_gains
 from lowg.tune.grid import GridPoint, box_of, row_box, with_box
+from lowg.tune.table import read_gains
 
 
 def _runs(peaks):
@@ -120,3 +125,167 @@ def test_a_learning_box_whose_corner_breaks_a_criterion_is_shrunk_or_fixed(cfg):
         assert box["kp_min_v_per_nm"] < lo <= gains.kp_v_per_nm <= hi < box["kp_max_v_per_nm"]
     else:
         assert lo == hi == gains.kp_v_per_nm
+
+
+# A table refused for exactly one reason, each reason alone: a table built by hand (rows at
+# 10 and 40 kg) passes the lab's criteria (tests/conftest.py, 8 realisations), then one
+# input changes, its value taken from the table's own figures in the passing run. Fixed
+# rows (no box to pin: a few seconds a run) but for the margins, which only a box tells
+# apart from the start.
+@pytest.fixture(scope="module")
+def lab(lab_criteria):
+    """--set overrides: the lab's criteria, 8 realisations, the shortest paper's case."""
+    return [*lab_criteria, "validate.realisations=8", "validate.paper_s=3.5"]
+
+
+@pytest.fixture(scope="module")
+def tables(cfg, hand_schedule, tmp_path_factory):
+    """The tables as the validation reads them (exported, read back): rows that learn
+    nothing, and rows that learn within their boxes on the default [margins]."""
+    out = {}
+    for name, eta in (("fixed", (0.0, 0.0, 0.0)), ("learning", (30.0, 5.0, 100.0))):
+        d = tmp_path_factory.mktemp(f"verdicts-{name}")
+        write_gains(hand_schedule((10.0, 40.0), eta=eta), d, rig=cfg.rig,
+                    controller=cfg.controller, run_id=None, provenance={})
+        out[name] = read_gains(d / "gains.json")
+    return out
+
+
+def _validated(gains: dict, lab: list[str], overrides=(), identified=None) -> dict:
+    """The validation of ``gains`` on the default rig with ``lab`` and ``overrides`` set
+    (and the identified values put in, as lowg validate does)."""
+    cfg = load_config(overrides=[*lab, *overrides])
+    rig = rig_with(cfg.rig, identified) if identified else cfg.rig
+    doc, _ = validate_gains(gains, rig, identified, cfg.controller, cfg.scenarios,
+                            cfg.simulator, cfg.validate, cfg.margins, cfg.stress, cfg.sensors)
+    return doc
+
+
+def _passes(doc: dict) -> None:
+    assert doc["passed"] is True
+    assert doc["failures"] == []
+
+
+def _settling(doc: dict) -> list[tuple[float, dict]]:
+    """Every judged step case (each row nominal and stressed, the halfway load) with its
+    settling into the case's band, s, slowest first."""
+    cases = [(c["metrics"]["settle_band_s"], c) for c in doc["cases"]
+             if c["judged"] and c["scenario"] == "step"]
+    return sorted(cases, key=lambda sc: -sc[0])
+
+
+@pytest.fixture(scope="module")
+def fixed_passes(tables, lab):
+    """The validation of the fixed table with the lab's criteria: passed."""
+    doc = _validated(tables["fixed"], lab)
+    _passes(doc)
+    assert doc["corners"] == []  # no box to pin
+    assert doc["robustness"] == []  # nothing identified
+    return doc
+
+
+def test_a_table_refused_by_its_robustness_alone(cfg, tables, lab):
+    # The buffer damping identified within +-30 % (the stress set's own spread, so its
+    # cases are unchanged): the table passes, every draw included. A draw is judged on the
+    # nominal criteria, the stress set's damping- case (-30 %) on its 1.5 times wider band:
+    # draws near -30 % settle after the step into 3 N later (0.71 s, the worst-peak draw)
+    # than that case into 4.5 N (0.705 s, the slowest case the validation judges). With
+    # step_settle_s half a sample above that case, only 40 kg draws break it (7 of 16
+    # measured: below the 90 % pass rate), the same draws as before (the same worst peak).
+    damping = PARAMETER["buffer.damping_n_s_per_rad"]
+    v, spread = damping.of(cfg.rig.at_mass(10.0)), cfg.stress.damping_spread
+    identified = IdentifiedRig({damping.name: Estimate(
+        v, (v * (1 - spread), v * (1 + spread)), damping.unit, True)})
+    assert all(rig_with(cfg.rig, identified).at_mass(m) == cfg.rig.at_mass(m)
+               for m in (10.0, 25.0, 40.0))  # the identified value is the configured one
+    base = _validated(tables["fixed"], lab, identified=identified)
+    _passes(base)
+    assert [r["pass_rate"] for r in base["robustness"]] == [1.0] * 6  # 2 rows, 3 scenarios
+    slowest, case = _settling(base)[0]
+    assert (case["mass_kg"], case["stress"]) == (40.0, "damping-")
+    before = {(r["mass_kg"], r["scenario"]): r["worst"] for r in base["robustness"]}
+    assert before[40.0, "step"]["settle_band_s"] > slowest
+    doc = _validated(tables["fixed"], lab, [f"validate.step_settle_s={slowest + 5e-4!r}"],
+                     identified)
+    (failed,) = [r for r in doc["robustness"] if not r["passed"]]
+    assert (failed["mass_kg"], failed["scenario"]) == (40.0, "step")
+    assert failed["pass_rate"] < 0.9
+    assert failed["worst"]["peak_error_n"] == before[40.0, "step"]["peak_error_n"]
+    assert doc["passed"] is False
+    assert doc["failures"] == [
+        f"40 kg, step: robustness pass rate {failed['pass_rate']:.0%} below 90%"]
+
+
+def test_a_table_refused_by_one_stress_case_alone(tables, lab, fixed_passes):
+    # The slowest settling after the step is a stress case's (40 kg, buffer damping -30 %:
+    # 0.705 s into its 4.5 N band; every other within 0.54 s). With the limit halfway to the
+    # next slowest, that case alone fails. (The stress set's own band cannot be narrowed
+    # instead: stress_band_factor's floor 1 leaves it at the lab's 3 N, above every peak of
+    # the stress set, 1.07 N at most.)
+    (slowest, case), (second, _) = _settling(fixed_passes)[:2]
+    assert case["stress"] not in ("nominal", "halfway")
+    stress_peaks = [c["metrics"]["peak_error_n"] for c in fixed_passes["cases"]
+                    if c["judged"] and c["stress"] not in ("nominal", "halfway")
+                    and c["scenario"] != "step"]  # the step is judged on its settling
+    assert max(stress_peaks) < fixed_passes["criteria"]["fluctuation_n"]
+    limit = 0.5 * (slowest + second)
+    doc = _validated(tables["fixed"], lab, [f"validate.step_settle_s={limit!r}"])
+    assert doc["passed"] is False
+    assert doc["failures"] == [f"40 kg, {case['stress']}, step: settling into 4.5 N after "
+                               f"{slowest:.3g} s beyond {limit:g} s"]
+
+
+def test_a_table_refused_by_its_margins_alone(tables, lab):
+    # The learning rows' boxes keep the default [margins] (35 deg); their phase margins:
+    # 76.2 deg at the worst corner of the 10 kg box, 79.0 at the 40 kg one's, 81.7 and
+    # 91.0 at the starts. A lab asking for a phase margin halfway between the two smallest:
+    # the 10 kg box alone breaks it, one line (a start breaking a limit breaks it at the
+    # worst corner too: two lines).
+    base = _validated(tables["learning"], lab)
+    _passes(base)
+    pm = sorted((m[k]["phase_margin_deg"], m["mass_kg"], k) for m in base["margins"]
+                for k in ("start", "worst"))
+    (lowest, mass, where), (second, _, _) = pm[:2]
+    assert (mass, where) == (10.0, "worst")
+    limit = 0.5 * (lowest + second)
+    doc = _validated(tables["learning"], lab, [f"margins.min_phase_margin_deg={limit!r}"])
+    assert doc["passed"] is False
+    assert doc["failures"] == [
+        f"10 kg, margins: phase margin {lowest:.3g} deg where the learned gains may go"]
+
+
+def test_a_table_refused_by_its_halfway_load_alone(cfg, tables, lab, fixed_passes):
+    # Interpolation alone does not make the halfway load fail: the hand rows' columns are
+    # linear in the load, so the controller at 25 kg is the hand design there and each of
+    # its figures lies between the rows' (checked; rows at 10 and 45 kg measured alike, and
+    # from 50 kg a hand row breaks the margins). What tells the halfway load apart is the
+    # band proportional to the load (fluctuation_fraction_at_max_load, from max_load_kg up).
+    # From 25 kg up at the lab's 1 % of m g the table passes; then the fraction is set
+    # halfway between the two largest the cases from 25 kg up need (a peak, or the step's
+    # steady error, over m g; a stress case's over 1.5 m g): the halfway sweep's 0.0038 and
+    # paper's 0.0032 (the 40 kg row's 0.0023 at most). The halfway sweep alone fails.
+    nominal = {(c["mass_kg"], c["stress"], c["scenario"]): c["metrics"]
+               for c in fixed_passes["cases"] if c["judged"]}
+    for name, metric in (("paper", "peak_error_n"), ("sweep", "peak_error_n"),
+                         ("step", "settle_band_s"), ("step", "steady_error_n")):
+        rows = sorted(abs(nominal[m, "nominal", name][metric]) for m in (10.0, 40.0))
+        assert rows[0] < abs(nominal[25.0, "halfway", name][metric]) < rows[1], (name, metric)
+    from_halfway = [f"validate.max_load_kg={25.0!r}"]
+    base = _validated(tables["fixed"], lab, from_halfway)
+    _passes(base)
+    factor = base["criteria"]["stress_band_factor"]
+    needs = sorted(((abs(c["metrics"]["steady_error_n" if c["scenario"] == "step"
+                                      else "peak_error_n"])
+                     / (c["mass_kg"] * cfg.rig.gravity_m_s2)
+                     / (1.0 if c["stress"] in ("nominal", "halfway") else factor), c)
+                    for c in base["cases"] if c["judged"] and c["mass_kg"] >= 25.0),
+                   key=lambda nc: -nc[0])
+    (top, case), (second, _) = needs[:2]
+    assert (case["stress"], case["scenario"]) == ("halfway", "sweep")
+    fraction = 0.5 * (top + second)
+    doc = _validated(tables["fixed"], lab,
+                     [*from_halfway, f"validate.fluctuation_fraction_at_max_load={fraction!r}"])
+    assert doc["passed"] is False
+    limit = fraction * 25.0 * cfg.rig.gravity_m_s2
+    assert doc["failures"] == [f"25 kg, halfway, sweep: peak error "
+                               f"{case['metrics']['peak_error_n']:.3g} N beyond {limit:.3g} N"]
