@@ -140,9 +140,9 @@ def validate_gains(gains: dict, rig: RigConfig, identified: IdentifiedRig | None
         ctrls = {"pid": controller.pid_controller(),
                  "pid_ff": controller.pid_controller(FeedForward.from_motor(plant.motor)),
                  "frozen": frozen(tuned), JUDGED: tuned}
-        margins.append(_margins(plant, tuned, ts, limits, traces))
         pinned = box_corners(tuned, box_of(tuned.learning, ts))
         learns = bool(pinned)
+        margins.append(_margins(plant, tuned, ts, limits, traces, learns=learns))
         for case in stress_cases(plant, stress, relative_ci):
             nominal = case.name == "nominal"
             criteria = runner.s.criteria_of(stress=not nominal)
@@ -257,9 +257,11 @@ def _reach(gains: dict, rig: RigConfig, cases: Sequence[dict], runner: Judge) ->
 
 
 def _margins(plant: RigParams, tuned: Controller, sample_time_s: float, limits: MarginLimits,
-             traces: dict) -> dict:
+             traces: dict, *, learns: bool) -> dict:
     """The row's starting PID's margins on its nominal loop, the worst over the box its
-    learned gains may reach, and the sensitivity |S| over frequency (into ``traces``)."""
+    learned gains may reach (``learns``: a box to reach; a fixed row's is its start, whose
+    failures are not told twice), and the sensitivity |S| over frequency (into
+    ``traces``)."""
     model = LoopModel(plant, sample_time_s)
     start = model.margins(tuned.gains, tuned.observer)
     worst = worst_margins(model, tuned.gains, tuned.learning, sample_time_s, tuned.observer)
@@ -267,17 +269,21 @@ def _margins(plant: RigParams, tuned: Controller, sample_time_s: float, limits: 
     traces[f"{key}/frequency_hz"] = model.w_rad_s / (2 * np.pi)
     traces[f"{key}/sensitivity"] = model.sensitivity(tuned.gains, tuned.observer)
     fails = start.failures(limits)
-    if not worst["stable"]:
+    if learns and not worst["stable"]:
         fails.append("unstable where the learned gains may go")
     fails += [f"{what} where the learned gains may go" for what, bad in (
-        (f"gain margin {worst['gain_margin']:.3g}",
+        (f"gain margin {worst['gain_margin']:.3g} below {limits.min_gain_margin:g}",
          worst["gain_margin"] < limits.min_gain_margin),
-        (f"phase margin {worst['phase_margin_deg']:.3g} deg",
+        (f"phase margin {worst['phase_margin_deg']:.3g} deg below "
+         f"{limits.min_phase_margin_deg:g}",
          worst["phase_margin_deg"] < limits.min_phase_margin_deg),
-        (f"delay margin {worst['delay_margin_periods']:.3g} periods",
+        (f"delay margin {worst['delay_margin_periods']:.3g} periods below "
+         f"{limits.min_delay_margin_periods:g}",
          worst["delay_margin_periods"] < limits.min_delay_margin_periods),
-        (f"sensitivity peak {worst['sensitivity_peak']:.3g}",
-         worst["sensitivity_peak"] > limits.max_sensitivity_peak)) if worst["stable"] and bad]
+        (f"sensitivity peak {worst['sensitivity_peak']:.3g} above "
+         f"{limits.max_sensitivity_peak:g}",
+         worst["sensitivity_peak"] > limits.max_sensitivity_peak)) if learns and worst["stable"]
+        and bad]
     return {"mass_kg": plant.mass_kg, "start": start.as_dict(),
             "worst": {k: (float(v) if np.isfinite(v) else None) if not isinstance(v, bool)
                       else v for k, v in worst.items()},

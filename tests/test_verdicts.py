@@ -235,12 +235,12 @@ def test_a_table_refused_by_one_stress_case_alone(tables, lab, fixed_passes):
                                f"{slowest:.3g} s beyond {limit:g} s"]
 
 
-def test_a_table_refused_by_its_margins_alone(tables, lab):
+def test_a_table_refused_by_its_margins_alone(tables, lab, fixed_passes):
     # The learning rows' boxes keep the default [margins] (35 deg); their phase margins:
     # 76.2 deg at the worst corner of the 10 kg box, 79.0 at the 40 kg one's, 81.7 and
     # 91.0 at the starts. A lab asking for a phase margin halfway between the two smallest:
-    # the 10 kg box alone breaks it, one line (a start breaking a limit breaks it at the
-    # worst corner too: two lines).
+    # the 10 kg box alone breaks it, one line (a learning row's start breaking a limit
+    # breaks it at the worst corner too: two lines; a fixed row's, one).
     base = _validated(tables["learning"], lab)
     _passes(base)
     pm = sorted((m[k]["phase_margin_deg"], m["mass_kg"], k) for m in base["margins"]
@@ -251,7 +251,15 @@ def test_a_table_refused_by_its_margins_alone(tables, lab):
     doc = _validated(tables["learning"], lab, [f"margins.min_phase_margin_deg={limit!r}"])
     assert doc["passed"] is False
     assert doc["failures"] == [
-        f"10 kg, margins: phase margin {lowest:.3g} deg where the learned gains may go"]
+        f"10 kg, margins: phase margin {lowest:.3g} deg below {limit:g} where the learned "
+        "gains may go"]
+    # A fixed row's box is its start: a limit its start breaks is one line, not two.
+    (low, at), (high, _) = sorted((m["start"]["phase_margin_deg"], m["mass_kg"])
+                                  for m in fixed_passes["margins"])
+    between = 0.5 * (low + high)
+    fixed = _validated(tables["fixed"], lab, [f"margins.min_phase_margin_deg={between!r}"])
+    assert fixed["failures"] == [f"{at:g} kg, margins: phase margin {low:.3g} deg below "
+                                 f"{between:g} deg"]
 
 
 def test_a_table_refused_by_its_halfway_load_alone(cfg, tables, lab, fixed_passes):
