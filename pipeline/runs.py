@@ -61,7 +61,8 @@ from .review import harmonic_amplitudes, identified_values, load_values
 
 __all__ = ["DEPLOYED_FORMAT", "EXIT_STATUS", "KILL_ENV", "MARK", "RUN_FORMAT", "TABLE_FILES",
            "Runs", "RunsBusyError", "StoreError", "deployed_run", "deployment_mark", "history_row",
-           "judged_peaks", "kill_point", "open_runs", "read_history", "read_run", "verdict_status"]
+           "judged_peaks", "kill_point", "open_runs", "read_history", "read_run", "store_rig",
+           "verdict_status"]
 
 RUN_FORMAT = "lowg-run/1"
 DEPLOYED_FORMAT = "lowg-deployed/1"
@@ -219,6 +220,21 @@ def _rig_named(path: Path) -> str | None:
     except LowgError:
         return None
     return doc.get("rig_id") if isinstance(doc, dict) else None
+
+
+def store_rig(runs_dir: Path) -> tuple[str, str] | None:
+    """The rig a runs folder serves, as its deployed table, or else its newest run, names
+    it (read as they are: damage is the recovery's to name), with where that was read;
+    None for a folder that names no rig yet."""
+    runs_dir = Path(runs_dir)
+    runs = sorted(p for p in runs_dir.iterdir() if p.is_dir() and is_run_id(p.name))
+    said = [(runs_dir / "deployed" / "gains.json", "its deployed table")] + [
+        (f / "run.json", f"its run {f.name}") for f in reversed(runs)]
+    for path, what in said:
+        rig = _rig_named(path)
+        if rig is not None:
+            return rig, what
+    return None
 
 
 def deployed_run(runs_dir: Path) -> str | None:
@@ -457,17 +473,11 @@ class Runs:
     # -- recovery on opening ---------------------------------------------------------
 
     def _refuse_another_rig(self) -> None:
-        """A runs folder serves one rig: the rig its deployed table, or else its newest run,
-        names must be this one (read as they are: damage is the recovery's to name)."""
-        said = [(self.link / "gains.json", "its deployed table")] + [
-            (f / "run.json", f"its run {f.name}") for f in reversed(self._finished())]
-        for path, what in said:
-            other = _rig_named(path)
-            if other is not None and other != self.rig_id:
-                raise StoreError(f"{self.path}: the runs folder of rig {other} ({what}), not of "
-                                 f"rig {self.rig_id}: a runs folder serves one rig")
-            if other is not None:
-                return
+        """A runs folder serves one rig (:func:`store_rig`): this one."""
+        named = store_rig(self.path)
+        if named is not None and named[0] != self.rig_id:
+            raise StoreError(f"{self.path}: the runs folder of rig {named[0]} ({named[1]}), not "
+                             f"of rig {self.rig_id}: a runs folder serves one rig")
 
     def _recover(self) -> None:
         self._remove_deploy_leftovers()
@@ -628,8 +638,12 @@ class Runs:
 
 @contextlib.contextmanager
 def _sigint_deferred() -> Iterator[None]:
-    """Hold SIGINT (Ctrl-C) until the block has run, then raise KeyboardInterrupt."""
+    """Hold SIGINT (Ctrl-C) until the block has run, then raise KeyboardInterrupt; a lowg
+    started with SIGINT ignored (``nohup lowg nightly &``) keeps ignoring it here too."""
     caught = []
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        yield
+        return
     try:
         previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
     except ValueError:  # not the main thread: nothing to defer

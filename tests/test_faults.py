@@ -62,14 +62,21 @@ def runs(base, tmp_path) -> Path:
     return tmp_path / "runs" / RIG
 
 
-def _start(*args: str, kill_at: str | None = None) -> tuple[subprocess.Popen, list]:
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _start(*args: str, kill_at: str | None = None, sigint_ignored: bool = False
+           ) -> tuple[subprocess.Popen, list]:
     """``lowg ARGS`` in a process group of its own, its output into files: the workers of a
     killed nightly (orphans until loky's idle timeout) hold no pipe of ours open, and
-    :func:`_wait` ends them with it."""
+    :func:`_wait` ends them with it. ``sigint_ignored``: started with SIGINT ignored, as a
+    non-interactive shell starts a background job (``nohup lowg nightly &`` in a script)."""
     env = {**os.environ, KILL_ENV: kill_at} if kill_at else None
     files = [tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")]
     proc = subprocess.Popen([sys.executable, "-m", "lowg", *args], stdout=files[0],
-                            stderr=files[1], env=env, start_new_session=True)
+                            stderr=files[1], env=env, start_new_session=True,
+                            preexec_fn=_ignore_sigint if sigint_ignored else None)
     return proc, files
 
 
@@ -87,8 +94,9 @@ def _wait(started: tuple[subprocess.Popen, list]) -> subprocess.CompletedProcess
     return subprocess.CompletedProcess(proc.args, code, *texts)
 
 
-def _lowg(*args: str, kill_at: str | None = None) -> subprocess.CompletedProcess:
-    return _wait(_start(*args, kill_at=kill_at))
+def _lowg(*args: str, kill_at: str | None = None, sigint_ignored: bool = False
+          ) -> subprocess.CompletedProcess:
+    return _wait(_start(*args, kill_at=kill_at, sigint_ignored=sigint_ignored))
 
 
 def _nightly(runs: Path, logs: Path | None, tiny: list[str]) -> list[str]:
@@ -221,11 +229,12 @@ def test_sigint_is_one_line_exit_130_and_leaves_nothing_half_done(runs, base, ti
     _consistent(runs)
 
 
-def _tuning_on_two_workers(runs: Path, base, tiny: list[str]) -> tuple[subprocess.Popen, list]:
+def _tuning_on_two_workers(runs: Path, base, tiny: list[str], *, sigint_ignored: bool = False
+                           ) -> tuple[subprocess.Popen, list]:
     """A nightly (:func:`_start`) whose tuning runs on two worker processes, once its log
     says the tuning has started and its process group holds the two workers (loky's)."""
     slow = [*tiny, "tune.n_jobs=2", "tune.aco_ants=20", "tune.aco_iterations=4"]
-    started = _start(*_nightly(runs, base[1], slow))
+    started = _start(*_nightly(runs, base[1], slow), sigint_ignored=sigint_ignored)
     deadline = time.monotonic() + 300
     while not (any("tune: started" in p.read_text() for p in runs.glob("*.partial/log.txt"))
                and sum("LokyProcess" in c for c in _group(started[0].pid)) >= 2):
@@ -253,6 +262,44 @@ def test_ctrl_c_during_the_tuning_ends_the_workers_too(runs, base, tiny, capsys)
     _consistent(runs)
 
 
+def _loky_workers(pid: int) -> list[psutil.Process]:
+    return [p for p in psutil.Process(pid).children(recursive=True)
+            if "LokyProcess" in " ".join(p.cmdline())]
+
+
+def test_a_lowg_started_with_sigint_ignored_keeps_ignoring_it(runs, base, tiny):
+    # docs/nightly.md, status 130: `nohup lowg nightly &` in a script starts lowg with SIGINT
+    # ignored; a Ctrl-C on the script's terminal (SIGINT to the whole process group, the
+    # tuning's workers too) ends neither lowg nor its workers: the night runs on and deploys.
+    n_runs = len(read_history(runs))
+    started = _tuning_on_two_workers(runs, base, tiny, sigint_ignored=True)
+    workers = _loky_workers(started[0].pid)
+    os.killpg(started[0].pid, signal.SIGINT)
+    time.sleep(2.0)  # the tuning has about 4 s left here; a SIGINT taken ends lowg (130)
+    assert started[0].poll() is None  # still at work, its workers too
+    assert len(workers) >= 2
+    assert all(w.is_running() and w.status() != psutil.STATUS_ZOMBIE for w in workers)
+    done = _wait(started)
+    assert done.returncode == 0, done.stderr
+    assert "interrupted" not in done.stderr
+    history = read_history(runs)
+    assert len(history) == n_runs + 1
+    assert history[-1]["deployed"]
+    assert "interrupted" not in (runs / history[-1]["run_id"] / "log.txt").read_text()
+    _consistent(runs)
+
+
+def test_a_lowg_started_with_sigint_ignored_ignores_it_in_the_commit_too(runs, base, tiny):
+    # The same promise inside the commit, where SIGINT is held until the commit ends (the
+    # hook sends it at "recorded"): ignored, the night ends as if none had come (0, and the
+    # report rendered), not with 130 after the commit.
+    done = _lowg(*_nightly(runs, base[1], tiny), kill_at="recorded:INT", sigint_ignored=True)
+    assert done.returncode == 0, done.stderr
+    latest = read_history(runs)[-1]
+    assert (runs / latest["run_id"] / "report.html").is_file()
+    _consistent(runs)
+
+
 def _group(pgid: int) -> list[str]:
     """The command lines of the processes still in process group ``pgid``."""
     out = []
@@ -268,19 +315,26 @@ def _stopped(pid: int) -> bool:
     return proc_stat(pid)[:1] == ["T"]
 
 
+def _held_at_validation(runs: Path, base, tiny: list[str]) -> tuple[subprocess.Popen, list]:
+    """A nightly (:func:`_start`) holding the runs folder's lock, stopped by the hook at its
+    validation (SIGCONT lets it go on)."""
+    started = _start(*_nightly(runs, base[1], tiny), kill_at="validate:STOP")
+    deadline = time.monotonic() + 300
+    while not _stopped(started[0].pid):
+        assert started[0].poll() is None
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    return started
+
+
 def test_two_nightlies_at_once_one_runs_the_other_is_refused(runs, base, tiny):
     # Issue 15, item 3 / issue 11: the first holds the runs folder (stopped at its
     # validation by the hook); the second exits 75 with one line and leaves nothing; the
     # first then finishes and is the only new run.
     n_runs = len(read_history(runs))
-    first = _start(*_nightly(runs, base[1], tiny), kill_at="validate:STOP")
+    first = _held_at_validation(runs, base, tiny)
     pid = first[0].pid
     try:
-        deadline = time.monotonic() + 300
-        while not _stopped(pid):
-            assert first[0].poll() is None
-            assert time.monotonic() < deadline
-            time.sleep(0.1)
         names = sorted(p.name for p in runs.iterdir())
         second = _lowg(*_nightly(runs, base[1], tiny))
         one_line(second, 75, f"lowg: error: {runs}: another nightly is running on this runs "
@@ -293,6 +347,48 @@ def test_two_nightlies_at_once_one_runs_the_other_is_refused(runs, base, tiny):
     assert done.returncode == 0, done.stderr
     _consistent(runs)
     assert len(read_history(runs)) == n_runs + 1
+
+
+def _store(runs: Path) -> dict[str, bytes | str]:
+    """Every file of a runs folder by relative path (its bytes) and every link (its target),
+    links not followed."""
+    out: dict[str, bytes | str] = {}
+    for folder, dirs, files in os.walk(runs):
+        for name in dirs + files:
+            path = Path(folder) / name
+            key = str(path.relative_to(runs))
+            if path.is_symlink():
+                out[key] = os.readlink(path)
+            elif path.is_file():
+                out[key] = path.read_bytes()
+    return out
+
+
+def test_a_rollback_while_a_nightly_runs_is_refused_busy_and_changes_nothing(runs, base, tiny):
+    # docs/nightly.md, status 75 (a nightly holds the lock; here stopped at its validation
+    # by the hook): lowg rollback is one line, exit 75, and leaves the store byte for byte
+    # (the nightly's .partial is not "recovered" under it, the lock's holder line is kept).
+    # Once the nightly has ended, the same rollback runs: the lock was all that stopped it.
+    first = _held_at_validation(runs, base, tiny)
+    pid = first[0].pid
+    try:
+        before = _store(runs)
+        assert len(list(runs.glob("*.partial"))) == 1  # the nightly's work folder
+        refused = _lowg("rollback", "--runs", str(runs.parent))
+        one_line(refused, 75, f"lowg: error: {runs}: another nightly is running on this runs "
+                              f"folder (pid {pid} on ")
+        assert refused.stderr.rstrip().endswith("try again when it has ended")
+        assert refused.stdout == ""
+        assert _store(runs) == before
+    finally:
+        os.kill(pid, signal.SIGCONT)
+        done = _wait(first)
+    assert done.returncode == 0, done.stderr
+    was = _finished(runs)[0]  # the base's run, whose table tonight's replaced
+    again = _lowg("rollback", "--runs", str(runs.parent))
+    assert again.returncode == 0, again.stderr
+    assert os.readlink(runs / "deployed") == f"deployed-{was.name}"
+    _consistent(runs)
 
 
 # -- a damaged runs folder ------------------------------------------------------------------
