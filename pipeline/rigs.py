@@ -33,7 +33,7 @@ from .config import LowgConfig, load_config
 from .nightly import day_recordings, run_nightly
 from .outputs import out_folder
 from .progress import FleetBar, above_bars, warn
-from .runs import StoreError, deployed_run, open_runs, read_history
+from .runs import StoreError, deployed_run, open_runs, read_history, store_rig
 
 __all__ = ["RigNight", "fleet_page", "rig_configs", "rig_of", "rig_stores", "rigs_history",
            "rollback", "run_rigs"]
@@ -278,9 +278,14 @@ def _one(store: Path, cfg: LowgConfig, several: bool, **night) -> RigNight:
 def rigs_history(runs_dir: str | Path, rig: str | None = None) -> dict[str, list[dict]]:
     """Every rig's history in RUNS (``rig``: that one's), oldest first, each row marked
     ``deployed_now`` (its table the deployed one) and ``folder_kept`` (its run folder still
-    there): what ``lowg history --json`` prints and the fleet page shows."""
+    there): what ``lowg history --json`` prints and the fleet page shows. A folder that
+    serves another rig (copied by hand: :func:`pipeline.runs.store_rig`) has no history of
+    this one's."""
     doc = {}
     for rig_id, store in rig_stores(runs_dir, rig).items():
+        if (store_rig(store) or (rig_id,))[0] != rig_id:
+            doc[rig_id] = []
+            continue
         now = deployed_run(store)
         doc[rig_id] = [{**row, "deployed_now": row["run_id"] == now,
                         "folder_kept": (store / row["run_id"]).is_dir()}

@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 import tomli_w
 from checks import one_line
+from test_hostile import HOSTILE_BAGS, _hostile_bag
 from test_identify import DAY, TOLERANCES
 
 from lowg.pipeline.config import DEFAULT_RIG_CONFIG, load_config
@@ -458,6 +459,65 @@ def test_a_fleet_night_leaves_each_store_as_its_rig_ended_and_the_fleet_page_say
     for rig_id, run_id in (("B-7", run_b7), ("C-2", run_c2)):
         assert f'<a href="{rig_id}/{run_id}/report.html">' in page
         assert (runs / rig_id / run_id / "report.html").is_file()
+
+
+def test_in_a_fleet_night_a_refused_rig_a_rig_without_recordings_and_an_unknown_file_end_alone(
+        lab, small, tmp_path):
+    # docs/nightly.md, several rigs: C-2's runs folder is B-7's (copied by hand), so C-2's
+    # night is refused (exit 2, its one line) and it alone ends; E-9, configured, has no
+    # recording tonight: "not run", status 0; a rosbag2 whose metadata.yaml is hostile names
+    # no rig: left out of every rig's night with a line naming it. B-7 deploys; the night's
+    # status is the worst of its rigs' (2), and each rig has its row on the fleet page.
+    tmp, _ = lab
+    day, configs, runs = tmp_path / "day", tmp_path / "configs", tmp_path / "runs"
+    day.mkdir()
+    for rig_id in RIGS:  # B-7's and C-2's recordings, not D-1's
+        for path in (tmp / "day").glob(f"{rig_id}_*.mcap"):
+            shutil.copy(path, day)
+    bag = _hostile_bag(day / "bomb", "an alias bomb of 9 levels")
+    shutil.copytree(tmp / "configs", configs)
+    _config(configs / "E-9.toml", "E-9")
+    shutil.copytree(tmp / "runs" / "B-7", runs / "C-2", symlinks=True)
+    before = _tree(runs / "C-2")
+    done = _lowg("nightly", "--logs", str(day), "--config", str(configs), "--runs", str(runs),
+                 "--quiet", *_sets(small))
+    assert done.returncode == 2, done.stderr
+    refused = (f"{runs / 'C-2'}: the runs folder of rig B-7 (its deployed table), not of rig "
+               "C-2: a runs folder serves one rig")
+    left_out = (f"lowg: warning: {bag}: left out of every rig's night: its rig cannot be told "
+                f"({bag / 'metadata.yaml'}: ")
+    warning, error = done.stderr.splitlines()
+    assert warning.startswith(left_out), warning
+    assert HOSTILE_BAGS["an alias bomb of 9 levels"][1] in warning
+    assert error == f"lowg: error: rig C-2: {refused}"
+    lines = done.stdout.splitlines()
+    not_run = f"not run: no recording of this rig in {day}"
+    assert lines[0] == f"E-9: {not_run}"  # told before any rig runs
+    assert "C-2: ended in an error (exit 2)" in lines
+    run = _run(runs / "B-7")
+    assert lines[-1] == f"B-7: deployed, run {run.name}"  # C-2 ends first, at its open
+    assert sorted(Path(i["path"]).name for i in json.loads((run / "run.json").read_text())[
+        "inputs"]) == sorted(f"B-7_{e}.mcap" for e in DAY)  # the bag is not among them
+    assert os.readlink(runs / "B-7" / "deployed") == f"deployed-{run.name}"
+    after = _tree(runs / "C-2")
+    for tree in (before, after):
+        tree.pop("nightly.lock")  # holds the pid of whoever took the lock last
+    assert after == before
+    assert sorted(p.name for p in runs.iterdir()) == ["B-7", "C-2", "index.html"]  # no E-9/
+    page = (runs / "index.html").read_text()
+    assert _fleet_row(page, "B-7")[:5] == ["B-7", "deployed", run.name, "passed", run.name]
+    # C-2's folder holds B-7's runs: none of them is shown as C-2's
+    assert _fleet_row(page, "C-2") == ["C-2", f"error (exit 2): {refused}", "—",
+                                       "no night yet", "—", "—", "—", "—", "—"]
+    assert _fleet_row(page, "E-9") == ["E-9", not_run, "—", "no night yet", "—", "—", "—",
+                                       "—", "—"]
+    # E-9 alone (--rig): a rig without recordings tonight is no error, 0 (a day without any
+    # recording, or one config on another rig's day, is bad input: 2); the bag named again.
+    alone = _lowg("nightly", "--logs", str(day), "--config", str(configs), "--runs", str(runs),
+                  "--rig", "E-9", "--quiet")
+    assert alone.returncode == 0, alone.stderr
+    assert alone.stdout == f"E-9: {not_run}\n"
+    assert alone.stderr == f"{warning}\n"
 
 
 def test_a_ctrl_c_while_one_rigs_end_is_handled_ends_the_other_rigs_nights():
