@@ -46,7 +46,7 @@ from lowg.pipeline.config import load_config
 from lowg.pipeline.fleet import draw_rig
 from lowg.pipeline.nightly import run_nightly
 from lowg.rig import Controller, FeedForward, LoopParams, PIDGains, simulate
-from lowg.rig.criteria import SCENARIOS, case_metrics, failures
+from lowg.rig.criteria import SCENARIOS, case_metrics, failures, union_failures
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
 from lowg.rig.judge import BANDED, Judge
 from lowg.rig.margins import LoopModel
@@ -171,13 +171,18 @@ def oracle_meets(truth, plant, pid_ff: Controller) -> dict:
 
 
 def _passes(judge: Judge, truth, plant, ctrl: Controller) -> bool:
-    """Whether ``ctrl`` passes every case of the validation's stress set on ``plant``."""
+    """Whether ``ctrl`` passes every case of the validation's stress set on ``plant`` (and
+    the nominal plant's scenarios together, rig.criteria.union_failures)."""
     for case in stress_cases(plant, truth.stress):
         stress = case.name != "nominal"
+        figures = []
         for name in SCENARIOS:
             m = judge.run(case.plant, [ctrl], name, stress=stress)[0][0]
             if failures(m, name, plant.mass_kg, plant.weight_n, judge.s.criteria_of(stress)):
                 return False
+            figures.append(m)
+        if not stress and union_failures(figures, judge.s.quantile):
+            return False
     return True
 
 

@@ -42,7 +42,7 @@ from lowg.rig import (
     ScenarioConfig,
     SensorModel,
 )
-from lowg.rig.criteria import SCENARIOS, Criteria, case_metrics, failures
+from lowg.rig.criteria import SCENARIOS, Criteria, case_metrics, failures, union_failures
 from lowg.rig.judge import BANDED, Judge, JudgeSettings, box_corners, frozen
 from lowg.rig.margins import LoopModel, MarginLimits
 from lowg.rig.simulator import SimSettings
@@ -130,7 +130,7 @@ def validate_gains(gains: dict, rig: RigConfig, identified: IdentifiedRig | None
     document as without it, sooner); a nominal case's traces are its first realisation,
     run again with the gains' signals."""
     runner = Judge(s.judge(scenarios, sensors), simulator, memo)
-    cases, improvement, margins, corners, traces = [], [], [], [], {}
+    cases, improvement, margins, corners, traces, unions = [], [], [], [], {}, []
     relative_ci = relative_half_widths(identified)
     ts = controller.sample_time_s
     for row in gains["rows"]:
@@ -146,6 +146,7 @@ def validate_gains(gains: dict, rig: RigConfig, identified: IdentifiedRig | None
         for case in stress_cases(plant, stress, relative_ci):
             nominal = case.name == "nominal"
             criteria = runner.s.criteria_of(stress=not nominal)
+            own = []  # the judged controller's figures in each scenario
             for name in SCENARIOS:
                 # Over the realisations: the judged controller, its frozen self (a fixed
                 # row is its frozen self), the corners of its box, and the paper's
@@ -165,6 +166,7 @@ def validate_gains(gains: dict, rig: RigConfig, identified: IdentifiedRig | None
                         case.plant, [ctrls["pid"], ctrls["pid_ff"]], name, stress=True,
                         realisations=False)[0], strict=True))
                 got.setdefault("frozen", got[JUDGED])
+                own.append(got[JUDGED])
                 if nominal:
                     at.setdefault("frozen", at[JUDGED])
                 for cname in ctrls:
@@ -192,12 +194,23 @@ def validate_gains(gains: dict, rig: RigConfig, identified: IdentifiedRig | None
                                                                got[JUDGED]["peak_error_n"]),
                                         "settling_pct": _gain(got["pid"]["settle_1n_s"],
                                                               got[JUDGED]["settle_1n_s"])})
-    cases += _halfway(gains, rig, runner, s)
+            if nominal:
+                unions.append(_union(mass, case.name, own, runner.s.quantile, any(
+                    not c["passed"] for c in cases if c["judged"] and c["mass_kg"] == mass
+                    and c["stress"] == case.name)))
+    halfway = _halfway(gains, rig, runner, s)
+    cases += halfway
+    for m in sorted({c["mass_kg"] for c in halfway}):
+        mine = [c for c in halfway if c["mass_kg"] == m]
+        unions.append(_union(m, "halfway", [c["metrics"] for c in mine], runner.s.quantile,
+                             any(not c["passed"] for c in mine)))
     robustness = _robustness(gains, rig, identified, runner, s)
     failed = [f"{c['mass_kg']:g} kg, {c['stress']}, {c['scenario']}: {f}"
               for c in cases for f in c["failures"]]
     failed += [f"{c['mass_kg']:g} kg, {c['stress']}, {c['scenario']}, learned gains pinned "
                f"at {c['corner']}: {f}" for c in corners for f in c["failures"]]
+    failed += [f"{u['mass_kg']:g} kg, {u['stress']}, the scenarios together: {f}"
+               for u in unions for f in u["failures"]]
     failed += [f"{m['mass_kg']:g} kg, margins: {f}" for m in margins for f in m["failures"]]
     failed += [f"{r['mass_kg']:g} kg, {r['scenario']}: robustness pass rate "
                f"{r['pass_rate']:.0%} below {s.min_pass_rate:.0%}"
@@ -208,7 +221,7 @@ def validate_gains(gains: dict, rig: RigConfig, identified: IdentifiedRig | None
                         "realisations": s.realisations, "quantile": s.quantile,
                         "stress_band_factor": s.stress_band_factor},
            "margin_limits": dataclasses.asdict(limits), "stress": dataclasses.asdict(stress),
-           "cases": cases, "corners": corners, "margins": margins,
+           "cases": cases, "unions": unions, "corners": corners, "margins": margins,
            "improvement": improvement, "adaptation": adaptation(cases),
            "robustness": robustness, "reach": reach, "failures": failed}
     return doc, traces
@@ -288,6 +301,18 @@ def _margins(plant: RigParams, tuned: Controller, sample_time_s: float, limits: 
             "worst": {k: (float(v) if np.isfinite(v) else None) if not isinstance(v, bool)
                       else v for k, v in worst.items()},
             "passed": not fails, "failures": fails}
+
+
+def _union(mass_kg: float, stress: str, figures: Sequence[dict], quantile: float,
+           told: bool) -> dict:
+    """A nominal plant's promise over its scenarios together (rig.criteria.union_failures):
+    the realisations broken in any scenario, whether that passes, and what it breaks where
+    no scenario's own case has ``told`` it already (a case that fails alone breaks its
+    realisations together too)."""
+    broken = sorted(set().union(*(m.get("broken_realisations", ()) for m in figures)))
+    fails = union_failures(figures, quantile)
+    return {"mass_kg": mass_kg, "stress": stress, "broken_realisations": broken,
+            "passed": not fails, "failures": [] if told else fails}
 
 
 def _halfway(gains: dict, rig: RigConfig, runner: Judge, s: ValidateSettings) -> list[dict]:

@@ -29,7 +29,7 @@ import numpy as np
 from .metrics import settling_time_s, steady_error
 
 __all__ = ["METRICS", "SCENARIOS", "Criteria", "case_metrics", "case_statistics", "failures",
-           "realisation_seeds"]
+           "realisation_seeds", "union_failures"]
 
 SCENARIOS = ("paper", "sweep", "step")  # the judged scenarios, by the names reports use
 METRICS = ("peak_error_n", "rms_error_n", "settle_1n_s", "settle_band_s", "settle_fraction_s",
@@ -154,6 +154,24 @@ def failures(m: Mapping[str, float | None], scenario: str, mass_kg: float, weigh
     if scenario == "paper" and (settle is None or settle > c.decay_s):
         out.append(f"disturbance decayed into {band} {_s(settle)} beyond {c.decay_s:g} s")
     return out
+
+
+def union_failures(figures: Sequence[Mapping], quantile: float) -> list[str]:
+    """What a plant's nominal promise breaks over its scenarios together (each a
+    :func:`case_statistics` dict with ``broken_realisations``, :meth:`rig.judge.Judge.run`):
+    a realisation of the night is broken where any of its scenarios breaks a criterion, and
+    as many may be broken as the quantile's order statistic leaves above it (1 of 32 at
+    the 95th percentile). Each scenario's figure within its limit does not make that: three
+    scenarios each at their 95th percentile may break up to three realisations in 32."""
+    n = min((m.get("realisations") or 0) for m in figures) if figures else 0
+    if not n or any("broken_realisations" not in m for m in figures):
+        return []
+    broken = set().union(*(m["broken_realisations"] for m in figures))
+    allowed = n - max(1, math.ceil(quantile * n))
+    if len(broken) <= allowed:
+        return []
+    return [f"{len(broken)} of {n} realisations break a criterion in some scenario, "
+            f"{allowed} allowed"]
 
 
 def _s(t: float | None) -> str:

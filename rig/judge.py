@@ -20,7 +20,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import Controller
-from .criteria import SCENARIOS, Criteria, case_metrics, case_statistics, realisation_seeds
+from .criteria import (
+    SCENARIOS,
+    Criteria,
+    case_metrics,
+    case_statistics,
+    failures,
+    realisation_seeds,
+)
 from .metrics import moving_average
 from .params import RigParams
 from .scenarios import Scenario
@@ -88,7 +95,8 @@ class Judge:
             scenario: str, signals: Sequence[str] = (), *, stress: bool = False,
             realisations: bool = True) -> tuple[list[dict], SimResult, np.ndarray, list[int]]:
         """Per (plant, controller) pair in one scenario: its figures over the realisations
-        (``realisations``; :func:`rig.criteria.case_statistics`) or one run's metrics (the
+        (``realisations``; :func:`rig.criteria.case_statistics`, with the realisations that
+        break a criterion of the case, ``broken_realisations``) or one run's metrics (the
         first realisation's noise), settling judged into the band of the nominal or the
         ``stress`` criteria; the raw result, the averaged errors and the index of each
         pair's first realisation in them."""
@@ -107,6 +115,11 @@ class Judge:
                              band) for i in range(k * n)]
         metrics = [case_statistics(runs[j * k:(j + 1) * k], self.s.quantile) if realisations
                    else runs[j * k] for j in range(n)]
+        if realisations:  # which realisations break a criterion (rig.criteria.union_failures)
+            crit = self.s.criteria_of(stress)
+            for j, m in enumerate(metrics):
+                m["broken_realisations"] = [i for i in range(k) if failures(
+                    runs[j * k + i], scenario, ps[j].mass_kg, ps[j].weight_n, crit)]
         return metrics, r, e, [j * k for j in range(n)]
 
     def band_n(self, plant: RigParams, controller: Controller) -> float | None:

@@ -14,7 +14,7 @@ from lowg.identify.result import Estimate, IdentifiedRig, rig_with
 from lowg.pipeline.config import load_config
 from lowg.reports.validate import validate_gains
 from lowg.rig import FeedForward, PIDGains, RBFNet
-from lowg.rig.criteria import Criteria, case_statistics, failures
+from lowg.rig.criteria import Criteria, case_metrics, case_statistics, failures, union_failures
 from lowg.rig.judge import Judge
 from lowg.rig.margins import LoopModel
 from lowg.rig.parameters import PARAMETER
@@ -77,6 +77,40 @@ def test_a_case_whose_seeded_run_passes_and_whose_percentile_fails_is_failed(cfg
     assert failures(one, "paper", 30.0, plant.weight_n, crit) == []
     (broken,) = failures(many, "paper", 30.0, plant.weight_n, crit)
     assert broken.startswith("peak error ")
+
+
+def test_the_scenarios_together_break_what_each_alone_keeps():
+    # Three scenarios of one plant, 32 realisations each, each case one broken realisation
+    # (its 95th percentile, the 31st of 32, within the limit): broken in different
+    # realisations the night breaks in 2 of 32 where 1 is allowed; in the same one, 1.
+    def figs(*broken):
+        return [{"realisations": 32, "broken_realisations": list(b)} for b in broken]
+
+    assert union_failures(figs([3], [7], []), 0.95) == [
+        "2 of 32 realisations break a criterion in some scenario, 1 allowed"]
+    assert union_failures(figs([3], [3], []), 0.95) == []
+    assert union_failures(figs([], [], []), 0.95) == []
+    # 20 realisations at the 95th percentile: the 19th, 1 allowed; at the 90th, 2
+    assert union_failures([{"realisations": 20, "broken_realisations": [1, 2]}], 0.9) == []
+    assert union_failures([{"realisations": 20, "broken_realisations": [1, 2]}], 0.95) != []
+
+
+def test_the_judge_marks_the_realisations_whose_run_breaks_a_criterion(cfg):
+    # The paper's PID with feed-forward at 30 kg in the paper's case, the peak limit at the
+    # median of its 32 peaks: the realisations it marks broken are those whose own run's
+    # peak (the metrics of its trace alone) is beyond the limit, no other.
+    settings = cfg.validate.judge(cfg.scenarios, cfg.sensors)
+    plant = cfg.rig.at_mass(30.0)
+    pid_ff = cfg.controller.pid_controller(FeedForward.from_motor(plant.motor))
+    _, r, e, _ = Judge(settings, cfg.simulator).run(plant, [pid_ff], "paper")
+    peaks = np.array([case_metrics(e[k], r.time_s, "paper", settings.scenarios["paper"][1],
+                                   plant.weight_n, 0.002)["peak_error_n"] for k in range(32)])
+    limit = float(np.median(peaks))
+    crit = Criteria(limit, 1.0, 100.0, 100.0, 100.0)  # the peak alone judged here
+    judge = Judge(dataclasses.replace(settings, criteria=crit), cfg.simulator)
+    (m,), *_ = judge.run(plant, [pid_ff], "paper")
+    assert m["broken_realisations"] == [int(k) for k in np.nonzero(peaks > limit)[0]]
+    assert len(m["broken_realisations"]) == 16
 
 
 @pytest.mark.parametrize(("margin", "extra"), [("1", "1"), ("1.5", "2")])

@@ -39,7 +39,7 @@ from lowg.rig import (
     ScenarioConfig,
 )
 from lowg.rig.controllers import HIDDEN, INPUTS
-from lowg.rig.criteria import SCENARIOS, failures
+from lowg.rig.criteria import SCENARIOS, failures, union_failures
 from lowg.rig.judge import BANDED, Judge, JudgeSettings, box_corners, frozen
 from lowg.rig.margins import LoopModel, MarginLimits
 from lowg.rig.observer import to_columns
@@ -363,8 +363,10 @@ def _verdict(load: _Load, tuned: Controller, *, stop: bool = True,
     for case, plant in load.stress:
         stress, own = _is_stress(case), not _is_halfway(case)
         crit = load.judge.criteria_of(stress)
+        scenarios, before = [], len(fails)
         for name in SCENARIOS:
             ms = judge.figures(plant, ctrls if own else [tuned], name, stress=stress)
+            scenarios.append(ms[0])
             where = f"{case}, {name}"
 
             def broken(m, name=name, plant=plant, crit=crit):
@@ -382,6 +384,10 @@ def _verdict(load: _Load, tuned: Controller, *, stop: bool = True,
                 at_corners += [f"{where}, {label}: {f}" for label, m in zip(
                     corners, ms[2:], strict=True) for f in broken(m)]
             if stop and (fails or at_corners or worse):
+                return _Verdict(tuple(fails), tuple(at_corners), tuple(worse))
+        if not stress and len(fails) == before:  # the scenarios together, each passing alone
+            fails += [f"{case}: {f}" for f in union_failures(scenarios, load.judge.quantile)]
+            if stop and fails:
                 return _Verdict(tuple(fails), tuple(at_corners), tuple(worse))
     band = np.inf if None in peaks or len(peaks) < len(BANDED) else max(peaks) / limit
     return _Verdict(tuple(fails), tuple(at_corners), tuple(worse), band)
