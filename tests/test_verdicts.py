@@ -218,6 +218,7 @@ def fixed_passes(tables, lab):
     return doc
 
 
+@pytest.mark.slow  # whole validations (scripts/test -m 'not slow': the quick loop)
 def test_a_table_refused_by_its_robustness_alone(cfg, tables, lab):
     # The buffer damping identified within +-30 % (the stress set's own spread, so its
     # cases are unchanged): the table passes, every draw included. A draw is judged on the
@@ -250,6 +251,7 @@ def test_a_table_refused_by_its_robustness_alone(cfg, tables, lab):
         f"40 kg, step: robustness pass rate {failed['pass_rate']:.0%} below 90%"]
 
 
+@pytest.mark.slow  # whole validations (scripts/test -m 'not slow': the quick loop)
 def test_a_table_refused_by_one_stress_case_alone(tables, lab, fixed_passes):
     # The slowest settling after the step is a stress case's (40 kg, buffer damping -30 %:
     # 0.705 s into its 4.5 N band; every other within 0.54 s). With the limit halfway to the
@@ -269,6 +271,7 @@ def test_a_table_refused_by_one_stress_case_alone(tables, lab, fixed_passes):
                                f"{slowest:.3g} s beyond {limit:g} s"]
 
 
+@pytest.mark.slow  # whole validations (scripts/test -m 'not slow': the quick loop)
 def test_a_table_refused_by_its_margins_alone(tables, lab, fixed_passes):
     # The learning rows' boxes keep the default [margins] (35 deg); their phase margins:
     # 76.2 deg at the worst corner of the 10 kg box, 79.0 at the 40 kg one's, 81.7 and
@@ -296,6 +299,7 @@ def test_a_table_refused_by_its_margins_alone(tables, lab, fixed_passes):
                                  f"{between:g} deg"]
 
 
+@pytest.mark.slow  # whole validations (scripts/test -m 'not slow': the quick loop)
 def test_a_table_refused_by_its_halfway_load_alone(cfg, tables, lab, fixed_passes):
     # Interpolation alone does not make the halfway load fail: the hand rows' columns are
     # linear in the load, so the controller at 25 kg is the hand design there and each of
