@@ -294,8 +294,7 @@ def rigs_history(runs_dir: str | Path, rig: str | None = None) -> dict[str, list
 
 
 _TONIGHT = {ExitStatus.DONE: "deployed", ExitStatus.VALIDATION_FAILED: "validation failed",
-            ExitStatus.NEEDS_REVIEW: "needs review",
-            ExitStatus.BUSY: "busy: another nightly held its runs folder"}
+            ExitStatus.NEEDS_REVIEW: "needs review"}  # a busy rig's night has its error line
 
 
 def _tonight(night: RigNight) -> str:
