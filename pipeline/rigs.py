@@ -344,7 +344,7 @@ def rollback(runs_dir: str | Path, rig: str | None = None) -> tuple[str, str, st
         raise StoreError(f"{runs_dir}: holds the runs of rigs {', '.join(stores) or 'none'}: "
                          "name one with --rig")
     (rig_id, store), = stores.items()
-    with open_runs(store, rig_id) as runs:
+    with open_runs(store, rig_id, command="rollback") as runs:
         for line in runs.recovered:
             warn(line)
         old, now = runs.rollback()

@@ -658,9 +658,10 @@ def _sigint_deferred() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def _locked(path: Path) -> Iterator[None]:
+def _locked(path: Path, command: str) -> Iterator[None]:
     """Hold ``path`` with flock for the block: released when the block ends or the process
-    dies, so a killed run never blocks the next."""
+    dies, so a killed run never blocks the next; its line says who holds it (``lowg
+    COMMAND``, pid, host, since when)."""
     with writing(path):
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
     try:
@@ -668,11 +669,11 @@ def _locked(path: Path) -> Iterator[None]:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "starting"
-            raise RunsBusyError(f"{path.parent}: another nightly is running on this runs "
-                                f"folder ({holder}); try again when it has ended") from None
+            raise RunsBusyError(f"{path.parent}: another lowg is at work on this runs folder "
+                                f"({holder}); try again when it has ended") from None
         with writing(path):
             os.ftruncate(fd, 0)
-            os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()} since "
+            os.pwrite(fd, f"lowg {command}, pid {os.getpid()} on {socket.gethostname()} since "
                           f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ}\n".encode(), 0)
         yield
     finally:
@@ -680,11 +681,11 @@ def _locked(path: Path) -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def open_runs(path: str | Path, rig_id: str) -> Iterator[Runs]:
+def open_runs(path: str | Path, rig_id: str, *, command: str = "nightly") -> Iterator[Runs]:
     """The runs folder of rig ``rig_id`` at ``path`` (made if absent), locked and recovered,
-    for one nightly or rollback. A write the file system refuses, there or in the block (a
-    full disk, a read-only store), ends it with a WriteError naming the file and what the
-    night had changed (:attr:`Runs.done`)."""
+    for one nightly or rollback (``command``, named in the lock's line). A write the file
+    system refuses, there or in the block (a full disk, a read-only store), ends it with a
+    WriteError naming the file and what the night had changed (:attr:`Runs.done`)."""
     path = out_folder(path)
     runs = Runs(path, rig_id)
     try:
@@ -694,7 +695,7 @@ def open_runs(path: str | Path, rig_id: str) -> Iterator[Runs]:
             if cannot_write(exc):
                 raise
             raise StoreError(f"{path}: cannot be made ({exc.strerror})") from None
-        with _locked(path / "nightly.lock"):
+        with _locked(path / "nightly.lock", command):
             runs._refuse_another_rig()
             runs._recover()
             yield runs

@@ -337,8 +337,8 @@ def test_two_nightlies_at_once_one_runs_the_other_is_refused(runs, base, tiny):
     try:
         names = sorted(p.name for p in runs.iterdir())
         second = _lowg(*_nightly(runs, base[1], tiny))
-        one_line(second, 75, f"lowg: error: {runs}: another nightly is running on this runs "
-                              f"folder (pid {pid} on ")
+        one_line(second, 75, f"lowg: error: {runs}: another lowg is at work on this runs "
+                              f"folder (lowg nightly, pid {pid} on ")
         assert second.stderr.rstrip().endswith("try again when it has ended")
         assert sorted(p.name for p in runs.iterdir()) == names
     finally:
@@ -375,8 +375,8 @@ def test_a_rollback_while_a_nightly_runs_is_refused_busy_and_changes_nothing(run
         before = _store(runs)
         assert len(list(runs.glob("*.partial"))) == 1  # the nightly's work folder
         refused = _lowg("rollback", "--runs", str(runs.parent))
-        one_line(refused, 75, f"lowg: error: {runs}: another nightly is running on this runs "
-                              f"folder (pid {pid} on ")
+        one_line(refused, 75, f"lowg: error: {runs}: another lowg is at work on this runs "
+                              f"folder (lowg nightly, pid {pid} on ")
         assert refused.stderr.rstrip().endswith("try again when it has ended")
         assert refused.stdout == ""
         assert _store(runs) == before

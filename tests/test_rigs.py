@@ -426,7 +426,7 @@ def test_a_fleet_night_leaves_each_store_as_its_rig_ended_and_the_fleet_page_say
     budget = [o for o in small if o not in lab_criteria]  # each config's criteria its own
     night = ["nightly", "--logs", str(day), "--config", str(configs), "--runs", str(runs),
              "--quiet", *_sets(budget)]
-    with open_runs(runs / "E-3", "E-3"):
+    with open_runs(runs / "E-3", "E-3", command="rollback"):  # as a rollback holds it
         # kill -9 mid-fleet (the rigs side by side on the two workers: the first to start
         # its tuning kills the process), then the fleet night that recovers every store
         killed = _lowg(*night, env={**os.environ, KILL_ENV: "tune"})
@@ -454,7 +454,8 @@ def test_a_fleet_night_leaves_each_store_as_its_rig_ended_and_the_fleet_page_say
                        for s in (False, True))
     assert (float(b7[6]), float(b7[7])) == pytest.approx((nominal, stress), rel=1e-4)
     assert c2[:6] == ["C-2", "validation failed", run_c2, "validation failed", "—", "—"]
-    assert e3[1].startswith("error (exit 75): ")
+    assert e3[1].startswith(f"error (exit 75): {runs / 'E-3'}: another lowg is at work on this "
+                            f"runs folder (lowg rollback, pid {os.getpid()} on ")
     assert e3[2:5] == ["—", "no night yet", "—"]
     for rig_id, run_id in (("B-7", run_b7), ("C-2", run_c2)):
         assert f'<a href="{rig_id}/{run_id}/report.html">' in page
