@@ -42,7 +42,14 @@ from lowg.rig import (
     ScenarioConfig,
     SensorModel,
 )
-from lowg.rig.criteria import SCENARIOS, Criteria, case_metrics, failures, union_failures
+from lowg.rig.criteria import (
+    SCENARIOS,
+    Criteria,
+    broken_together,
+    case_metrics,
+    failures,
+    union_failures,
+)
 from lowg.rig.judge import BANDED, Judge, JudgeSettings, box_corners, frozen
 from lowg.rig.margins import LoopModel, MarginLimits
 from lowg.rig.simulator import SimSettings
@@ -309,9 +316,9 @@ def _union(mass_kg: float, stress: str, figures: Sequence[dict], quantile: float
     the realisations broken in any scenario, whether that passes, and what it breaks where
     no scenario's own case has ``told`` it already (a case that fails alone breaks its
     realisations together too)."""
-    broken = sorted(set().union(*(m.get("broken_realisations", ()) for m in figures)))
     fails = union_failures(figures, quantile)
-    return {"mass_kg": mass_kg, "stress": stress, "broken_realisations": broken,
+    return {"mass_kg": mass_kg, "stress": stress,
+            "broken_realisations": broken_together(figures),
             "passed": not fails, "failures": [] if told else fails}
 
 

@@ -28,8 +28,8 @@ import numpy as np
 
 from .metrics import settling_time_s, steady_error
 
-__all__ = ["METRICS", "SCENARIOS", "Criteria", "case_metrics", "case_statistics", "failures",
-           "realisation_seeds", "union_failures"]
+__all__ = ["METRICS", "SCENARIOS", "Criteria", "broken_together", "case_metrics",
+           "case_statistics", "failures", "realisation_seeds", "union_failures"]
 
 SCENARIOS = ("paper", "sweep", "step")  # the judged scenarios, by the names reports use
 METRICS = ("peak_error_n", "rms_error_n", "settle_1n_s", "settle_band_s", "settle_fraction_s",
@@ -156,6 +156,12 @@ def failures(m: Mapping[str, float | None], scenario: str, mass_kg: float, weigh
     return out
 
 
+def broken_together(figures: Sequence[Mapping]) -> list[int]:
+    """The realisations broken in any of a plant's scenarios (each a :func:`case_statistics`
+    dict with ``broken_realisations``), in order."""
+    return sorted(set().union(*(m.get("broken_realisations", ()) for m in figures)))
+
+
 def union_failures(figures: Sequence[Mapping], quantile: float) -> list[str]:
     """What a plant's nominal promise breaks over its scenarios together (each a
     :func:`case_statistics` dict with ``broken_realisations``, :meth:`rig.judge.Judge.run`):
@@ -166,7 +172,7 @@ def union_failures(figures: Sequence[Mapping], quantile: float) -> list[str]:
     n = min((m.get("realisations") or 0) for m in figures) if figures else 0
     if not n or any("broken_realisations" not in m for m in figures):
         return []
-    broken = set().union(*(m["broken_realisations"] for m in figures))
+    broken = broken_together(figures)
     allowed = n - max(1, math.ceil(quantile * n))
     if len(broken) <= allowed:
         return []

@@ -357,5 +357,4 @@ class RigConfig:
             k2_n_per_m=geo.balance_stiffness_n_per_m,
             loop=self.loop,
         )
-        return with_fields(plant, {PARAMETER[k].plant_field: v for k, v in curve.items()
-                                   if k != "buffer.stiffness_n_per_rad"})
+        return with_fields(plant, {PARAMETER[k].plant_field: v for k, v in curve.items()})
