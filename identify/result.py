@@ -9,6 +9,7 @@ load: no ``loads``, no ``load_models``).
 """
 
 import itertools
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from lowg.rig.params import LoadCurve
 
 __all__ = ["FORMAT", "FORMATS_READ", "KINDS", "Estimate", "IdentifiedRig", "check_identified",
            "describe_plant", "model_parameters", "read_identified", "relative_half_widths",
-           "rig_with"]
+           "rig_with", "values_of"]
 
 MAX_ORDER = 1000  # the highest harmonic order of the drum angle identified or read
 
@@ -136,6 +137,11 @@ class IdentifiedRig:
         """The estimates at a load of the day (its entry of ``loads``), else the document's
         parameters (a load not seen, or a /1 document)."""
         return next((p for m, p in self.loads if m == mass_kg), self.parameters)
+
+
+def values_of(estimates: Mapping[str, Estimate]) -> dict[str, float]:
+    """The values of the estimates that were identified, by parameter name."""
+    return {k: e.value for k, e in estimates.items() if e.identified}
 
 
 def _parameter_problem(entry) -> str | None:

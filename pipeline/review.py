@@ -18,7 +18,7 @@ compared with itself from then on).
 
 import statistics
 
-from lowg.identify.result import IdentifiedRig
+from lowg.identify.result import IdentifiedRig, values_of
 from lowg.rig.parameters import PARAMETERS
 
 __all__ = ["drift", "drift_line", "harmonic_amplitudes", "identified_values", "load_values",
@@ -34,14 +34,13 @@ WATCHED = {p.name: p for p in PARAMETERS if p.model}
 def identified_values(identified: IdentifiedRig) -> dict[str, float]:
     """The values a lowg-identified document identified, by parameter name (at the
     reference load for the load-dependent ones)."""
-    return {k: e.value for k, e in identified.parameters.items() if e.identified}
+    return values_of(identified.parameters)
 
 
 def load_values(identified: IdentifiedRig) -> dict[str, dict[str, float]]:
     """Each load's identified values, ``{"<kg>": {name: value}}`` (``loads`` of a
     lowg-identified/2 document; a /1 document of one load has none)."""
-    return {f"{mass:g}": {k: e.value for k, e in params.items() if e.identified}
-            for mass, params in identified.loads}
+    return {f"{mass:g}": values_of(params) for mass, params in identified.loads}
 
 
 def harmonic_amplitudes(identified: IdentifiedRig) -> dict[str, float] | None:

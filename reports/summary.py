@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lowg.identify.result import IdentifiedRig
+from lowg.identify.result import IdentifiedRig, values_of
 
 from ._cells import DIVERGED, NA, e, metric, num, pct, settle, table
 from .validate import JUDGED
@@ -390,8 +390,8 @@ def _identified_changes(identified: IdentifiedRig | None, then: dict | None,
     run (or the last passed one), each old -> new; the rest counted."""
     if not identified:
         return []
-    old = (then or {}).get("parameters") or ({} if previous is None else {
-        k: e.value for k, e in previous.parameters.items() if e.identified})
+    old = (then or {}).get("parameters") or ({} if previous is None else
+                                             values_of(previous.parameters))
     if not old:
         return ["identified values of the deployed run: not available"]
     out, within = [], 0
