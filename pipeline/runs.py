@@ -227,14 +227,18 @@ def store_rig(runs_dir: Path) -> tuple[str, str] | None:
     it (read as they are: damage is the recovery's to name), with where that was read;
     None for a folder that names no rig yet."""
     runs_dir = Path(runs_dir)
-    runs = sorted(p for p in runs_dir.iterdir() if p.is_dir() and is_run_id(p.name))
     said = [(runs_dir / "deployed" / "gains.json", "its deployed table")] + [
-        (f / "run.json", f"its run {f.name}") for f in reversed(runs)]
+        (f / "run.json", f"its run {f.name}") for f in reversed(_finished(runs_dir))]
     for path, what in said:
         rig = _rig_named(path)
         if rig is not None:
             return rig, what
     return None
+
+
+def _finished(runs_dir: Path) -> list[Path]:
+    """The finished run folders of a runs folder, oldest first."""
+    return sorted(p for p in runs_dir.iterdir() if p.is_dir() and is_run_id(p.name))
 
 
 def deployed_run(runs_dir: Path) -> str | None:
@@ -502,7 +506,7 @@ class Runs:
         self._render_missing_reports()
 
     def _finished(self) -> list[Path]:
-        return sorted(p for p in self.path.iterdir() if p.is_dir() and is_run_id(p.name))
+        return _finished(self.path)
 
     def _remove_deploy_leftovers(self) -> None:
         """The temporary folder and link of a killed deploy (.deployed-<run id>.tmp,
