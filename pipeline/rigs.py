@@ -283,7 +283,8 @@ def rigs_history(runs_dir: str | Path, rig: str | None = None) -> dict[str, list
     this one's."""
     doc = {}
     for rig_id, store in rig_stores(runs_dir, rig).items():
-        if (store_rig(store) or (rig_id,))[0] != rig_id:
+        named = store_rig(store)
+        if named is not None and named[0] != rig_id:
             doc[rig_id] = []
             continue
         now = deployed_run(store)
