@@ -131,9 +131,9 @@ def identify(recs: list[Recording], rig: RigConfig, s: IdentifySettings,
     """Identify friction, ripple and buffer over the loads of the day, and the loop's
     delay; also the fit data for the report's plots. Every recording must be of ``rig``
     (its rig id the config's), or nothing is identified. From ``rig`` (the configured rig):
-    the motor, the friction prior, the ripple's hold time, the force sensor's lag (undone
-    for the torque balance, modelled in the buffer's fit), the configured delay (kept
-    where the recordings cannot show it) and the spring model's dK_h/dm, which the
+    the motor, the friction prior, the ripple's hold time, the sensors' lags and the delay
+    (each kept where the recordings cannot show it; the force sensor's, identified or
+    kept, undone for the torque balance) and the spring model's dK_h/dm, which the
     stiffness's load dependence is compared with and carried by outside the loads seen.
     With ``simulator``, the identified model is also checked on the recordings, each held
     out in turn (:mod:`identify.model_check`)."""
@@ -145,26 +145,34 @@ def identify(recs: list[Recording], rig: RigConfig, s: IdentifySettings,
                             f"not of rig {rig.rig_id} (the config's [rig] rig_id)")
     motor, prior = rig.motor, rig.friction
     recs, duplicates = unique_recordings(recs)
-    lag_s = rig.loop.force_sensor_lag_s
-    sliding, braked, used = [], [], {}
+    loop = rig.loop
+
+    def balance(rec: Recording, lag_s: float):
+        return torque_balance(force_sensor_undone(rec, lag_s, s.friction.derivative_window_s),
+                              motor, s.friction)
+
+    braked, turning_recs, used = [], [], {}
     for rec in recs:
-        tb = torque_balance(force_sensor_undone(rec, lag_s, s.friction.derivative_window_s),
-                            motor, s.friction)
+        tb = balance(rec, loop.force_sensor_lag_s)
         speed = np.abs(tb.omega_rad_s)
         still = bool(np.percentile(speed, 99) < s.still_rad_s)
         turning = bool(tb.segments)
         _check(rec, turning, still)
         if rec.experiment == "buffer_excitation":
             braked.append(rec)
-            used[rec.path.name] = "buffer"
+            used[rec.path.name] = "buffer and the sensors' lags"
         elif turning:
-            sliding.append(tb)
+            turning_recs.append((rec, tb))
             used[rec.path.name] = "friction and ripple"
         else:
             used[rec.path.name] = "not used (the drum does not turn)"
+    buffer = fit_buffer(braked, s.buffer, rig.spring_slope_n_per_rad_per_kg,
+                        lags_s=(loop.force_sensor_lag_s, loop.accel_sensor_lag_s))
+    lag_s = buffer.lags["loop.force_sensor_lag_s"].value  # identified, or the configured
+    sliding = [tb if lag_s == loop.force_sensor_lag_s else balance(rec, lag_s)
+               for rec, tb in turning_recs]
     friction = fit_friction(sliding, prior, s.friction, s.ripple.max_order)
     ripple = fit_ripple(sliding, friction.harmonics, s.ripple, rig.ripple.sample_time_s)
-    buffer = fit_buffer(braked, s.buffer, rig.spring_slope_n_per_rad_per_kg, force_lag_s=lag_s)
     delay = fit_delay(recs, motor, rig.loop.delay_periods, s.delay)
     loads = sorted({r.load_mass_kg for r in recs})
 
@@ -172,7 +180,7 @@ def identify(recs: list[Recording], rig: RigConfig, s: IdentifySettings,
         values = {**friction.at(mass_kg), **ripple.at(mass_kg), **buffer.at(mass_kg)}
         return {p.name: values[p.name] for p in PARAMETERS if p.name in values}
 
-    params = at(loads[-1]) | delay  # the reference load: the heaviest of the day
+    params = at(loads[-1]) | delay | buffer.lags  # the reference load: the heaviest of the day
     if buffer.load_mass_kg is not None:
         params["buffer.stiffness_n_per_rad"] = buffer.at(buffer.load_mass_kg)[
             "buffer.stiffness_n_per_rad"]

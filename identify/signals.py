@@ -20,8 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Fit", "correlation_window", "derivative", "first_order_lag", "fit_linear",
-           "segments"]
+__all__ = ["Fit", "correlation_window", "derivative", "fit_linear", "segments"]
 
 
 def derivative(x: np.ndarray, dt_s: float, order: int, window_s: float) -> np.ndarray:
@@ -29,20 +28,6 @@ def derivative(x: np.ndarray, dt_s: float, order: int, window_s: float) -> np.nd
     import scipy.signal  # 1 s to import: only where it is used
     n = max(5, round(window_s / dt_s) | 1)
     return scipy.signal.savgol_filter(x, n, 3, deriv=order, delta=dt_s, mode="interp")
-
-
-def first_order_lag(x: np.ndarray, lag_s: float, dt_s: float) -> np.ndarray:
-    """x through T y' = x - y, sampled exactly for x linear between its samples (first-order
-    hold): y(k+1) = a y(k) + b0 x(k) + b1 x(k+1), a = e^{-dt/T}. Starts at rest at x(0)."""
-    import scipy.signal  # 1 s to import: only where it is used
-    if lag_s == 0:
-        return np.asarray(x, dtype=float)
-    a = np.exp(-dt_s / lag_s)
-    c = lag_s / dt_s * (1 - a)
-    b0, b1 = c - a, 1 - c
-    x = np.asarray(x, dtype=float)
-    y = scipy.signal.lfilter([b1, b0], [1.0, -a], x - x[0]) + x[0]
-    return y
 
 
 def segments(mask: np.ndarray, min_len: int) -> list[tuple[int, int]]:

@@ -70,6 +70,10 @@ PARAMETERS = (
               load_curve=True),
     Parameter("loop.delay_periods", "control periods", "loop.delay_periods",
               "loop.delay_periods", zero_allowed=True, drift_scale=1.0),
+    Parameter("loop.force_sensor_lag_s", "s", "loop.force_sensor_lag_s",
+              "loop.force_sensor_lag_s", zero_allowed=True, drift_scale=1e-3),
+    Parameter("loop.accel_sensor_lag_s", "s", "loop.accel_sensor_lag_s",
+              "loop.accel_sensor_lag_s", zero_allowed=True, drift_scale=1e-3),
 )
 PARAMETER = {p.name: p for p in PARAMETERS}
 LOAD_CURVE_NAMES = tuple(p.name for p in PARAMETERS if p.load_curve)

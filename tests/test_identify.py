@@ -195,6 +195,46 @@ def test_the_loop_delay_is_identified_from_the_computed_voltage_and_the_current(
     assert rig_with(cfg.rig, result).loop.delay_periods == est.value
 
 
+@pytest.mark.parametrize(("force_lag_s", "accel_lag_s", "damping"),
+                         [(0.0, 0.0, 0.5), (6e-4, 1.8e-3, 0.3), (2.2e-3, 3e-4, 0.8)])
+def test_the_sensors_lags_are_identified_from_the_buffer_excitation(
+        tmp_path, force_lag_s, accel_lag_s, damping):
+    # Issue 21: a rig whose force sensor and accelerometer lag otherwise than the configured
+    # 1 ms, identified with the default config from a 30 s braked-drum excitation. The force
+    # lag's interval is about +-0.14 ms there, the accelerometer's +-0.01 ms (plus up to
+    # 0.04 ms of the simulator's own sampling of the load's acceleration, measured near zero
+    # lag); tolerances 0.3 and 0.1 ms. The buffer damping stays within its tolerance.
+    truth = load_config(overrides=[f"loop.force_sensor_lag_s={force_lag_s}",
+                                   f"loop.accel_sensor_lag_s={accel_lag_s}",
+                                   f"buffer.rod_damping_n_m_s_per_rad={damping}"])
+    cfg = load_config()
+    path = tmp_path / "buffer_excitation.mcap"
+    simulate_experiment(truth.experiments(), "buffer_excitation", 30.0, path, duration_s=30.0,
+                        seed=7)
+    rec = read_recording(path, cfg.recording)
+    result, _ = identify([rec], cfg.rig, cfg.identify)
+    force, accel = (result.parameters[f"loop.{k}_sensor_lag_s"] for k in ("force", "accel"))
+    assert force.identified and accel.identified
+    assert force.value == pytest.approx(force_lag_s, abs=3e-4), force
+    assert accel.value == pytest.approx(accel_lag_s, abs=1e-4), accel
+    assert force.ci95[1] - force.ci95[0] < 4e-4
+    damping_est = result.parameters["buffer.damping_n_s_per_rad"]
+    assert damping_est.value == pytest.approx(rec.truth["buffer.damping_n_s_per_rad"], rel=0.05)
+    from lowg.identify.result import rig_with
+
+    loop = rig_with(cfg.rig, result).loop  # the lags the tables are tuned and validated for
+    assert (loop.force_sensor_lag_s, loop.accel_sensor_lag_s) == (force.value, accel.value)
+
+
+def test_without_a_buffer_excitation_the_configured_lags_are_kept(tmp_path):
+    result, _ = identify_day(tmp_path, day={"friction_sweep": 20.0})
+    for key in ("loop.force_sensor_lag_s", "loop.accel_sensor_lag_s"):
+        est = result.parameters[key]
+        assert not est.identified
+        assert est.value == 1e-3 == load_config().rig.loop.force_sensor_lag_s
+        assert "no braked-drum buffer excitation" in est.note
+
+
 def test_without_the_computed_voltage_the_configured_delay_is_kept(tmp_path):
     # A braked buffer excitation logs no /rig/controller: the delay cannot show.
     result, _ = identify_day(tmp_path, day={"buffer_excitation": 10.0})

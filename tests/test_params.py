@@ -57,7 +57,7 @@ def test_each_registered_parameter_reaches_the_plant_where_it_says(cfg, p):
     # field) goes in as a load curve and is refused as a single value.
     if not p.model:
         return
-    value = 2.5 * (p.of(cfg.rig.at_mass(30.0)) or 0.25) + 0.125
+    value = 2.625 * (p.of(cfg.rig.at_mass(30.0)) or 0.25)  # within its range (a lag: 2.6 ms)
     if p.config_field is None:
         with pytest.raises(ConfigError, match=p.name):
             cfg.rig.with_identified({p.name: value})
