@@ -17,6 +17,7 @@ from selenium.webdriver.support.ui import WebDriverWait
 from lowg.pipeline.config import DEFAULT_RIG_CONFIG
 from lowg.pipeline.nightly import run_nightly
 from lowg.reports.html import render_report
+from lowg.reports.plots import SCHEDULE
 from lowg.rig.experiments import DEFAULT_DURATIONS_S, EPOCH_NS, simulate_experiment
 from lowg.tune.table import content_sha256
 
@@ -214,11 +215,14 @@ def test_first_screen_and_plots_in_chromium(browser, report_run, tmp_path):
     assert ripple["xaxis"]["type"] == ripple["yaxis"]["type"] == "log"
     rect, = (s for s in ripple["shapes"] if s["type"] == "rect")
     assert (rect["x0"], rect["x1"]) == (0.5, 10.0)  # data/rig.toml [identify.ripple] band_hz
-    # a flat schedule line on an axis of at least 10 % of its value
+    # a flat schedule line on an axis of at least 10 % of its value: the first plotted column
+    # the two rows share (the tuner's choice decides which; the dead zone is configured)
     schedule = _figure(browser, "schedule")["layout"]
-    lo, hi = schedule["yaxis5"]["range"]  # eta_i: one value in the grid, so at both loads
-    assert rows[0]["eta_i"] == rows[1]["eta_i"] == 5.0
-    assert (lo, hi) == pytest.approx((4.75, 5.25), rel=1e-12)
+    plotted = [k for k in SCHEDULE if k in rows[0]]
+    i, value = next((i, rows[0][k]) for i, k in enumerate(plotted)
+                    if rows[0][k] == rows[1][k] != 0)
+    lo, hi = schedule[f"yaxis{i + 1 if i else ''}"]["range"]
+    assert (lo, hi) == pytest.approx((0.95 * value, 1.05 * value), rel=1e-12)
 
 
 def test_failing_run_first_screen(browser, failed_run, tmp_path):

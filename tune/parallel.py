@@ -128,7 +128,7 @@ class Workers:
         if self._client is not None:
             self._client.close()
             self._client = None
-        self._end_pool()  # its workers end with these Workers
+        self._end_pool(wait=True)  # its workers end with these Workers
 
     @property
     def _worker_died(self) -> tuple[type[BaseException], ...]:
@@ -235,11 +235,14 @@ class Workers:
             return [i for i, t in started.items() if wall - t > timeout_s]
         return list(unfinished) if now - last > timeout_s and self._client else []
 
-    def _end_pool(self) -> None:
-        """Kill this machine's workers, if any (the next task starts new ones)."""
+    def _end_pool(self, *, wait: bool = False) -> None:
+        """Kill this machine's workers, if any (the next task starts new ones); ``wait``: until
+        the pool's manager thread has released its queues' semaphores (at the end of the
+        Workers: else, under load, the interpreter may exit first and loky's resource
+        tracker warns of "leaked semlock objects" on the user's terminal)."""
         with self._lock:
             if self._pool is not None:
-                self._pool.shutdown(wait=False, kill_workers=True)
+                self._pool.shutdown(wait=wait, kill_workers=True)
                 self._pool = None
 
     def _error(self, tasks: Sequence[Task], unfinished, marks: Path, exc: Exception,
