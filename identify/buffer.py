@@ -38,7 +38,7 @@ from .loads import ALPHA, LoadModel, fit_line, kind_knots, load_basis
 from .result import Estimate
 from .signals import fit_linear
 
-__all__ = ["BufferFit", "BufferSettings", "fit_buffer"]
+__all__ = ["ACCEL_LAG", "FORCE_LAG", "BufferFit", "BufferSettings", "fit_buffer"]
 
 UNITS = {p.name: p.unit for p in PARAMETERS if p.name.startswith("buffer.")}
 KEPT = "the configured buffer kept"
@@ -150,19 +150,22 @@ def _lag(coef: float, half: float, configured_s: float, name: str, s: BufferSett
         why = (f"its 95 % interval [{lo * 1e3:.3g}, {hi * 1e3:.3g}] ms "
                + (f"is wider than +-{s.max_lag_half_width_s * 1e3:g} ms"
                   if half > s.max_lag_half_width_s else "is below zero"))
-        return Estimate(configured_s, None, PARAMETER[name].unit, False, sources,
-                        f"not identified ({why}); the configured lag kept")
+        return _kept_lag(name, configured_s, why, sources)
     return Estimate(max(coef, 0.0), (max(lo, 0.0), max(hi, 0.0)), PARAMETER[name].unit, True,
                     sources)
+
+
+def _kept_lag(name: str, configured_s: float, why: str, sources: tuple[str, ...]) -> Estimate:
+    return Estimate(configured_s, None, PARAMETER[name].unit, False, sources,
+                    f"not identified ({why}); the configured lag kept")
 
 
 def _unidentified(why: str, sources: dict, lags_s: tuple[float, float]) -> BufferFit:
     note = f"not identified ({why}); {KEPT}"
     shared = {k: Estimate(None, None, u, False, (), note) for k, u in UNITS.items()
               if k != "buffer.stiffness_n_per_rad"}
-    lags = {name: Estimate(v, None, PARAMETER[name].unit, False, (),
-                           f"not identified ({why}); the configured lag kept")
-            for name, v in zip((FORCE_LAG, ACCEL_LAG), lags_s, strict=True)}
+    lags = {name: _kept_lag(name, v, why, ()) for name, v in zip((FORCE_LAG, ACCEL_LAG), lags_s,
+                                                                   strict=True)}
     return BufferFit(shared, lags, None, note, sources)
 
 

@@ -26,7 +26,7 @@ from lowg.rig import RigConfig
 from lowg.rig.parameters import PARAMETERS
 from lowg.rig.simulator import SimSettings
 
-from .buffer import BufferSettings, fit_buffer
+from .buffer import FORCE_LAG, BufferSettings, fit_buffer
 from .delay import DelaySettings, fit_delay
 from .friction import FrictionSettings, fit_friction, friction_torque, torque_balance
 from .model_check import CheckSettings, check_model
@@ -146,31 +146,25 @@ def identify(recs: list[Recording], rig: RigConfig, s: IdentifySettings,
     motor, prior = rig.motor, rig.friction
     recs, duplicates = unique_recordings(recs)
     loop = rig.loop
-
-    def balance(rec: Recording, lag_s: float):
-        return torque_balance(force_sensor_undone(rec, lag_s, s.friction.derivative_window_s),
-                              motor, s.friction)
-
-    braked, turning_recs, used = [], [], {}
+    braked = [r for r in recs if r.experiment == "buffer_excitation"]
+    buffer = fit_buffer(braked, s.buffer, rig.spring_slope_n_per_rad_per_kg,
+                        lags_s=(loop.force_sensor_lag_s, loop.accel_sensor_lag_s))
+    lag_s = buffer.lags[FORCE_LAG].value  # identified, or the configured one
+    sliding, used = [], {}
     for rec in recs:
-        tb = balance(rec, loop.force_sensor_lag_s)
+        tb = torque_balance(force_sensor_undone(rec, lag_s, s.friction.derivative_window_s),
+                            motor, s.friction)
         speed = np.abs(tb.omega_rad_s)
         still = bool(np.percentile(speed, 99) < s.still_rad_s)
         turning = bool(tb.segments)
-        _check(rec, turning, still)
+        _check(rec, turning, still)  # a contradicting excitation refused here, fitted or not
         if rec.experiment == "buffer_excitation":
-            braked.append(rec)
             used[rec.path.name] = "buffer and the sensors' lags"
         elif turning:
-            turning_recs.append((rec, tb))
+            sliding.append(tb)
             used[rec.path.name] = "friction and ripple"
         else:
             used[rec.path.name] = "not used (the drum does not turn)"
-    buffer = fit_buffer(braked, s.buffer, rig.spring_slope_n_per_rad_per_kg,
-                        lags_s=(loop.force_sensor_lag_s, loop.accel_sensor_lag_s))
-    lag_s = buffer.lags["loop.force_sensor_lag_s"].value  # identified, or the configured
-    sliding = [tb if lag_s == loop.force_sensor_lag_s else balance(rec, lag_s)
-               for rec, tb in turning_recs]
     friction = fit_friction(sliding, prior, s.friction, s.ripple.max_order)
     ripple = fit_ripple(sliding, friction.harmonics, s.ripple, rig.ripple.sample_time_s)
     delay = fit_delay(recs, motor, rig.loop.delay_periods, s.delay)
