@@ -214,7 +214,8 @@ def test_the_sensors_lags_are_identified_from_the_buffer_excitation(
     rec = read_recording(path, cfg.recording)
     result, _ = identify([rec], cfg.rig, cfg.identify)
     force, accel = (result.parameters[f"loop.{k}_sensor_lag_s"] for k in ("force", "accel"))
-    assert force.identified and accel.identified
+    assert force.identified, force
+    assert accel.identified, accel
     assert force.value == pytest.approx(force_lag_s, abs=3e-4), force
     assert accel.value == pytest.approx(accel_lag_s, abs=1e-4), accel
     assert force.ci95[1] - force.ci95[0] < 4e-4
