@@ -13,6 +13,7 @@ import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
 from lowg.identify.result import IdentifiedRig
+from lowg.tune.families import FAMILY, PAPER
 
 from ._cells import NA, e, interval, num, pct, table, text
 from .details import CONTROLLERS
@@ -27,10 +28,7 @@ SHOWN = ("pid", JUDGED)  # drawn at first; the others one legend click away
 GAINS = {"kp_v_per_nm": "k_p (V/(N m))", "ki_v_per_nm_s": "k_i (V/(N m s))",
          "kd_v_s_per_nm": "k_d (V s/(N m))"}
 SCHEDULE = ("kp_v_per_nm", "ki_v_per_nm_s", "kd_v_s_per_nm", "eta_p", "eta_i", "eta_d",
-            "dead_zone_n", "obs_gain", "obs_current_lead")  # those the table has
-FAMILIES = {"rbf_pid": "the paper's RBF-PID with feed-forward",
-            "rbf_pid_observer": "a PID with feed-forward and a disturbance observer's "
-                                "compensation (docs/model.md)"}
+            "dead_zone_n", *(k for f in FAMILY.values() for k in f.plotted))  # those it has
 
 
 class Plots:
@@ -311,9 +309,9 @@ class Plots:
                                      name=key, showlegend=False), **at)
             _sensible(fig, df[key].to_numpy(), **at)
         fig.update_xaxes(title_text="load (kg)")
-        family = self.gains.get("controller", {}).get("family", "rbf_pid")
+        family = self.gains.get("controller", {}).get("family", PAPER.name)
         return (f"<p>Controller family: <b>{e(family)}</b>, "
-                f"{e(FAMILIES.get(family, 'unknown'))}.</p>"
+                f"{e(FAMILY[family].summary if family in FAMILY else 'unknown')}.</p>"
                 + self.plot(fig, "schedule", 280 * -(-len(keys) // 4)))
 
 def _parameters_at(identified: IdentifiedRig | None, mass_kg: float) -> dict[str, float]:

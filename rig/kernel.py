@@ -26,6 +26,8 @@ import threading
 import numba
 import numpy as np
 
+from . import observer
+
 # Held around every call of a parallel kernel: the threads of one process (a fleet's rigs)
 # launch them one at a time. Each launch already spreads over the cores, and numba's
 # workqueue threading layer (where neither OpenMP nor TBB is installed) aborts on
@@ -46,7 +48,7 @@ NU_HIST = 12  # computed voltages kept for the delay (up to 10 periods, see rig.
 N_CTRL = 29  # C_R, C_UMAX: the controller's drum radius and voltage limit (its own, or the plant's)
 # C_OBS..C_VPT: a disturbance observer (rig.observer) on (1) or off, the whole periods of
 # delay its model has, the compensation's gain, current lead and R/K_T.
-NO, NM = 7, 3  # the observer's states and measurements (rig.observer)
+NO, NM = observer.N_OBSERVER, observer.N_MEASURED  # its states and measurements
 KIND_OPEN, KIND_PID, KIND_RBF, KIND_REPLAY = 0, 1, 2, 3
 
 SIGNALS = (
@@ -105,20 +107,6 @@ def rbf_step(x, y, c, b, w, c1, b1, w1, lr, mom, min_width, h):
 @numba.njit(cache=True, inline="always")
 def _dot5(row, x):
     return row[0] * x[0] + row[1] * x[1] + row[2] * x[2] + row[3] * x[3] + row[4] * x[4]
-
-
-@numba.njit(cache=True, inline="always")
-def _dot7(row, x):
-    return (row[0] * x[0] + row[1] * x[1] + row[2] * x[2] + row[3] * x[3] + row[4] * x[4]
-            + row[5] * x[5] + row[6] * x[6])
-
-
-@numba.njit(cache=True, inline="always")
-def _dotn(row, x, start, n):
-    acc = 0.0
-    for i in range(n):
-        acc += row[start + i] * x[i]
-    return acc
 
 
 @numba.njit(cache=True, inline="always")
@@ -216,6 +204,7 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
     z = np.zeros(NO)
     zc = np.zeros(NO)
     innov = np.zeros(NM)
+    meas = np.zeros(NM)
     uc_hist = np.full(NU_HIST, u_fb)
     tau_c_prev = tau_known = du_obs = th0 = 0.0
     i_rip = rip_next = 0
@@ -292,24 +281,13 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
                     uff = ffa * accel_m + ffv * a_int
                     if has_obs:
                         tau_known = -rc * f_ref
-                        if k == 0:  # at rest where the first sample says
+                        if k == 0:
                             th0 = th_m
-                            for q in range(NO):
-                                row = obs[j, q]
-                                z[q] = (row[NO + 7] * (force_m - f_ref) + row[NO + 8] * i_m
-                                        + row[NO + 9] * f_ref)
-                        meas = (force_m - f_ref, i_m, th_m - th0)
-                        for q in range(NM):
-                            row = obs[j, NO + q]
-                            innov[q] = (meas[q] - _dotn(row, z, 0, NO) - row[NO] * accel_m
-                                        - row[NO + 1] * tau_known)
-                        for q in range(NO):
-                            row = obs[j, q]
-                            zc[q] = z[q] + (row[NO + 4] * innov[0] + row[NO + 5] * innov[1]
-                                            + row[NO + 6] * innov[2])
-                        tau_c = -kdob * zc[NO - 1]
-                        du_obs = vpt * (tau_c + clead * (tau_c - tau_c_prev))
-                        tau_c_prev = tau_c
+                            observer.start(obs[j], z, force_m - f_ref, i_m, f_ref)
+                        meas[0], meas[1], meas[2] = force_m - f_ref, i_m, th_m - th0
+                        observer.correct(obs[j], z, zc, innov, meas, accel_m, tau_known)
+                        du_obs, tau_c_prev = observer.compensate(kdob, clead, vpt, zc[NO - 1],
+                                                                 tau_c_prev)
                     u_new = _clamp(u_fb + uff + du_obs, -uc_max, uc_max)
                     u_fb = u_new - uff - du_obs  # anti-windup: the integrator holds the applied
                     if kind == KIND_RBF:
@@ -321,10 +299,7 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
                         uc_hist[k % NU_HIST] = u_new
                         u_old = uc_hist[(k - obs_n - 1) % NU_HIST] if k > obs_n else u0[j]
                         u_now = uc_hist[(k - obs_n) % NU_HIST] if k >= obs_n else u0[j]
-                        for q in range(NO):
-                            row = obs[j, q]
-                            z[q] = (_dotn(row, zc, 0, NO) + row[NO] * u_old + row[NO + 1] * u_now
-                                    + row[NO + 2] * accel_m + row[NO + 3] * tau_known)
+                        observer.predict(obs[j], z, zc, u_old, u_now, accel_m, tau_known)
                 # The drive clips at its own limit what the controller computed (clipped at
                 # the controller's limit; a held open-loop voltage is applied as it is).
                 u_hist[k % NU_HIST] = u_prev if kind == KIND_OPEN else _clamp(u_prev, -umax,

@@ -230,8 +230,7 @@ class LoopModel:
         K = (-r C_pid e_F + H T_y) / (1 - H T_u)."""
         m = self.observer_closed_loop(gains, observer)
         t_y, t_u = self._estimate_response(observer)
-        q = np.exp(-1j * self.w_rad_s * self.sample_time_s)
-        h = -observer.gain * observer.volt_per_nm * (1.0 + observer.current_lead * (1.0 - q))
+        h = observer.compensation_response(np.exp(1j * self.w_rad_s * self.sample_time_s))
         k = h[:, None] * t_y
         k[:, 0] -= self.radius_m * self.controller_response(gains)
         k /= (1.0 - h * t_u)[:, None]
@@ -263,16 +262,7 @@ class LoopModel:
         compensation share it)."""
         key = (id(ob.a), id(ob.k), id(ob.c), id(ob.b_voltage), ob.delay_periods)
         if key not in self._filters:
-            no = len(ob.a)
-            z = np.exp(1j * self.w_rad_s * self.sample_time_s)
-            n = ob.delay_periods
-            ikc = np.eye(no) - ob.k @ ob.c
-            resolvent = np.linalg.inv(z[:, None, None] * np.eye(no) - ob.a @ ikc)
-            row = (ikc[-1] @ resolvent)  # e_d (I - K C) (zI - A (I - K C))^-1, (w, no)
-            t_y = row @ (ob.a @ ob.k) + ob.k[-1]
-            drive = (ob.b_voltage[:, 0] * z[:, None] ** -(n + 1)
-                     + ob.b_voltage[:, 1] * z[:, None] ** -n)
-            t_u = np.einsum("wi,wi->w", row, drive)
+            t_y, t_u = ob.estimate_response(np.exp(1j * self.w_rad_s * self.sample_time_s))
             self._filters[key] = (ob, t_y, t_u)  # ob kept: its arrays' ids stay their own
         return self._filters[key][1:]
 
@@ -349,13 +339,11 @@ def _controller_lti(gains: PIDGains, ob: ObserverMatrices, ts: float, radius_m: 
         e = -radius_m * y[0]
         ef = ef1 + beta * (e - ef1)
         u_fb = u_fb + kp * (e - e1) + ki_s * e + kd_s * (ef - 2 * ef1 + ef2)
-        zc = z + ob.k @ (y - ob.c @ z)
-        tc = -ob.gain * zc[-1]
-        u = u_fb + ob.volt_per_nm * (tc + ob.current_lead * (tc - tc_prev))
+        zc, du, tc = ob.linear_correct(z, y, tc_prev)
+        u = u_fb + du
         past = np.vstack([u, hist])  # u(k), u(k-1), ..
-        z_next = ob.a @ zc + np.outer(ob.b_voltage[:, 0], past[n + 1]) + np.outer(
-            ob.b_voltage[:, 1], past[n])
-        return np.vstack([u_fb, e, ef, ef1, tc, z_next, past[:n + 1]]), u
+        return np.vstack([u_fb, e, ef, ef1, tc, ob.linear_predict(zc, past),
+                          past[:n + 1]]), u
 
     a, c = step(np.eye(size), np.zeros((3, size)))
     b, d = step(np.zeros((size, 3)), np.eye(3))

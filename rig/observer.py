@@ -42,6 +42,7 @@ added to the PID's and the feed-forward's voltage, outside the PID's integrator.
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import scipy.linalg
 
@@ -53,7 +54,8 @@ from .params import RigParams
 from .sensors import SensorModel
 
 __all__ = ["COLUMNS", "N_MEASURED", "N_OBSERVER", "ObserverMatrices", "ObserverSettings",
-           "design", "from_columns", "to_columns", "whole_delay_periods"]
+           "compensate", "correct", "design", "from_columns", "predict", "start",
+           "to_columns", "whole_delay_periods"]
 
 N_OBSERVER = 7  # drum states (5), the force sensor's lag, the disturbance d
 N_MEASURED = 3  # tension minus reference, current, drum angle
@@ -123,6 +125,97 @@ class ObserverMatrices:
         rows[:no] = np.hstack([self.a, self.b_voltage, self.b_known, self.k, self.start])
         rows[no:, :no + 2] = np.hstack([self.c, self.d_known])
         return rows
+
+    # Its linear model, for the margins' loop (rig.margins.LoopModel.observer_loop), in the
+    # deviations about the operating point (the known inputs a_m and -r F_ref at zero).
+
+    def linear_correct(self, z: np.ndarray, y: np.ndarray, tau_c_prev: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(zc, dU, tau_c) from the priors ``z`` (7, m), the measurements ``y`` (3, m) and
+        the compensated torques one sample ago (m,): as :func:`correct` and
+        :func:`compensate`, column by column."""
+        zc = z + self.k @ (y - self.c @ z)
+        tau_c = -self.gain * zc[-1]
+        return zc, self.volt_per_nm * (tau_c + self.current_lead * (tau_c - tau_c_prev)), tau_c
+
+    def linear_predict(self, zc: np.ndarray, past: np.ndarray) -> np.ndarray:
+        """The priors of the next sample from ``zc`` (7, m) and the computed voltages
+        ``past`` (u(k), u(k-1), .. by row, m columns): as :func:`predict`."""
+        n = self.delay_periods
+        return (self.a @ zc + np.outer(self.b_voltage[:, 0], past[n + 1])
+                + np.outer(self.b_voltage[:, 1], past[n]))
+
+    def estimate_response(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """T_y (w, 3) and T_u (w,): the current estimate of d per measurement and per the
+        voltage it is fed (its own, through the delay), at the points ``z`` = e^{j w T_s}."""
+        no, n = len(self.a), self.delay_periods
+        ikc = np.eye(no) - self.k @ self.c
+        resolvent = np.linalg.inv(z[:, None, None] * np.eye(no) - self.a @ ikc)
+        row = ikc[-1] @ resolvent  # e_d (I - K C) (zI - A (I - K C))^-1, (w, no)
+        t_y = row @ (self.a @ self.k) + self.k[-1]
+        drive = (self.b_voltage[:, 0] * z[:, None] ** -(n + 1)
+                 + self.b_voltage[:, 1] * z[:, None] ** -n)
+        return t_y, np.einsum("wi,wi->w", row, drive)
+
+    def compensation_response(self, z: np.ndarray) -> np.ndarray:
+        """H(z), V per N m of the estimate: dU = H d, at the points ``z`` = e^{j w T_s}."""
+        return -self.gain * self.volt_per_nm * (1.0 + self.current_lead * (1.0 - 1.0 / z))
+
+    def kernel_scalars(self) -> tuple[float, ...]:
+        """Its scalars as the kernel reads them (rig.kernel, C_OBS..C_VPT): on, the whole
+        periods of delay of its model, the compensation's gain, lead and R/K_T."""
+        return 1.0, float(self.delay_periods), self.gain, self.current_lead, self.volt_per_nm
+
+
+# The observer's law as the kernel runs it (rig.kernel._run_one; the firmware's
+# lowg_observer.c in the same order, to the bit), on the rows of kernel_rows.
+
+@numba.njit(cache=True, inline="always")
+def _dot(row, x):
+    acc = 0.0
+    for i in range(N_OBSERVER):
+        acc += row[i] * x[i]
+    return acc
+
+
+@numba.njit(cache=True, inline="always")
+def start(rows, z, deviation_n, current_a, reference_n):
+    """z <- Z0 [F_m - F_ref, i, F_ref]: at rest where the first sample says."""
+    no = N_OBSERVER
+    for q in range(no):
+        row = rows[q]
+        z[q] = row[no + 7] * deviation_n + row[no + 8] * current_a + row[no + 9] * reference_n
+
+
+@numba.njit(cache=True, inline="always")
+def correct(rows, z, zc, innov, meas, accel_m, tau_known):
+    """zc <- the current estimate from the prior z and the measurements ``meas`` (tension
+    minus reference N, current A, drum angle rad); innov: scratch (3,)."""
+    no = N_OBSERVER
+    for q in range(N_MEASURED):
+        row = rows[no + q]
+        innov[q] = meas[q] - _dot(row, z) - row[no] * accel_m - row[no + 1] * tau_known
+    for q in range(no):
+        row = rows[q]
+        zc[q] = z[q] + (row[no + 4] * innov[0] + row[no + 5] * innov[1] + row[no + 6] * innov[2])
+
+
+@numba.njit(cache=True, inline="always")
+def compensate(gain, lead, volt_per_nm, d_hat, tau_c_prev):
+    """(dU V, tau_c N m): the compensation of the estimate ``d_hat``, N m."""
+    tau_c = -gain * d_hat
+    return volt_per_nm * (tau_c + lead * (tau_c - tau_c_prev)), tau_c
+
+
+@numba.njit(cache=True, inline="always")
+def predict(rows, z, zc, u_old, u_now, accel_m, tau_known):
+    """z <- the prior of the next sample from zc and this period's inputs (the voltages
+    u(k-n-1), u(k-n), V)."""
+    no = N_OBSERVER
+    for q in range(no):
+        row = rows[q]
+        z[q] = (_dot(row, zc) + row[no] * u_old + row[no + 1] * u_now + row[no + 2] * accel_m
+                + row[no + 3] * tau_known)
 
 
 # The observer in a gain table's row (lowg-gains/3): each matrix element a column named

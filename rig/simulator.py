@@ -89,8 +89,7 @@ def _controller_row(ctrl: Controller, plant: RigParams) -> np.ndarray:
     row[kernel.C_KP:kernel.C_KD + 1] = ctrl.gains.incremental(ts)
     ob = ctrl.observer
     if ob is not None:
-        row[[kernel.C_OBS, kernel.C_ODN, kernel.C_KDOB, kernel.C_CLEAD, kernel.C_VPT]] = (
-            1.0, ob.delay_periods, ob.gain, ob.current_lead, ob.volt_per_nm)
+        row[kernel.C_OBS:kernel.C_VPT + 1] = ob.kernel_scalars()
     row[kernel.C_BETA] = ts / (ctrl.gains.derivative_filter_s + ts)
     if ctrl.feedforward is not None:
         row[kernel.C_FFA] = ctrl.feedforward.accel_gain_v_s2_per_m

@@ -109,3 +109,25 @@ def test_no_module_imports_in_a_circle():
     for m in sorted(graph):
         if m not in state:
             visit(m, [])
+
+
+def _code_strings(path: Path) -> set[str]:
+    """The string literals of a module's code (its docstrings and comments aside)."""
+    tree = ast.parse(path.read_text())
+    docs = {id(n.value) for n in ast.walk(tree) if isinstance(n, ast.Expr)
+            and isinstance(n.value, ast.Constant)}
+    return {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
+            and isinstance(n.value, str) and id(n) not in docs}
+
+
+def test_a_family_is_named_in_one_place():
+    # Issue 22, item 1 (the controller-family seam): a family beyond the paper's is named by
+    # tune/families.py alone; everything else reads its Family (table, reader, header,
+    # tuner, report). The paper's name is also the controller kind "rbf_pid" of rig/.
+    from lowg.tune.families import FAMILY, PAPER
+
+    beyond = set(FAMILY) - {PAPER.name}
+    named = {str(path.relative_to(ROOT)): sorted(beyond & _code_strings(path))
+             for room in ROOMS for path in _folder(room).rglob("*.py")}
+    assert {m: names for m, names in named.items() if names} == {
+        "tune/families.py": sorted(beyond)}

@@ -116,6 +116,10 @@ def test_the_content_hash_changes_whenever_anything_the_controller_reads_changes
                       else "counter" if v == "literal" else (v or "") + "-2")
         assert content_sha256(moved) != doc["content_sha256"], path
         moved["content_sha256"] = content_sha256(moved)
+        if path == ("controller", "family"):  # no family's table: the header refuses it
+            with pytest.raises(ValueError, match="no family"):
+                gains_header(moved)
+            continue
         changed = gains_header(moved) != base_header
         if path[0] == "rows" and path[2] in CONTROLLER_COLUMNS and path[2] != "mass_kg":
             assert _numbers(controller_of_row(moved, moved["rows"][path[1]])) != _numbers(

@@ -185,7 +185,8 @@ def test_the_c_interpolation_is_the_tables_rule(folders, tmp_path):
                    f"int main(void) {{\n{calls}\n    return 0;\n}}\n")
     exe = tmp_path / "interp"
     subprocess.run([*STRICT, "-I", str(folder.path), str(src),
-                    str(folder.path / "lowg_controller.c"), "-o", str(exe), "-lm"], check=True)
+                    *(str(folder.path / f) for f in ("lowg_controller.c", "lowg_observer.c")),
+                    "-o", str(exe), "-lm"], check=True)
     out = [float(v) for v in subprocess.run([str(exe)], capture_output=True, text=True,
                                             check=True).stdout.split()]
     per = len(ROW_SCALARS) + 1

@@ -15,17 +15,14 @@ from pathlib import Path
 from lowg.core.atomic import atomic_write
 from lowg.core.jsonio import dumps
 from lowg.rig import ConfigError, ControllerConfig, RigConfig
-from lowg.rig.observer import COLUMNS as OBSERVER_COLUMNS
-from lowg.rig.observer import whole_delay_periods
 
+from .families import FAMILY, PAPER
 from .firmware.header import gains_header
 from .schedule import GainSchedule
 from .table import (
-    FAMILIES,
     FORMAT,
     LEARNING,
     LOOP_KEYS,
-    OBSERVER_FAMILY,
     RULES,
     content_sha256,
     row_units,
@@ -48,9 +45,11 @@ def gain_table(schedule: GainSchedule, rig: RigConfig, controller: ControllerCon
                run_id: str | None) -> dict:
     """The lowg-gains/3 document of a tuned schedule (no provenance yet): the rows (each
     value to 15 significant digits, :func:`tune.table.tabled`), and the shared constants
-    (:func:`table_header`); the family is the observer's where the schedule has its
-    columns. ``run_id``: the nightly run's id, None for a ``lowg tune`` candidate."""
-    family = OBSERVER_FAMILY if set(OBSERVER_COLUMNS) & set(schedule.columns) else FAMILIES[0]
+    (:func:`table_header`); the family is the one whose part's columns the schedule has
+    (the paper's: none). ``run_id``: the nightly run's id, None for a ``lowg tune``
+    candidate."""
+    family = next((f.name for f in FAMILY.values()
+                   if f.columns and set(f.columns) <= set(schedule.columns)), PAPER.name)
     units = row_units(family)
     missing = set(units) - {"mass_kg", *schedule.columns}
     extra = set(schedule.columns) - set(units)
@@ -74,10 +73,8 @@ def table_header(rig: RigConfig, controller: ControllerConfig, family: str,
     ls = controller.rbf_pid
     if ls is None:
         raise ConfigError("[controller.rbf_pid] missing table")
-    observer = ({"observer_delay_periods": whole_delay_periods(rig.loop.delay_periods)}
-                if family == OBSERVER_FAMILY else {})
     return {"format": FORMAT, "rig_id": rig.rig_id, "run_id": run_id,
-            "controller": {"family": family, **observer,
+            "controller": {"family": family, **FAMILY[family].constants(rig.loop),
                            "sample_time_s": controller.sample_time_s,
                            "drum_radius_m": rig.motor.drum_radius_m,
                            "rbf_learning_rate": ls.rbf_learning_rate,

@@ -42,12 +42,12 @@ from lowg.rig.controllers import HIDDEN, INPUTS
 from lowg.rig.criteria import SCENARIOS, failures, union_failures
 from lowg.rig.judge import BANDED, Judge, JudgeSettings, box_corners, frozen
 from lowg.rig.margins import LoopModel, MarginLimits
-from lowg.rig.observer import to_columns
 from lowg.rig.sensors import SensorModel
 from lowg.rig.simulator import SimSettings
 from lowg.rig.stress import StressSettings, halfway_masses, stress_cases
 
 from .export import table_header
+from .families import FAMILIES, FAMILY, Family
 from .grid import (
     GridPoint,
     box_columns,
@@ -55,8 +55,6 @@ from .grid import (
     box_of,
     finalists,
     fixed,
-    grid_points,
-    observer_points,
     row_box,
     score_candidates,
     shrunk,
@@ -66,8 +64,6 @@ from .parallel import Progress, Task, TaskError, Workers
 from .rbf_init import excitation, search_rbf_start
 from .schedule import GainSchedule
 from .table import (
-    FAMILIES,
-    OBSERVER_FAMILY,
     controller_columns,
     controller_of_row,
     row_units,
@@ -170,18 +166,19 @@ class _Load:
     judge: JudgeSettings
     seq: np.random.SeedSequence
     stress: tuple  # (name, plant) of each case the finalists are scored on
-    family: str  # the controller family searched (tune.export.FAMILIES)
+    family: str  # the controller family searched (tune.families.FAMILIES)
     sensors: SensorModel  # the noise the observer family's filters are designed for
     header: dict  # the table's keys but its rows (tune.export.table_header)
     points: tuple[GridPoint, ...] = ()  # the grid (after the first round)
 
     @property
-    def observed(self) -> bool:
-        return self.family == OBSERVER_FAMILY
+    def kind(self) -> Family:
+        return FAMILY[self.family]
 
     @property
     def name(self) -> str:
-        return f"load {self.plant.mass_kg:g} kg" + (", observer" if self.observed else "")
+        part = self.kind.part
+        return f"load {self.plant.mass_kg:g} kg" + (f", {part}" if part else "")
 
     def draws(self) -> tuple[np.random.Generator, list[int]]:
         """The load's generator and its simulation seeds: excitation, then objective."""
@@ -260,11 +257,9 @@ def _prepare(load: _Load) -> tuple[GridPoint, ...]:
     """The load's grid of its family on its nominal loop's margins (the observer family's
     may be empty: no observer of the axes keeps the margins)."""
     model = LoopModel(load.plant, load.controller.sample_time_s)
-    if load.observed:
-        others = [plant for case, plant in load.stress if _is_stress(case)]
-        return tuple(observer_points(model, load.plant, load.controller, load.s.axes(),
-                                     load.limits, load.sensors, others))
-    return tuple(grid_points(model, load.controller, load.s.axes(), load.limits))
+    others = [plant for case, plant in load.stress if _is_stress(case)]
+    return tuple(load.kind.grid(model, load.plant, load.controller, load.s.axes(),
+                                load.limits, load.sensors, others))
 
 
 def _colony_net(load: _Load) -> RBFNet:
@@ -504,7 +499,7 @@ def _controller_columns(load: _Load, point: GridPoint, net: RBFNet) -> dict[str,
     for j in range(HIDDEN):
         row |= {f"rbf_centre_{j}_{i}": float(net.centres[j, i]) for i in range(INPUTS)}
         row |= {f"rbf_width_{j}": float(net.widths[j]), f"rbf_weight_{j}": float(net.weights[j])}
-    return row | (to_columns(point.observer) if point.observer is not None else {})
+    return row | (load.kind.row_of_part(point.observer) if point.observer is not None else {})
 
 
 def _row(load: _Load, point: GridPoint, net: RBFNet, model_net: RBFNet, robust: dict,
@@ -562,7 +557,7 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
              for family in s.families for plant, seq, cases in per_mass]
     model_nets = {d.plant.mass_kg: RBFNet.for_plant(d.plant, controller.sample_time_s)
                   for d in loads}
-    colony = [d for d in loads if not d.observed]
+    colony = [d for d in loads if d.kind.learns]
     if progress is not None:
         progress.add(3 * len(loads) + len(colony))
     with contextlib.ExitStack() as stack:
@@ -581,15 +576,15 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
             raise ConfigError(f"[tune] no point of the grid of {', '.join(sorted(empty))} "
                               "keeps the [margins] limits at some load")
         loads = [d for d in loads if d.family not in empty]
-        nets = [(model_nets[d.plant.mass_kg],) if d.observed
+        nets = [(model_nets[d.plant.mass_kg],) if not d.kind.learns
                 else (model_nets[d.plant.mass_kg], colony_nets[d.plant.mass_kg]) for d in loads]
         scores = _screen_scores(run, loads, nets, progress)
         rows, kept = zip(*run([
             Task(f"{d.name}: finalists over the stress set", _finish, (d, nets[i], scores[i]))
             for i, d in enumerate(loads)]), strict=True)
         rows = list(rows)
-        paper = [i for i, d in enumerate(loads) if not d.observed]
-        if paper:  # the paper's family's schedule smoothed over load
+        paper = [i for i, d in enumerate(loads) if d.kind.learns]
+        if paper:  # the paper's family's schedule (the one that learns) smoothed over load
             smoothed = GainSchedule.from_rows([rows[i] for i in paper], UNITS, SMOOTHED,
                                               s.smoothness)
             if _schedule_keeps_margins(rig, controller, limits, smoothed):

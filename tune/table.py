@@ -7,9 +7,10 @@ dead-zone rule, the static stage, the interpolation rule), the loop it was tuned
 validated in (``loop``: delay, sensor lags, the voltage limit the controller clamps at),
 and per load the starting PID, learning rates, dead zone, the learned gains' bounds,
 feed-forward and start net, beside the tuner's margins and scores. The table's controller
-family (``controller.family``, one per table): ``rbf_pid``, the paper's law, or
-``rbf_pid_observer``, the same with a disturbance observer's compensation, whose rows carry
-the observer (:data:`rig.observer.COLUMNS`); a lowg-gains/2 table is an ``rbf_pid`` one.
+family (``controller.family``, one per table, :mod:`tune.families`): ``rbf_pid``, the
+paper's law, or ``rbf_pid_observer``, the same with a disturbance observer's compensation,
+whose rows carry the observer (:data:`rig.observer.COLUMNS`); a lowg-gains/2 table is an
+``rbf_pid`` one.
 The controller is built from the table alone (:func:`controller_of_row`, :func:`row_at`),
 never from the config, so what was validated is what is exported.
 
@@ -38,13 +39,12 @@ from lowg.core.ids import RIG_ID_RULE, is_rig_id, is_run_id
 from lowg.core.jsonio import is_number, read_json
 from lowg.rig import Controller, FeedForward, LearningSettings, LoopParams, PIDGains, RBFNet
 from lowg.rig.controllers import HIDDEN, INPUTS
-from lowg.rig.observer import COLUMNS as OBSERVER_COLUMNS
-from lowg.rig.observer import from_columns, whole_delay_periods
 
+from .families import FAMILIES, FAMILY
 from .schedule import GainSchedule
 
 __all__ = ["CONTENT_KEYS", "CONTROLLER_COLUMNS", "CONTROLLER_KEYS", "FAMILIES", "FORMAT",
-           "FORMATS_READ", "FORMAT_VERSION", "LEARNING", "LOOP_KEYS", "OBSERVER_FAMILY",
+           "FORMATS_READ", "FORMAT_VERSION", "LEARNING", "LOOP_KEYS",
            "ROW_UNITS", "RULES", "RULE_VALUES", "TUNER_COLUMNS", "GainsError", "check_gains",
            "content_sha256", "controller_columns", "controller_of_row", "family_of", "loop_of",
            "net_of_row", "read_gains", "row_at", "row_units", "tabled"]
@@ -52,8 +52,6 @@ __all__ = ["CONTENT_KEYS", "CONTROLLER_COLUMNS", "CONTROLLER_KEYS", "FAMILIES", 
 FORMAT_VERSION = 3
 FORMAT = f"lowg-gains/{FORMAT_VERSION}"
 FORMATS_READ = ("lowg-gains/2", FORMAT)
-OBSERVER_FAMILY = "rbf_pid_observer"
-FAMILIES = ("rbf_pid", OBSERVER_FAMILY)  # a lowg-gains/2 table is the first
 
 # What the controller reads of a row (continuous units), in the order of the C struct.
 CONTROLLER_COLUMNS: dict[str, str] = {
@@ -107,11 +105,7 @@ RULES = {
                           "one's has not been validated; the controller does not start",
     "voltage_limit": "the computed voltage is clipped at +-loop.voltage_limit_v (null: none) "
                      "and the integrator holds what was clipped (anti-windup)",
-    "observer": "rbf_pid_observer: a disturbance observer (obs_ columns, "
-                "controller.observer_delay_periods) estimates a lumped drum torque from the "
-                "measured tension, current and drum angle, and its compensation is added to "
-                "the voltage outside the integrator (docs/controller.md); its matrices are "
-                "interpolated as every column",
+    **{f.part: f.rule for f in FAMILY.values() if f.part is not None},
 }
 CONTENT_KEYS = ("format", "rig_id", "run_id", "controller", "rules", "loop", "units", "rows")
 LEARNING = ("adaptive", "fixed")  # a row's learning: some rate above zero, or all zero
@@ -131,7 +125,7 @@ def family_of(doc: Mapping) -> str:
 
 def controller_columns(family: str) -> dict[str, str]:
     """What the controller reads of a row of a table of ``family``, with units."""
-    return {**CONTROLLER_COLUMNS, **(OBSERVER_COLUMNS if family == OBSERVER_FAMILY else {})}
+    return {**CONTROLLER_COLUMNS, **FAMILY[family].columns}
 
 
 def row_units(family: str) -> dict[str, str]:
@@ -187,11 +181,10 @@ def controller_of_row(doc: Mapping, row: Mapping[str, float]) -> Controller:
         dead_zone_rule=c["dead_zone_rule"], kp_min=row["kp_min_v_per_nm"],
         ki_min=row["ki_min_v_per_nm_s"] * ts, kd_min=row["kd_min_v_s_per_nm"] / ts)
     ff = FeedForward(row["ff_accel_v_s2_per_m"], row["ff_velocity_v_s_per_m"])
-    observer = (from_columns(row, c["observer_delay_periods"])
-                if family_of(doc) == OBSERVER_FAMILY else None)
     return Controller("rbf_pid", gains, ts, ff, net_of_row(row), learning,
                       drum_radius_m=c["drum_radius_m"],
-                      voltage_limit_v=loop_of(doc).voltage_limit_v, observer=observer)
+                      voltage_limit_v=loop_of(doc).voltage_limit_v,
+                      observer=FAMILY[family_of(doc)].part_of_row(row, c))
 
 
 MAX_ROWS = 100  # loads in one table ([tune] loads_kg): the firmware's golden vectors grow with it
@@ -214,16 +207,16 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
     """``doc`` if it is a complete lowg-gains/3 (or /2) table, else a :class:`GainsError`.
 
     Complete: the format and every content key; a /3 table's controller family one of
-    :data:`FAMILIES` (an observer table's ``observer_delay_periods`` the whole
-    periods of its loop's delay); the rig id a rig id, the run id null or
-    a run id (:mod:`lowg.core.ids`); the ``controller`` constants finite numbers
-    (``sample_time_s`` equal to the controller's, s, when given) and its rules legal values;
-    the ``loop`` numbers (a voltage limit of null: none); ``units`` naming every column of the
-    family, and only those, with the unit lowg writes; ``rows`` a non-empty list, each row
-    exactly the table's columns (finite numbers) and its learning kind, masses strictly
-    increasing (one row per load of ``loads_kg`` when given), every row's controller within
-    its legal ranges;
-    ``content_sha256`` matching the content.
+    :data:`tune.families.FAMILIES` and its constants right (an observer table's
+    ``observer_delay_periods`` the whole periods of its loop's delay); the rig id a rig
+    id, the run id null or a run id (:mod:`lowg.core.ids`); the ``controller`` constants
+    finite numbers (``sample_time_s`` equal to the controller's, s, when given) and its
+    rules legal values; the ``loop`` numbers (a voltage limit of null: none); ``units``
+    naming every column of the family, and only those, with the unit lowg writes; ``rows``
+    a non-empty list, each row exactly the table's columns (finite numbers) and its
+    learning kind, masses strictly increasing (one row per load of ``loads_kg`` when
+    given), every row's controller within its legal ranges; ``content_sha256`` matching
+    the content.
     """
     def fail(what: str) -> GainsError:
         return GainsError(f"{path}: {what}")
@@ -267,12 +260,9 @@ def check_gains(doc, path: Path, *, loads_kg: Sequence[float] | None = None,
         if not (is_number(v) or (v is None and key == "voltage_limit_v")):
             raise fail(f"loop.{key} {shown(v)} is not a number")
     family = family_of(doc)
-    if family == OBSERVER_FAMILY:
-        n = ctrl.get("observer_delay_periods")
-        if not (isinstance(n, int) and not isinstance(n, bool)
-                and n == whole_delay_periods(loop["delay_periods"])):
-            raise fail(f"controller.observer_delay_periods {shown(n)} is not the whole periods "
-                       f"of loop.delay_periods {loop['delay_periods']:g}")
+    wrong = FAMILY[family].wrong_constants(ctrl, loop)
+    if wrong is not None:
+        raise fail(wrong)
     if not isinstance(units, dict):
         raise fail("units is not an object")
     columns = row_units(family)

@@ -23,7 +23,8 @@ from .header import gains_header
 __all__ = ["SOURCES", "FirmwareFolder", "GoldenVector", "gains_header", "golden_vectors",
            "write_firmware"]
 
-SOURCES = ("lowg_controller.h", "lowg_controller.c", "test_vectors.c", "Makefile", "README.md")
+SOURCES = ("lowg_controller.h", "lowg_controller.c", "lowg_observer.h", "lowg_observer.c",
+           "test_vectors.c", "Makefile", "README.md")
 
 
 @dataclass(frozen=True)

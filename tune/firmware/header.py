@@ -17,16 +17,15 @@ from collections.abc import Mapping
 from lowg.core.errors import shown
 from lowg.core.ids import is_rig_id, is_run_id
 from lowg.rig.controllers import HIDDEN, INPUTS
-from lowg.rig.observer import MATRICES, SCALARS
 
-from ..table import CONTROLLER_COLUMNS, OBSERVER_FAMILY, family_of
+from ..families import FAMILY
+from ..table import CONTROLLER_COLUMNS, family_of
 
 __all__ = ["ROW_SCALARS", "gains_header"]
 
-# The scalar columns of a row (the net's arrays follow them in the struct); an observer
-# table's add the compensation's constants, then its matrices.
+# The scalar columns of a row (the net's arrays follow them in the struct); a family's
+# part adds its scalars, then its matrices (tune.families).
 ROW_SCALARS = tuple(k for k in CONTROLLER_COLUMNS if not k.startswith("rbf_"))
-OBSERVER_SCALARS = tuple(col for col, _ in SCALARS.values())
 _NOTES = {  # what each scalar is, beside its unit
     "mass_kg": "load of the row", "kp_v_per_nm": "starting k_p", "ki_v_per_nm_s": "starting k_i",
     "kd_v_s_per_nm": "starting k_d",
@@ -38,18 +37,12 @@ _NOTES = {  # what each scalar is, beside its unit
     "kd_min_v_s_per_nm": "learned k_d bounds", "kd_max_v_s_per_nm": "",
     "ff_accel_v_s2_per_m": "feed-forward on the measured load acceleration",
     "ff_velocity_v_s_per_m": "feed-forward on its integral",
-    "obs_gain": "the observer's compensation gain k_dob",
-    "obs_current_lead": "its lead on the current's rise c_L",
-    "obs_volt_per_nm": "R/K_T, the voltage per N m of compensated torque",
 }
-_MATRIX_NOTES = {"obs_a": "A, the observer's model per period", "obs_bv": "its voltage inputs",
-                 "obs_bk": "its known inputs a_m, -r F_ref", "obs_c": "its measurements",
-                 "obs_dk": "their feedthrough of a_m, -r F_ref", "obs_k": "the filter gain K",
-                 "obs_z0": "Z0, the state at rest"}
 
 
-def _scalars(family: str) -> tuple[str, ...]:
-    return ROW_SCALARS + (OBSERVER_SCALARS if family == OBSERVER_FAMILY else ())
+def _notes(family: str) -> dict[str, str]:
+    """The scalar fields of a row of ``family``, with their notes."""
+    return {**{k: _NOTES[k] for k in ROW_SCALARS}, **FAMILY[family].c_scalars}
 
 
 def _real(v: float) -> str:
@@ -70,9 +63,9 @@ def _matrix(row: Mapping[str, float], prefix: str, rows: int, cols: int) -> str:
 
 
 def _row(row: Mapping[str, float], family: str) -> str:
-    observer = ([f"        .{prefix} = {_matrix(row, prefix, n, m)},"
-                 for prefix, n, m in MATRICES.values()] if family == OBSERVER_FAMILY else [])
-    net = [*observer, "        .rbf_centres = {"
+    part = [f"        .{prefix} = {_matrix(row, prefix, n, m)},"
+            for prefix, n, m, _ in FAMILY[family].c_arrays]
+    net = [*part, "        .rbf_centres = {"
            + ", ".join("{" + ", ".join(_real(row[f"rbf_centre_{j}_{i}"]) for i in range(INPUTS))
                        + "}" for j in range(HIDDEN)) + "},",
            "        .rbf_widths = {" + ", ".join(_real(row[f"rbf_width_{j}"])
@@ -80,7 +73,7 @@ def _row(row: Mapping[str, float], family: str) -> str:
            "        .rbf_weights = {" + ", ".join(_real(row[f"rbf_weight_{j}"])
                                                for j in range(HIDDEN)) + "}"]
     return "\n".join([f"    {{  /* {row['mass_kg']:g} kg */",
-                      *(f"        .{k} = {_real(row[k])}," for k in _scalars(family)), *net,
+                      *(f"        .{k} = {_real(row[k])}," for k in _notes(family)), *net,
                       "    }"])
 
 
@@ -92,15 +85,21 @@ def gains_header(doc: Mapping) -> str:
                          f"{shown(doc['rig_id'])}, run_id {shown(doc['run_id'])}")
     c, loop, rows = doc["controller"], doc["loop"], doc["rows"]
     family = family_of(doc)
-    observed = family == OBSERVER_FAMILY
-    scalars = _scalars(family)
+    if family not in FAMILY:
+        raise ValueError(f"gains_header of a table of no family lowg knows: {shown(family)}")
+    notes = _notes(family)
+    scalars = tuple(notes)
     limit = loop["voltage_limit_v"]
     units = doc["units"]
-    fields = [f"    LOWG_REAL {k};  /* {units[k]}{', ' if _NOTES[k] else ''}{_NOTES[k]} */"
-              for k in scalars]
-    if observed:
-        fields += [f"    LOWG_REAL {prefix}[{n}][{m}];  /* SI, {_MATRIX_NOTES[prefix]} */"
-                   for prefix, n, m in MATRICES.values()]
+    fields = [f"    LOWG_REAL {k};  /* {units[k]}{', ' if note else ''}{note} */"
+              for k, note in notes.items()]
+    arrays = FAMILY[family].c_arrays
+    fields += [f"    LOWG_REAL {prefix}[{n}][{m}];  /* SI, {note} */"
+               for prefix, n, m, note in arrays]
+    switches = [item for f in FAMILY.values() if f.c_macro is not None for item in (
+        (f.c_macro, "1" if f.name == family else "0", f"1: the family {f.name}, {f.summary}"),
+        *((f"LOWG_{key.upper()}", str(int(c.get(key, 0))), note)
+          for key, note in f.c_constants.items()))]
     defines = [
         ("LOWG_SAMPLE_TIME_S", _real(c["sample_time_s"]), "s, the control period T_s"),
         ("LOWG_DRUM_RADIUS_M", _real(c["drum_radius_m"]),
@@ -119,10 +118,7 @@ def gains_header(doc: Mapping) -> str:
          "s, first-order lag of the force sensor"),
         ("LOWG_LOOP_ACCEL_SENSOR_LAG_S", _real(loop["accel_sensor_lag_s"]),
          "s, first-order lag of the accelerometer"),
-        ("LOWG_OBSERVER", "1" if observed else "0",
-         f"the family: {family} (1: a disturbance observer)"),
-        ("LOWG_OBSERVER_DELAY_PERIODS", str(c.get("observer_delay_periods", 0)),
-         "whole periods of delay in the observer's model"),
+        *switches,
         ("LOWG_N_LOADS", str(len(rows)), "rows, by increasing mass_kg"),
         ("LOWG_MASS_MIN_KG", _real(rows[0]["mass_kg"]), "kg, the first row's load"),
         ("LOWG_MASS_MAX_KG", _real(rows[-1]["mass_kg"]), "kg, the last row's load"),
@@ -170,6 +166,9 @@ def gains_header(doc: Mapping) -> str:
         "/* The scalar fields of a row, for code that treats them alike (interpolation). */",
         "#define LOWG_ROW_SCALARS(X) \\",
         *(f"    X({k}) \\" for k in scalars[:-1]), f"    X({scalars[-1]})", "",
+        "/* The matrix fields of a row (its family's part): X(name, rows, columns). */",
+        "#define LOWG_ROW_ARRAYS(X)" + "".join(f" \\\n    X({prefix}, {n}, {m})"
+                                               for prefix, n, m, _ in arrays), "",
         "/* One load's controller: starting PID, learning, bounds, feed-forward, start net. */",
         "typedef struct {", *fields,
         "    LOWG_REAL rbf_centres[LOWG_RBF_HIDDEN][LOWG_RBF_INPUTS];  /* V, N m, N m */",

@@ -9,8 +9,8 @@
 STRICT = -std=c99 -Wall -Wextra -Werror -pedantic -Wfloat-conversion -Wdouble-promotion
 CFLAGS = -O2
 DOUBLE_REL_TOL = 1e-9
-SOURCES = lowg_controller.c test_vectors.c
-HEADERS = gains.h lowg_controller.h
+SOURCES = lowg_controller.c lowg_observer.c test_vectors.c
+HEADERS = gains.h lowg_controller.h lowg_observer.h
 
 test: test_double test_float
 	./test_double double $(DOUBLE_REL_TOL) vectors/*.csv

@@ -49,20 +49,12 @@ int lowg_row_at(lowg_row *out, LOWG_REAL mass_kg)
         out->rbf_widths[n] = LOWG_LERP(rbf_widths[n]);
         out->rbf_weights[n] = LOWG_LERP(rbf_weights[n]);
     }
-#if LOWG_OBSERVER
 #define LOWG_LERP_MATRIX(name, rows, cols) \
     for (n = 0; n < (rows); n++) \
         for (i = 0; i < (cols); i++) \
             out->name[n][i] = LOWG_LERP(name[n][i]);
-    LOWG_LERP_MATRIX(obs_a, LOWG_OBS_STATES, LOWG_OBS_STATES)
-    LOWG_LERP_MATRIX(obs_bv, LOWG_OBS_STATES, 2)
-    LOWG_LERP_MATRIX(obs_bk, LOWG_OBS_STATES, 2)
-    LOWG_LERP_MATRIX(obs_c, LOWG_OBS_MEASURED, LOWG_OBS_STATES)
-    LOWG_LERP_MATRIX(obs_dk, LOWG_OBS_MEASURED, 2)
-    LOWG_LERP_MATRIX(obs_k, LOWG_OBS_STATES, LOWG_OBS_MEASURED)
-    LOWG_LERP_MATRIX(obs_z0, LOWG_OBS_STATES, 3)
+    LOWG_ROW_ARRAYS(LOWG_LERP_MATRIX)
 #undef LOWG_LERP_MATRIX
-#endif
 #undef LOWG_LERP_FIELD
 #undef LOWG_LERP
     out->mass_kg = mass_kg;
@@ -103,13 +95,7 @@ int lowg_reset(lowg_state *s, LOWG_REAL mass_kg, LOWG_REAL voltage_v)
     s->first = 1;
     s->learning = 0;
 #if LOWG_OBSERVER
-    for (i = 0; i < LOWG_OBS_STATES; i++)
-        s->z[i] = LOWG_R(0.0);
-    for (i = 0; i < LOWG_OBS_HISTORY; i++)
-        s->u_hist[i] = voltage_v;
-    s->u_start = voltage_v;
-    s->theta0 = s->tau_c_prev = LOWG_R(0.0);
-    s->k = 0;
+    lowg_observer_reset(&s->obs, voltage_v);
 #endif
     return LOWG_OK;
 }
@@ -161,68 +147,6 @@ static LOWG_REAL rbf_step(lowg_state *s, LOWG_REAL y)
     return jac;
 }
 
-#if LOWG_OBSERVER
-/* sum_i row[i] x[i], summed in order from 0 (as the simulator's _dotn) */
-static LOWG_REAL dot7(const LOWG_REAL row[LOWG_OBS_STATES], const LOWG_REAL x[LOWG_OBS_STATES])
-{
-    LOWG_REAL acc = LOWG_R(0.0);
-    int i;
-    for (i = 0; i < LOWG_OBS_STATES; i++)
-        acc += row[i] * x[i];
-    return acc;
-}
-
-/* The observer's current estimate zc from this sample's measurements, and the voltage of
- * its compensation, V. */
-static LOWG_REAL observe(lowg_state *s, LOWG_REAL zc[LOWG_OBS_STATES], LOWG_REAL force_n,
-                         LOWG_REAL accel_m_s2, LOWG_REAL reference_n, LOWG_REAL current_a,
-                         LOWG_REAL drum_angle_rad, LOWG_REAL tau_known)
-{
-    const lowg_row *row = &s->row;
-    LOWG_REAL meas[LOWG_OBS_MEASURED], innov[LOWG_OBS_MEASURED], tau_c, du;
-    int q;
-
-    if (s->first) {  /* at rest where the first sample says */
-        s->theta0 = drum_angle_rad;
-        for (q = 0; q < LOWG_OBS_STATES; q++)
-            s->z[q] = row->obs_z0[q][0] * (force_n - reference_n) + row->obs_z0[q][1] * current_a
-                      + row->obs_z0[q][2] * reference_n;
-    }
-    meas[0] = force_n - reference_n;
-    meas[1] = current_a;
-    meas[2] = drum_angle_rad - s->theta0;
-    for (q = 0; q < LOWG_OBS_MEASURED; q++)
-        innov[q] = meas[q] - dot7(row->obs_c[q], s->z) - row->obs_dk[q][0] * accel_m_s2
-                   - row->obs_dk[q][1] * tau_known;
-    for (q = 0; q < LOWG_OBS_STATES; q++)
-        zc[q] = s->z[q] + (row->obs_k[q][0] * innov[0] + row->obs_k[q][1] * innov[1]
-                           + row->obs_k[q][2] * innov[2]);
-    tau_c = -row->obs_gain * zc[LOWG_OBS_STATES - 1];
-    du = row->obs_volt_per_nm * (tau_c + row->obs_current_lead * (tau_c - s->tau_c_prev));
-    s->tau_c_prev = tau_c;
-    return du;
-}
-
-/* The observer's prior of the next sample, with this period's voltages (u the one just
- * computed). */
-static void predict(lowg_state *s, const LOWG_REAL zc[LOWG_OBS_STATES], LOWG_REAL u,
-                    LOWG_REAL accel_m_s2, LOWG_REAL tau_known)
-{
-    const lowg_row *row = &s->row;
-    const long n = LOWG_OBSERVER_DELAY_PERIODS, k = s->k;
-    LOWG_REAL u_old, u_now;
-    int q;
-
-    s->u_hist[k % LOWG_OBS_HISTORY] = u;
-    u_old = k > n ? s->u_hist[(k - n - 1) % LOWG_OBS_HISTORY] : s->u_start;
-    u_now = k >= n ? s->u_hist[(k - n) % LOWG_OBS_HISTORY] : s->u_start;
-    for (q = 0; q < LOWG_OBS_STATES; q++)
-        s->z[q] = dot7(row->obs_a[q], zc) + row->obs_bv[q][0] * u_old + row->obs_bv[q][1] * u_now
-                  + row->obs_bk[q][0] * accel_m_s2 + row->obs_bk[q][1] * tau_known;
-    s->k = k + 1;
-}
-#endif
-
 LOWG_REAL lowg_step(lowg_state *s, LOWG_REAL force_n, LOWG_REAL accel_m_s2,
                     LOWG_REAL reference_n, LOWG_REAL current_a, LOWG_REAL drum_angle_rad)
 {
@@ -236,7 +160,6 @@ LOWG_REAL lowg_step(lowg_state *s, LOWG_REAL force_n, LOWG_REAL accel_m_s2,
     LOWG_REAL jac, uff, u, du_obs = LOWG_R(0.0);
 #if LOWG_OBSERVER
     const LOWG_REAL tau_known = -r * reference_n;  /* the known drum torque, N m */
-    LOWG_REAL zc[LOWG_OBS_STATES];
 #else
     (void)current_a;
     (void)drum_angle_rad;
@@ -267,8 +190,8 @@ LOWG_REAL lowg_step(lowg_state *s, LOWG_REAL force_n, LOWG_REAL accel_m_s2,
     s->a_int += accel_m_s2 * LOWG_SAMPLE_TIME_S;
     uff = row->ff_accel_v_s2_per_m * accel_m_s2 + row->ff_velocity_v_s_per_m * s->a_int;
 #if LOWG_OBSERVER
-    du_obs = observe(s, zc, force_n, accel_m_s2, reference_n, current_a, drum_angle_rad,
-                     tau_known);
+    du_obs = lowg_observer_correct(&s->obs, row, s->first, force_n, accel_m_s2, reference_n,
+                                   current_a, drum_angle_rad, tau_known);
 #endif
     u = clamp(s->u_fb + uff + du_obs, -lim, lim);
     s->u_fb = u - uff - du_obs;
@@ -282,7 +205,7 @@ LOWG_REAL lowg_step(lowg_state *s, LOWG_REAL force_n, LOWG_REAL accel_m_s2,
     s->ef2 = s->ef1;
     s->ef1 = ef;
 #if LOWG_OBSERVER
-    predict(s, zc, u, accel_m_s2, tau_known);
+    lowg_observer_predict(&s->obs, row, u, accel_m_s2, tau_known);
 #endif
     s->first = 0;
     return u;

@@ -18,16 +18,11 @@
 #define LOWG_CONTROLLER_H
 
 #include "gains.h"
+#include "lowg_observer.h"
 
 #if LOWG_GAINS_FORMAT != 2 && LOWG_GAINS_FORMAT != 3
 #error "lowg_controller.c implements lowg-gains/2 and lowg-gains/3 tables"
 #endif
-#ifndef LOWG_OBSERVER
-#define LOWG_OBSERVER 0  /* a lowg-gains/2 table: the paper's law alone */
-#endif
-#define LOWG_OBS_STATES 7    /* drum (5), the force sensor's lag, the disturbance d */
-#define LOWG_OBS_MEASURED 3  /* tension minus reference, current, drum angle */
-#define LOWG_OBS_HISTORY 12  /* computed voltages kept for the delay (as the simulator) */
 
 #define LOWG_OK 0
 #define LOWG_E_MASS_RANGE (-1) /* the load is outside the table's rows: not validated */
@@ -50,12 +45,7 @@ typedef struct {
     LOWG_REAL a_int;   /* integral of the measured load acceleration, m/s */
     long quiet;        /* samples in the dead zone in a row (saturates at the counter) */
 #if LOWG_OBSERVER
-    LOWG_REAL z[LOWG_OBS_STATES];  /* the observer's prior estimate of this sample's state */
-    LOWG_REAL u_hist[LOWG_OBS_HISTORY];  /* computed voltages by sample, [k % HISTORY] */
-    LOWG_REAL u_start;  /* the voltage at reset: the one before the first computed */
-    LOWG_REAL theta0;   /* the drum angle at the first sample, rad */
-    LOWG_REAL tau_c_prev;  /* the compensated torque one sample ago, N m */
-    long k;             /* samples since the reset */
+    lowg_observer obs;  /* the disturbance observer's state (lowg_observer.h) */
 #endif
     int first;         /* the next sample is the first since the reset */
     int learning;      /* the gains learn: the static stage has ended */
