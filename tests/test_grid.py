@@ -15,6 +15,7 @@ from lowg.tune.grid import (
     learned_bounds,
     learned_ranges,
     margin_limited_kp,
+    observer_colony_points,
     score_candidates,
 )
 from lowg.tune.objective import Objective
@@ -102,3 +103,44 @@ def test_finalists_are_the_lowest_scores_lowest_first():
     scores = np.array([3.0, 1.0, 2.0, 1.0, 0.5, 9.0])
     np.testing.assert_array_equal(finalists(scores, 3), [4, 1, 3])
     np.testing.assert_array_equal(finalists(scores, 10), [4, 1, 3, 2, 0, 5])
+
+
+def test_the_observer_colony_finds_a_continuous_optimum_within_the_margins(cfg, model):
+    # Issue 22, item 2: the ant colony over the observer family's continuous parameters, in
+    # the span of the grid's axes. On a score with a known minimum between the grid's
+    # values (k_dob 0.45, c_L 1.3 periods; the grid has 0.3/0.6 and 0/2/4) the colony comes
+    # within 0.05 and 0.3 of it, where the grid's best is 0.15 and 0.7 off; every point it
+    # returns keeps the margin limits and is stable on the other plant (the ideal loop).
+    plant = cfg.rig.at_mass(30.0)
+    ideal = plant.replace(loop=plant.loop.replace(delay_periods=0.0, force_sensor_lag_s=0.0,
+                                                  accel_sensor_lag_s=0.0))
+    axes = {"observer_kp_fraction": (0.25, 0.5), "integral_corner_rad_s": (100.0,),
+            "derivative_time_s": (0.0,), "observer_rate_nm_per_sqrt_s": (10.0,),
+            "observer_gain": (0.3, 0.6), "observer_lead": (0.0, 2.0, 4.0)}
+
+    def score(points):
+        return np.array([abs(p.observer.gain - 0.45) + abs(p.observer.current_lead - 1.3) / 4
+                         for p in points])
+
+    points = observer_colony_points(model, plant, cfg.controller, axes, cfg.margins,
+                                    cfg.sensors, [ideal], score, n_ants=8, n_iter=6,
+                                    rng=np.random.default_rng(3))
+    assert 0 < len(points) <= 8
+    values = score(points)
+    assert np.all(np.diff(values) >= 0)
+    best = points[0].observer
+    assert abs(best.gain - 0.45) < 0.05, best
+    assert abs(best.current_lead - 1.3) < 0.3, best
+    grid_best = min(abs(g - 0.45) + abs(c - 1.3) / 4 for g in (0.3, 0.6) for c in (0, 2, 4))
+    assert values[0] < grid_best / 2
+    other = LoopModel(ideal, cfg.controller.sample_time_s)
+    for p in points:
+        assert 0.25 * 0.999 <= p.gains.kp_v_per_nm / margin_limited_kp(
+            model, [100.0], [0.0], cfg.margins)[0] <= 0.5 * 1.001
+        assert model.margins(p.gains, p.observer).meets(cfg.margins)
+        assert other.stable(p.gains, p.observer)
+        assert p.learning.eta_p == p.learning.eta_i == p.learning.eta_d == 0.0
+    again = observer_colony_points(model, plant, cfg.controller, axes, cfg.margins,
+                                   cfg.sensors, [ideal], score, n_ants=8, n_iter=6,
+                                   rng=np.random.default_rng(3))
+    assert [p.observer.gain for p in again] == [p.observer.gain for p in points]

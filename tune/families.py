@@ -16,19 +16,16 @@ from dataclasses import dataclass, field
 from lowg.core.errors import shown
 from lowg.rig import LoopParams
 from lowg.rig import observer as obs
-from lowg.rig.margins import LoopModel, MarginLimits
+from lowg.rig.margins import LoopModel
 from lowg.rig.observer import ObserverMatrices
-from lowg.rig.params import RigParams
-from lowg.rig.sensors import SensorModel
 
-from .grid import GridPoint, grid_points, observer_points
+from .grid import GridPoint, grid_points, observer_colony_points, observer_points
 
 __all__ = ["FAMILIES", "FAMILY", "PAPER", "Family", "family_named"]
 
-# A family's grid on one load: (its nominal loop, the plant, [controller], the axes of
-# [tune], the margin limits, the sensors' noise, the stress set's other plants) -> points.
-Grid = Callable[[LoopModel, RigParams, object, Mapping[str, Sequence[float]], MarginLimits,
-                 SensorModel, Sequence[RigParams]], list[GridPoint]]
+# A family's candidates on one load: (its nominal loop, the load's tuning inputs,
+# tune.run._Load) -> points.
+Grid = Callable[[LoopModel, object], Sequence[GridPoint]]
 
 
 @dataclass(frozen=True)
@@ -68,12 +65,20 @@ class Family:
     plotted: tuple[str, ...] = ()
 
 
-def _paper_grid(model, plant, config, axes, limits, sensors, others) -> list[GridPoint]:
-    return grid_points(model, config, axes, limits)
+def _paper_grid(model: LoopModel, load) -> list[GridPoint]:
+    return grid_points(model, load.controller, load.s.axes(), load.limits)
 
 
-def _observer_grid(model, plant, config, axes, limits, sensors, others) -> list[GridPoint]:
-    return observer_points(model, plant, config, axes, limits, sensors, others)
+def _observer_grid(model: LoopModel, load) -> list[GridPoint]:
+    """The grid's points, or the colony's over the same span ([tune] observer_search)."""
+    s = load.s
+    args = (model, load.plant, load.controller, s.axes(), load.limits, load.sensors,
+            load.stress_plants())
+    if s.observer_search == "grid":
+        return observer_points(*args)
+    rng, _ = load.draws()
+    return observer_colony_points(*args, load.colony_score, n_ants=s.observer_aco_ants,
+                                  n_iter=s.observer_aco_iterations, rng=rng)
 
 
 def _observer_constants(loop: LoopParams) -> dict:

@@ -24,7 +24,7 @@ compensation included, keeps every margin limit.
 import dataclasses
 import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,10 +37,12 @@ from lowg.rig.params import RigParams
 from lowg.rig.sensors import SensorModel
 from lowg.rig.simulator import SimSettings
 
+from .aco import aco_minimize
 from .objective import Objective
 
 __all__ = ["GridPoint", "box_columns", "box_ends", "box_of", "finalists", "fixed", "grid_points",
-           "learned_bounds", "learned_ranges", "margin_limited_kp", "observer_points",
+           "learned_bounds", "learned_ranges", "margin_limited_kp", "observer_colony_points",
+           "observer_points",
            "row_box", "score_candidates", "shrunk", "with_box", "worst_margins"]
 
 LEARNED = ("kp", "ki", "kd")  # the gains, in the order of the rates eta_p, eta_i, eta_d
@@ -323,12 +325,6 @@ def observer_points(model: LoopModel, plant: RigParams, config: ControllerConfig
     leads where the sensor does not lag, or the like, can turn the loop unstable)."""
     ts = config.sample_time_s
     starts = _margin_starts(model, config, axes, limits, axes["observer_kp_fraction"])
-    rates = {"eta_p": 0.0, "eta_i": 0.0, "eta_d": 0.0}
-
-    def fixed_learning(gains: PIDGains) -> LearningSettings:  # the box: the start itself
-        return _learning_with_box(config.rbf_pid, rates,
-                                  {n: (v, v) for n, v in _start(gains).items()}, ts)
-
     stressed = [LoopModel(p, ts) for p in others]
     points = []
     for rate in axes["observer_rate_nm_per_sqrt_s"]:
@@ -338,8 +334,15 @@ def observer_points(model: LoopModel, plant: RigParams, config: ControllerConfig
             for gains in starts:
                 if model.margins(gains, ob).meets(limits) and all(
                         m.stable(gains, ob) for m in stressed):
-                    points.append(GridPoint(gains, fixed_learning(gains), ob))
+                    points.append(GridPoint(gains, _fixed_learning(config, gains), ob))
     return points
+
+
+def _fixed_learning(config: ControllerConfig, gains: PIDGains) -> LearningSettings:
+    """Learning nothing: every rate zero, the box the start itself."""
+    return _learning_with_box(config.rbf_pid, {"eta_p": 0.0, "eta_i": 0.0, "eta_d": 0.0},
+                              {n: (v, v) for n, v in _start(gains).items()},
+                              config.sample_time_s)
 
 
 def score_candidates(plant: RigParams, controllers: Sequence[Controller], objective: Objective,
@@ -353,3 +356,71 @@ def score_candidates(plant: RigParams, controllers: Sequence[Controller], object
 def finalists(scores: np.ndarray, keep: int) -> np.ndarray:
     """Indices of the ``keep`` lowest scores, lowest first (ties in index order)."""
     return np.argsort(scores, kind="stable")[:keep]
+
+
+# The colony's coordinates over the observer family's parameters: the axis of [tune] whose
+# span bounds each, and whether it is searched on a log scale (it spans decades).
+COLONY_AXES = (("observer_kp_fraction", False), ("integral_corner_rad_s", True),
+               ("derivative_time_s", False), ("observer_rate_nm_per_sqrt_s", True),
+               ("observer_gain", False), ("observer_lead", False))
+
+
+def observer_colony_points(model: LoopModel, plant: RigParams, config: ControllerConfig,
+                           axes: Mapping[str, Sequence[float]], limits: MarginLimits,
+                           sensors: SensorModel, others: Sequence[RigParams],
+                           score: Callable[[list[GridPoint]], np.ndarray], *, n_ants: int,
+                           n_iter: int, rng: np.random.Generator) -> list[GridPoint]:
+    """The observer family's points by the paper's ant colony (tune.aco) over its
+    continuous parameters, within the span of the grid's axes (:data:`COLONY_AXES`; an axis
+    of one value is held there): k_p's fraction of k_p,lim, the integral corner, the
+    derivative time, the noise intensity, the compensation's gain and lead. An ant whose
+    loop breaks a margin limit or is unstable on one of the ``others`` plants (as
+    :func:`observer_points`) scores inf and costs no simulation; the others ``score``
+    (a batch of points -> the screen's J, N s). The best ``n_ants`` distinct points the
+    colony found, best first."""
+    ts, filter_s = config.sample_time_s, config.pid.derivative_filter_s
+    spans = {name: (min(axes[name]), max(axes[name]), log and min(axes[name]) > 0)
+             for name, log in COLONY_AXES}
+    free = [name for name, (lo, hi, _) in spans.items() if hi > lo]
+    bounds = [tuple(math.log(v) if spans[n][2] else v for v in spans[n][:2]) for n in free]
+    stressed = [LoopModel(p, ts) for p in others]
+    filters: dict[float, ObserverMatrices] = {}
+    found: dict[tuple, tuple[float, GridPoint]] = {}
+
+    def points_of(x: np.ndarray) -> list[GridPoint | None]:
+        values = {n: np.full(len(x), spans[n][0]) for n in spans}
+        for k, n in enumerate(free):
+            values[n] = np.exp(x[:, k]) if spans[n][2] else x[:, k]
+        kp_lim = margin_limited_kp(model, values["integral_corner_rad_s"],
+                                   values["derivative_time_s"], limits, filter_s)
+        out = []
+        for i, lim in enumerate(kp_lim):
+            v = {n: float(values[n][i]) for n in spans}
+            if not math.isfinite(lim):
+                out.append(None)
+                continue
+            gains = _pid(v["observer_kp_fraction"] * lim, v["integral_corner_rad_s"],
+                         v["derivative_time_s"], filter_s)
+            rate = v["observer_rate_nm_per_sqrt_s"]
+            if rate not in filters:
+                filters[rate] = design(plant, ts, ObserverSettings(rate, 0.0, 0.0), sensors)
+            ob = dataclasses.replace(filters[rate], gain=v["observer_gain"],
+                                     current_lead=v["observer_lead"])
+            ok = model.margins(gains, ob).meets(limits) and all(
+                m.stable(gains, ob) for m in stressed)
+            out.append(GridPoint(gains, _fixed_learning(config, gains), ob) if ok else None)
+        return out
+
+    def fitness(x: np.ndarray) -> np.ndarray:
+        points = points_of(x)
+        kept = [i for i, p in enumerate(points) if p is not None]
+        j = np.full(len(x), np.inf)
+        if kept:
+            j[kept] = score([points[i] for i in kept])
+        for i in kept:
+            found.setdefault(tuple(x[i]), (float(j[i]), points[i]))
+        return j
+
+    aco_minimize(fitness, bounds, n_ants=n_ants, n_iter=n_iter, vectorized=True, rng=rng)
+    ranked = sorted(found.values(), key=lambda vp: vp[0])
+    return [p for v, p in ranked[:n_ants] if math.isfinite(v)]

@@ -104,6 +104,9 @@ class TuneSettings:
                                                                 hi=1e6, unit="N m/sqrt(s)")
     grid_observer_gain: tuple[float, ...] = param(lo=0.0, lo_open=True, hi=1.0)
     grid_observer_lead: tuple[float, ...] = param(lo=0.0, hi=100.0, unit="periods")
+    observer_search: str  # "grid" (the axes' points) or "colony" (the ant colony in their span)
+    observer_aco_ants: int = param(lo=2, hi=10**5)
+    observer_aco_iterations: int = param(lo=1, hi=10**5)
     screen_keep: int = param(lo=1, hi=10**6)
     screen_first_keep: int = param(lo=1, hi=10**6)
     final_checks: int = param(lo=1, hi=10**4)
@@ -122,6 +125,9 @@ class TuneSettings:
             raise ConfigError(f"[tune] screen_first_keep = {self.screen_first_keep} is below "
                               f"screen_keep = {self.screen_keep}: the finalists are chosen "
                               "among the candidates scored on every seed")
+        if self.observer_search not in SEARCHES:
+            raise ConfigError(f"[tune] observer_search = {self.observer_search!r} is not one of "
+                              f"{', '.join(SEARCHES)}")
         unknown = [f for f in self.families if f not in FAMILIES]
         if unknown or len(set(self.families)) != len(self.families):
             raise ConfigError(f"[tune] families = {list(self.families)}: each of "
@@ -140,6 +146,7 @@ class TuneSettings:
                 "observer_lead": self.grid_observer_lead}
 
 
+SEARCHES = ("grid", "colony")  # [tune] observer_search
 FAILURE_PENALTY_N_S = 100.0  # per validation criterion a finalist breaks in a case
 
 
@@ -179,6 +186,19 @@ class _Load:
     def name(self) -> str:
         part = self.kind.part
         return f"load {self.plant.mass_kg:g} kg" + (f", {part}" if part else "")
+
+    def stress_plants(self) -> list[RigParams]:
+        """The plants of the load's stress cases (its halfway loads aside)."""
+        return [plant for case, plant in self.stress if _is_stress(case)]
+
+    def colony_score(self, points: Sequence[GridPoint]) -> np.ndarray:
+        """The first screen's J of fixed points (:func:`_screen`): the paper's case on the
+        nominal plant, the first objective seed, N s."""
+        _, seeds = self.draws()
+        net = RBFNet.for_plant(self.plant, self.controller.sample_time_s)
+        return self.case_score(self.plant, [p.controller(self.controller, net, self.ff)
+                                            for p in points], seeds[1:2], ("paper",),
+                               judged=False)[0]
 
     def draws(self) -> tuple[np.random.Generator, list[int]]:
         """The load's generator and its simulation seeds: excitation, then objective."""
@@ -256,10 +276,7 @@ def _is_stress(case: str) -> bool:
 def _prepare(load: _Load) -> tuple[GridPoint, ...]:
     """The load's grid of its family on its nominal loop's margins (the observer family's
     may be empty: no observer of the axes keeps the margins)."""
-    model = LoopModel(load.plant, load.controller.sample_time_s)
-    others = [plant for case, plant in load.stress if _is_stress(case)]
-    return tuple(load.kind.grid(model, load.plant, load.controller, load.s.axes(),
-                                load.limits, load.sensors, others))
+    return tuple(load.kind.grid(LoopModel(load.plant, load.controller.sample_time_s), load))
 
 
 def _colony_net(load: _Load) -> RBFNet:
