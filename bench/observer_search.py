@@ -54,7 +54,8 @@ def _case(args, delay: float, mass: float) -> tuple[tuple[int, float | None], ..
     cfg = load_config(overrides=[*args.set, f"loop.delay_periods={delay}"])
     ts = cfg.controller.sample_time_s
     plant = cfg.rig.at_mass(mass)
-    others = [c.plant for c in stress_cases(plant, cfg.stress, None) if c.name != "nominal"]
+    others = [c.plant for c in stress_cases(plant, cfg.stress, None, model_error=True)
+              if c.name != "nominal"]
     model = LoopModel(plant, ts)
     ff, net = FeedForward.from_motor(plant.motor), RBFNet.for_plant(plant, ts)
     spent = [0]

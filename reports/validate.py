@@ -54,8 +54,9 @@ from lowg.rig.judge import BANDED, Judge, JudgeSettings, box_corners, frozen
 from lowg.rig.margins import LoopModel, MarginLimits
 from lowg.rig.simulator import SimSettings
 from lowg.rig.stress import StressSettings, stress_cases
+from lowg.tune.families import FAMILY
 from lowg.tune.grid import box_of, worst_margins
-from lowg.tune.table import controller_of_row, row_at
+from lowg.tune.table import controller_of_row, family_of, row_at
 
 __all__ = ["FORMAT", "FORMATS_READ", "ValidateSettings", "adaptation", "case_metrics",
            "judged_scenarios", "reach_lines", "validate_gains"]
@@ -139,6 +140,7 @@ def validate_gains(gains: dict, rig: RigConfig, identified: IdentifiedRig | None
     runner = Judge(s.judge(scenarios, sensors), simulator, memo)
     cases, improvement, margins, corners, traces, unions = [], [], [], [], {}, []
     relative_ci = relative_half_widths(identified)
+    model_based = FAMILY[family_of(gains)].model_based
     ts = controller.sample_time_s
     for row in gains["rows"]:
         mass = float(row["mass_kg"])
@@ -150,7 +152,7 @@ def validate_gains(gains: dict, rig: RigConfig, identified: IdentifiedRig | None
         pinned = box_corners(tuned, box_of(tuned.learning, ts))
         learns = bool(pinned)
         margins.append(_margins(plant, tuned, ts, limits, traces, learns=learns))
-        for case in stress_cases(plant, stress, relative_ci):
+        for case in stress_cases(plant, stress, relative_ci, model_error=model_based):
             nominal = case.name == "nominal"
             criteria = runner.s.criteria_of(stress=not nominal)
             own = []  # the judged controller's figures in each scenario

@@ -27,8 +27,8 @@ class Parameter:
     every load goes (None: it holds at one load only and goes in as a load curve);
     ``load_curve``: it may be fitted over the day's loads; ``zero_allowed``: a rig may have
     it at zero (else it is positive); ``spread``: the stress set's spread that scales it
-    (``"friction"``, ``"damping"``: ``[stress] friction_spread``...) and that its 95 %
-    interval widens; ``model``: a parameter of the rig's model (False: a measurement
+    (``"friction"``, ``"damping"``, ``"model"``: ``[stress] friction_spread``...) and that
+    its 95 % interval widens; ``model``: a parameter of the rig's model (False: a measurement
     derived from one, reported but not put into the plant nor watched for drift);
     ``drift_scale``: the least scale a night's change is measured against, in its unit,
     where the value itself may be near zero (the delay: one period)."""
@@ -63,11 +63,11 @@ PARAMETERS = (
               load_curve=True),
     Parameter("ripple.std_nm", "N m", "ripple.std_nm", None, model=False),
     Parameter("buffer.inertia_kg_m", "kg m", "buffer_inertia_kg_m",
-              "buffer_override.inertia_kg_m"),
+              "buffer_override.inertia_kg_m", spread="model"),
     Parameter("buffer.damping_n_s_per_rad", "N s/rad", "buffer_damping_n_s_per_rad",
               "buffer_override.damping_n_s_per_rad", spread="damping"),
     Parameter("buffer.stiffness_n_per_rad", "N/rad", "buffer_stiffness_n_per_rad", None,
-              load_curve=True),
+              load_curve=True, spread="model"),
     Parameter("loop.delay_periods", "control periods", "loop.delay_periods",
               "loop.delay_periods", zero_allowed=True, drift_scale=1.0),
     Parameter("loop.force_sensor_lag_s", "s", "loop.force_sensor_lag_s",

@@ -88,6 +88,32 @@ def test_stress_spreads_scale_the_registered_parameters_of_their_group(cfg):
                 assert q.of(stressed) == pytest.approx(q.of(plant) * factor, rel=1e-15), q.name
 
 
+def test_the_model_error_suite_moves_every_group_in_eight_sign_patterns(cfg):
+    # Issue 22, item 4: for a model-based family, friction and damping at +-30 % and the
+    # rest of the identified model (the buffer's inertia and stiffness) at +-5 %, together,
+    # in each of the 8 sign patterns; an identified interval wider than a spread widens it.
+    # The suite holds friction and damping at their spreads: it replaces their four cases.
+    plant = cfg.rig.at_mass(30.0)
+    plain = [c.name for c in stress_cases(plant, cfg.stress)]
+    cases = {c.name: c.plant for c in stress_cases(plant, cfg.stress, {"model": 0.08},
+                                                   model_error=True)}
+    suite = [n for n in cases if n.startswith("model_error_")]
+    assert [n for n in cases if n not in suite] == [
+        n for n in plain if n[:-1] not in ("friction", "damping")]
+    assert len(plain) == len(cases) - len(suite) + 4
+    assert len(suite) == len(set(suite)) == 8
+    spread = {"friction": 0.3, "damping": 0.3, "model": 0.08}
+    for name in suite:
+        signs = dict(zip(("friction", "damping", "model"), name[-5::2], strict=True))
+        assert name[len("model_error_"):][::2] == "fdm"
+        for q in PARAMETERS:
+            k = (1 + (spread[q.spread] if signs[q.spread] == "+" else -spread[q.spread])
+                 if q.spread else 1.0)
+            assert q.of(cases[name]) == pytest.approx(q.of(plant) * k, rel=1e-15), (name, q)
+    assert {q.name for q in PARAMETERS if q.spread == "model"} == {
+        "buffer.inertia_kg_m", "buffer.stiffness_n_per_rad"}
+
+
 def test_mass_outside_range_is_rejected(cfg):
     with pytest.raises(ConfigError, match=r"mass_kg=120.0 is outside 10..100 kg"):
         cfg.rig.at_mass(120.0)

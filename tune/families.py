@@ -37,7 +37,8 @@ class Family:
     ``controller`` for a loop; ``wrong_constants``: what is wrong with them in a table
     (None: nothing); ``grid``: its tuner's points on a load; ``learns``: whether its rows
     may learn (the colony's start net and the schedule's smoothing over load are for
-    those); ``c_macro``: the gains.h
+    those); ``model_based``: its controller carries a model of the plant (it is also judged
+    on the stress set's model-error suite, rig.stress); ``c_macro``: the gains.h
     switch of its C, 1 in its tables and 0 in the others; ``c_constants``: its integer
     ``controller`` constants as gains.h macros (``LOWG_<KEY>``, 0 in other tables), with
     their notes; ``c_scalars``: its scalar
@@ -51,6 +52,7 @@ class Family:
     grid: Grid
     part: str | None = None
     learns: bool = True
+    model_based: bool = False
     columns: Mapping[str, str] = field(default_factory=dict)
     part_of_row: Callable[[Mapping[str, float], Mapping], ObserverMatrices | None] = (
         lambda row, constants: None)
@@ -98,7 +100,7 @@ PAPER = Family("rbf_pid", "the paper's RBF-PID with feed-forward", _paper_grid)
 OBSERVER = Family(
     "rbf_pid_observer",
     "a PID with feed-forward and a disturbance observer's compensation (docs/model.md)",
-    _observer_grid, part="observer", learns=False, columns=obs.COLUMNS,
+    _observer_grid, part="observer", learns=False, model_based=True, columns=obs.COLUMNS,
     part_of_row=lambda row, c: obs.from_columns(row, c["observer_delay_periods"]),
     row_of_part=obs.to_columns, constants=_observer_constants,
     wrong_constants=_wrong_observer_constants, c_macro="LOWG_OBSERVER",

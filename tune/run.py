@@ -562,16 +562,17 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
     """
     masses = sorted(loads_kg if loads_kg is not None else s.loads_kg)
     judge = dataclasses.replace(judge, realisations=s.check_realisations)
-    per_mass = []
-    for i, (m, seq) in enumerate(zip(masses, np.random.SeedSequence(s.seed).spawn(len(masses)),
-                                     strict=True)):
-        plant = rig.at_mass(m)
-        cases = [(c.name, c.plant) for c in stress_cases(plant, stress, relative_ci)]
-        cases += [(f"load {h:g} kg", rig.at_mass(h)) for h in halfway_masses(masses, i)]
-        per_mass.append((plant, seq, tuple(cases)))
-    loads = [_Load(plant, controller, scenarios, simulator, s, limits, judge, seq, cases,
-                   family, sensors, table_header(rig, controller, family))
-             for family in s.families for plant, seq, cases in per_mass]
+    seqs = np.random.SeedSequence(s.seed).spawn(len(masses))
+
+    def cases_of(i: int, family: str) -> tuple:
+        plant = rig.at_mass(masses[i])
+        return (*((c.name, c.plant) for c in stress_cases(
+            plant, stress, relative_ci, model_error=FAMILY[family].model_based)),
+                *((f"load {h:g} kg", rig.at_mass(h)) for h in halfway_masses(masses, i)))
+
+    loads = [_Load(rig.at_mass(m), controller, scenarios, simulator, s, limits, judge, seqs[i],
+                   cases_of(i, family), family, sensors, table_header(rig, controller, family))
+             for family in s.families for i, m in enumerate(masses)]
     model_nets = {d.plant.mass_kg: RBFNet.for_plant(d.plant, controller.sample_time_s)
                   for d in loads}
     colony = [d for d in loads if d.kind.learns]
