@@ -8,8 +8,9 @@ from lowg.tune.objective import Objective
 from ._cells import DIVERGED, NA, change, e, interval, metric, num, pct, settle, table, text
 from .validate import JUDGED
 
-__all__ = ["CONTROLLERS", "adaptation_table", "gain_table", "margins_table", "metrics_tables",
-           "parameters_table", "plants_table", "robustness_table", "stress_table"]
+__all__ = ["CONTROLLERS", "LAYERS", "ablation_table", "adaptation_table", "gain_table",
+           "margins_table", "metrics_tables", "parameters_table", "plants_table",
+           "robustness_table", "stress_table"]
 
 PAPER_DEVIATION_PCT = 60.0  # the paper's improvement over its PID: peak deviation
 PAPER_SETTLING_PCT = 50.0  # and settling time
@@ -154,6 +155,31 @@ def adaptation_table(val: dict | None, gains: dict | None) -> str:
     if fixed:
         verdict += f" Rows with fixed gains (all learning rates 0): {text(fixed)} kg."
     return f"<p>{e(verdict)}</p>\n" + table(head, rows)
+
+
+# The layers of reports.validate.LAYERS by the names the report uses.
+LAYERS = {"pid_ff": "PID + FF (paper)", "without_part": "the row's PID + FF alone",
+          JUDGED: "the row (+ its observer)"}
+
+
+def ablation_table(val: dict | None) -> str:
+    """What each layer of the law buys (validation ``ablation``): per load, the band of
+    each layer, nominal and in the row's worst stress case."""
+    entries = (val or {}).get("ablation")
+    if not entries:
+        return ("<p>The table's law is the paper's (no part beyond its PID + FF), or the "
+                "validation predates the ablation.</p>")
+    head = ["load (kg)", *(f"nominal: {v}" for v in LAYERS.values()), "worst stress case",
+            *(f"there: {v}" for v in LAYERS.values())]
+    rows = [[f"{a['mass_kg']:g}", *(metric(a["nominal"].get(k)) for k in LAYERS),
+             text(a.get("worst_stress_case")),
+             *(metric(a["worst_stress"].get(k)) for k in LAYERS)] for a in entries]
+    return ("<p>The band (the 95th-percentile 10 ms peak over the realisations, the worse "
+            "of the paper's case and the sweep, N) of the paper's PID + FF, of each row "
+            "with its observer taken away (the same PID + FF, tuned with the observer in "
+            "the loop) and of the row, on the nominal plant and in the row's worst stress "
+            "case. Friction and ripple feed-forward are not built (docs/tune.md).</p>\n"
+            + table(head, rows))
 
 
 def robustness_table(val: dict | None) -> str:

@@ -86,6 +86,7 @@ def render_report(run_dir: Path, *, standalone: bool = False) -> Path:
               ("margins", "Stability margins", report.margins),
               ("stress", "Stress set", report.stress),
               ("adaptation", "What the adaptation adds", report.adaptation),
+              ("ablation", "What each layer of the law buys", report.ablation),
               ("robustness", "Robustness", report.robustness),
               ("plants", "Each row's plant", report.plants),
               ("parameters", "Identified parameters", report.parameters),
@@ -243,6 +244,9 @@ class _Report(Plots):
 
     def adaptation(self) -> str:
         return details.adaptation_table(self.validation, self.gains)
+
+    def ablation(self) -> str:
+        return details.ablation_table(self.validation)
 
     def robustness(self) -> str:
         return details.robustness_table(self.validation)

@@ -23,7 +23,7 @@ controller on plants drawn uniformly from the identified parameters' 95 % interv
 """
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -225,6 +225,8 @@ def validate_gains(gains: dict, rig: RigConfig, identified: IdentifiedRig | None
                f"{r['pass_rate']:.0%} below {s.min_pass_rate:.0%}"
                for r in robustness if not r["passed"]]
     reach = _reach(gains, rig, cases, runner) if failed else []
+    layers = _ablation(gains, rig, controller, cases, runner,
+                       lambda p: stress_cases(p, stress, relative_ci, model_error=model_based))
     doc = {"format": FORMAT, "passed": not failed,
            "criteria": {**dataclasses.asdict(s.criteria()), "min_pass_rate": s.min_pass_rate,
                         "realisations": s.realisations, "quantile": s.quantile,
@@ -232,7 +234,7 @@ def validate_gains(gains: dict, rig: RigConfig, identified: IdentifiedRig | None
            "margin_limits": dataclasses.asdict(limits), "stress": dataclasses.asdict(stress),
            "cases": cases, "unions": unions, "corners": corners, "margins": margins,
            "improvement": improvement, "adaptation": adaptation(cases),
-           "robustness": robustness, "reach": reach, "failures": failed}
+           "robustness": robustness, "reach": reach, "ablation": layers, "failures": failed}
     return doc, traces
 
 
@@ -276,6 +278,47 @@ def _reach(gains: dict, rig: RigConfig, cases: Sequence[dict], runner: Judge) ->
                     "limited_by": min(narrowed, key=narrowed.get) if narrowed else None,
                     "limit_n": runner.s.criteria.peak_limit_n(mass, plant.weight_n)})
     return out
+
+
+# The layers of a law with a part beyond the paper's (reports.details.ablation_table).
+LAYERS = ("pid_ff", "without_part", JUDGED)
+
+
+def _ablation(gains: dict, rig: RigConfig, controller: ControllerConfig, cases: Sequence[dict],
+              runner: Judge, stress_set: Callable[[RigParams], list]) -> list[dict]:
+    """What each layer of the table's law buys, per load, where its family has a part
+    beyond the paper's law (the observer's; none otherwise): the band (the peak figure
+    over the paper's case and the sweep, over the realisations, N; None: diverged) of the
+    paper's PID + FF, of the row with its part taken away (its own PID + FF) and of the
+    row, on the nominal plant and in the row's worst stress case (``stress_set``: a
+    plant's stress cases, rig.stress)."""
+    if FAMILY[family_of(gains)].part is None:
+        return []
+    out = []
+    for row in gains["rows"]:
+        mass = float(row["mass_kg"])
+        plant, tuned = rig.at_mass(mass), controller_of_row(gains, row)
+        _, where = _band(cases, mass, nominal=False)
+        worst = where.split(", ")[0]
+        plants = {"nominal": plant, "worst_stress": next(
+            (c.plant for c in stress_set(plant) if c.name == worst and worst != "nominal"),
+            None)}
+        layers = (controller.pid_controller(FeedForward.from_motor(plant.motor)),
+                  dataclasses.replace(tuned, observer=None), tuned)
+        out.append({"mass_kg": mass, "worst_stress_case": worst or None, **{
+            key: {k: _banded(runner, p, c, key != "nominal")
+                  for k, c in zip(LAYERS, layers, strict=True)} if p is not None else {}
+            for key, p in plants.items()}})
+    return out
+
+
+def _banded(runner: Judge, plant: RigParams, ctrl: Controller, stress: bool) -> float | None:
+    """The band ``ctrl`` holds on ``plant``: its largest peak figure over the realisations
+    of the paper's case and the sweep, N (None: it diverges in one); the judge's memo
+    reused."""
+    peaks = [runner.figures(plant, [ctrl], name, stress=stress)[0]["peak_error_n"]
+             for name in BANDED]
+    return None if None in peaks else max(peaks)
 
 
 def _margins(plant: RigParams, tuned: Controller, sample_time_s: float, limits: MarginLimits,

@@ -9,9 +9,22 @@ import numpy as np
 import pytest
 from checks import delay_margin_holds
 
-from lowg.rig import FrictionParams, LoopParams, PIDGains, RippleParams, SensorModel, simulate
+from lowg.pipeline.config import load_config
+from lowg.reports.validate import validate_gains
+from lowg.rig import (
+    FeedForward,
+    FrictionParams,
+    LoopParams,
+    PIDGains,
+    RippleParams,
+    SensorModel,
+    simulate,
+)
+from lowg.rig.judge import BANDED, Judge
 from lowg.rig.margins import LoopModel
 from lowg.rig.observer import ObserverSettings, design
+from lowg.tune.export import gain_table
+from lowg.tune.table import controller_of_row
 
 LOOP = LoopParams(1.0, 0.001, 0.001, math.inf)
 
@@ -124,3 +137,41 @@ def test_the_loop_is_the_law_stepped_from_unit_states(cfg, loop, settings):
                                                    bc)) + dc
     g = model._g3
     np.testing.assert_allclose(ours, -np.sum(k * g, axis=1), rtol=1e-9)
+
+
+@pytest.mark.slow  # a whole validation
+def test_the_ablation_tells_what_each_layer_of_the_law_holds(cfg, hand_schedule):
+    # Issue 22, item 4: an observer table's validation reports per load the band of the
+    # paper's PID + FF, of the row without its observer and of the row, nominal and in the
+    # row's worst stress case: the row's own the figure its judged cases have, the others
+    # run afresh here with the same realisations; a table of the paper's law has none.
+    c = load_config(overrides=["validate.realisations=8"])
+    doc = gain_table(hand_schedule((10.0, 50.0), eta=(0.0, 0.0, 0.0),
+                                   observer=ObserverSettings(10.0, 0.4, 2.0)),
+                     c.rig, c.controller, run_id=None)
+    args = (c.rig, None, c.controller, c.scenarios, c.simulator, c.validate, c.margins,
+            c.stress, c.sensors)
+    val, _ = validate_gains(doc, *args)
+    judge = Judge(c.validate.judge(c.scenarios, c.sensors), c.simulator)
+    assert [a["mass_kg"] for a in val["ablation"]] == [10.0, 50.0]
+    for a, row in zip(val["ablation"], doc["rows"], strict=True):
+        plant, tuned = c.rig.at_mass(a["mass_kg"]), controller_of_row(doc, row)
+        mine = [x for x in val["cases"] if x["judged"] and x["mass_kg"] == a["mass_kg"]
+                and x["scenario"] in BANDED]
+        nominal = [x["metrics"]["peak_error_n"] for x in mine if x["stress"] == "nominal"]
+        stressed = [x for x in mine if x["stress"] not in ("nominal", "halfway")]
+        there = [x["metrics"]["peak_error_n"] for x in stressed
+                 if x["stress"] == a["worst_stress_case"]]
+        if None in there:  # diverged there: the worst a case can be
+            assert a["worst_stress"]["rbf_pid_ff"] is None
+        else:
+            assert a["worst_stress"]["rbf_pid_ff"] == max(there) == max(
+                x["metrics"]["peak_error_n"] for x in stressed)
+        assert a["nominal"]["rbf_pid_ff"] == max(nominal)
+        assert a["nominal"]["without_part"] == judge.band_n(
+            plant, dataclasses.replace(tuned, observer=None))
+        assert a["nominal"]["pid_ff"] == judge.band_n(
+            plant, c.controller.pid_controller(FeedForward.from_motor(plant.motor)))
+        assert a["worst_stress"]["pid_ff"] > 0
+    paper = gain_table(hand_schedule((10.0, 50.0)), c.rig, c.controller, run_id=None)
+    assert validate_gains(paper, *args)[0]["ablation"] == []

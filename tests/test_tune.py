@@ -185,7 +185,7 @@ def test_an_observer_table_keeps_its_margins_with_the_compensation(cfg, small):
         assert m.meets(cfg.margins)
         for name in ("gain_margin", "delay_margin_periods", "sensitivity_peak"):
             assert row[name] == pytest.approx(getattr(m, name), rel=1e-9)
-        for case in stress_cases(plant, cfg.stress):
+        for case in stress_cases(plant, cfg.stress, model_error=True):  # the observer's set
             assert LoopModel(case.plant, cfg.controller.sample_time_s).stable(
                 ctrl.gains, ctrl.observer), case.name
 
