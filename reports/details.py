@@ -5,6 +5,7 @@ table against the deployed one."""
 from lowg.identify.result import IdentifiedRig
 from lowg.tune.objective import Objective
 
+from . import validate
 from ._cells import DIVERGED, NA, change, e, interval, metric, num, pct, settle, table, text
 from .validate import JUDGED
 
@@ -158,8 +159,8 @@ def adaptation_table(val: dict | None, gains: dict | None) -> str:
 
 
 # The layers of reports.validate.LAYERS by the names the report uses.
-LAYERS = {"pid_ff": "PID + FF (paper)", "without_part": "the row's PID + FF alone",
-          JUDGED: "the row (+ its observer)"}
+LAYERS = dict(zip(validate.LAYERS, ("PID + FF (paper)", "the row's PID + FF alone",
+                                    "the row (+ its observer)"), strict=True))
 
 
 def ablation_table(val: dict | None) -> str:
@@ -167,8 +168,8 @@ def ablation_table(val: dict | None) -> str:
     each layer, nominal and in the row's worst stress case."""
     entries = (val or {}).get("ablation")
     if not entries:
-        return ("<p>The table's law is the paper's (no part beyond its PID + FF), or the "
-                "validation predates the ablation.</p>")
+        return NA if not val or entries is None else (
+            "<p>The table's law is the paper's: no part beyond its PID + FF to take away.</p>")
     head = ["load (kg)", *(f"nominal: {v}" for v in LAYERS.values()), "worst stress case",
             *(f"there: {v}" for v in LAYERS.values())]
     rows = [[f"{a['mass_kg']:g}", *(metric(a["nominal"].get(k)) for k in LAYERS),

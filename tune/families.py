@@ -21,7 +21,7 @@ from lowg.rig.observer import ObserverMatrices
 
 from .grid import GridPoint, grid_points, observer_colony_points, observer_points
 
-__all__ = ["FAMILIES", "FAMILY", "PAPER", "Family", "family_named"]
+__all__ = ["FAMILIES", "FAMILY", "OBSERVER", "PAPER", "Family"]
 
 # A family's candidates on one load: (its nominal loop, the load's tuning inputs,
 # tune.run._Load) -> points.
@@ -41,9 +41,9 @@ class Family:
     on the stress set's model-error suite, rig.stress); ``c_macro``: the gains.h
     switch of its C, 1 in its tables and 0 in the others; ``c_constants``: its integer
     ``controller`` constants as gains.h macros (``LOWG_<KEY>``, 0 in other tables), with
-    their notes; ``c_scalars``: its scalar
-    columns in the C row with their notes; ``c_arrays``: its matrices in the C row
-    (prefix, rows, columns, note), each element a column ``<prefix>_<row>_<column>``;
+    their notes; ``c_scalars``: its scalar columns in the C row with their notes;
+    ``c_arrays``: its matrices in the C row (prefix, rows, columns, note), each element a
+    column ``<prefix>_<row>_<column>``;
     ``rule``: the table's rule of it, under the part's name ``part``; ``plotted``: its
     columns the report draws over load."""
 
@@ -123,8 +123,3 @@ OBSERVER = Family(
 
 FAMILY: dict[str, Family] = {f.name: f for f in (PAPER, OBSERVER)}
 FAMILIES = tuple(FAMILY)  # the names; the first is the paper's (a lowg-gains/2 table's)
-
-
-def family_named(name: str) -> Family:
-    """The family called ``name`` (one of :data:`FAMILIES`)."""
-    return FAMILY[name]
