@@ -98,7 +98,7 @@ class TuneSettings:
     grid_eta_i: tuple[float, ...] = param(lo=0.0, hi=1e6)
     grid_eta_d: tuple[float, ...] = param(lo=0.0, hi=1e6)
     grid_dead_zone_n: tuple[float, ...] = param(lo=0.0, hi=100.0, unit="N")
-    families: tuple[str, ...]  # the controller families searched (tune.export.FAMILIES)
+    families: tuple[str, ...]  # the controller families searched (tune.families.FAMILIES)
     grid_observer_kp_fraction: tuple[float, ...] = param(lo=0.0, lo_open=True, hi=1.0)
     grid_observer_rate_nm_per_sqrt_s: tuple[float, ...] = param(lo=0.0, lo_open=True,
                                                                 hi=1e6, unit="N m/sqrt(s)")
