@@ -181,6 +181,10 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
     dz, dz_rule, dz_n = cp[j, C_DZ], int(cp[j, C_DZRULE]), int(cp[j, C_DZN])
     kp_min, ki_min, kd_min = cp[j, C_KPMIN], cp[j, C_KIMIN], cp[j, C_KDMIN]
     kp_max, ki_max, kd_max = cp[j, C_KPMAX], cp[j, C_KIMAX], cp[j, C_KDMAX]
+    # A row that learns no gain: its identifier changes nothing it applies (every gain
+    # step is 0 e J x = 0), so it runs only where its output or Jacobian is recorded.
+    identifies = kind == KIND_RBF and (eta_p != 0.0 or eta_i != 0.0 or eta_d != 0.0
+                                       or slot[S_YM] >= 0 or slot[S_JAC] >= 0)
     c, b, w = net_c[j].copy(), net_b[j].copy(), net_w[j].copy()
     c1, b1, w1 = c.copy(), b.copy(), w.copy()
     hbuf = np.empty(2 * c.shape[0])
@@ -265,7 +269,9 @@ def _run_one(j, ad, bd, adf, bdf, cc, dd, pp, harm, cp, net_c, net_b, net_w, obs
                     if kind == KIND_RBF:
                         if k == 0:
                             xin[0], xin[1], xin[2] = 0.0, y, y
-                        ym, jac = rbf_step(xin, y, c, b, w, c1, b1, w1, lr, mom, bmin, hbuf)
+                        if identifies:
+                            ym, jac = rbf_step(xin, y, c, b, w, c1, b1, w1, lr, mom, bmin,
+                                               hbuf)
                         if k >= k_static:
                             kp = _clamp(kp + eta_p * e * jac * xc1, kp_min, kp_max)
                             kd = _clamp(kd + eta_d * e * jac * xc3, kd_min, kd_max)

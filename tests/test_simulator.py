@@ -307,6 +307,29 @@ def test_batch_equals_single_runs_and_seeds(cfg, setup):
     assert np.all(np.nanmax(np.abs(other["tension_n"] - batch["tension_n"]), axis=1) > 0.05)
 
 
+def test_a_row_that_learns_nothing_applies_the_same_without_its_identifier(cfg, setup):
+    # The kernel runs a fixed RBF-PID row's identifier only where its output is recorded
+    # (every gain step is 0 e J x = 0): what it applies is the same to the bit either way,
+    # and a learning row's identifier still moves its gains.
+    plant = cfg.rig.at_mass(30.0)
+    learning = cfg.controller.rbf_pid
+    fixed = dataclasses.replace(learning, eta_p=0.0, eta_i=0.0, eta_d=0.0)
+    net = setup.default_net(plant)
+    ff = FeedForward.from_motor(plant.motor)
+    ctrls = [cfg.controller.rbf_pid_controller(net, ff, ls) for ls in (fixed, learning)]
+    sc = cfg.scenarios.paper_validation(4.0)
+    kept = ["tension_n", "voltage_v", "kp_v_per_nm", "kd_v_s_per_nm"]
+    quiet = simulate(plant, ctrls, sc, 3, signals=kept, settings=cfg.simulator)
+    heard = simulate(plant, ctrls, sc, 3, signals=[*kept, "rbf_output_nm"],
+                     settings=cfg.simulator)
+    for name in kept:
+        np.testing.assert_array_equal(quiet[name], heard[name], err_msg=name)
+    assert np.ptp(heard["rbf_output_nm"][0]) > 0.1  # the fixed row's identifier ran here
+    assert np.ptp(quiet["kp_v_per_nm"][0]) == 0.0
+    learned = quiet["kp_v_per_nm"][1]
+    assert np.nanmax(learned) > np.nanmin(learned)  # the learning row's gains moved
+
+
 def test_sensors_do_not_change_the_ripple_draw(cfg):
     # Independent streams: switching the sensor model on keeps the ripple realisation (the
     # sensors without lag, so that what the controller reads is the tension plus noise).
