@@ -3,6 +3,7 @@ realisations with a distribution-free interval, the stress set has its own band,
 config cannot put the stress set's longer delay at the margins' edge."""
 
 import dataclasses
+import functools
 import math
 import subprocess
 import sys
@@ -20,7 +21,8 @@ from lowg.rig.margins import LoopModel
 from lowg.rig.parameters import PARAMETER
 from lowg.tune import run
 from lowg.tune.export import table_header, write_gains
-from lowg.tune.grid import GridPoint, box_of, row_box, with_box
+from lowg.tune.grid import GridPoint, _fixed_learning, box_of, row_box, with_box
+from lowg.tune.parallel import Workers
 from lowg.tune.table import read_gains
 
 
@@ -335,3 +337,34 @@ def test_a_table_refused_by_its_halfway_load_alone(cfg, tables, lab, fixed_passe
     limit = fraction * 25.0 * cfg.rig.gravity_m_s2
     assert doc["failures"] == [f"25 kg, halfway, sweep: peak error "
                                f"{case['metrics']['peak_error_n']:.3g} N beyond {limit:.3g} N"]
+
+
+def test_the_family_nearest_to_passing_has_its_other_finalists_judged(cfg):
+    # Issue 21, decision 3: where the first final_checks finalists of a load all fail (here
+    # the paper's PID twice: 1.9 N against 1 N), the family nearest to passing has the rest
+    # of its finalists judged, and the best-scored one that passes becomes the row.
+    ts = cfg.controller.sample_time_s
+    plant = cfg.rig.at_mass(20.0)
+    paper = cfg.controller.pid
+    good = PIDGains(2.0, 400.0, 3.2e-3, paper.derivative_filter_s)
+    points = tuple(GridPoint(g, _fixed_learning(cfg.controller, g)) for g in (paper, paper, good))
+    judge = dataclasses.replace(cfg.validate.judge(cfg.scenarios, cfg.sensors), realisations=4)
+    s = dataclasses.replace(cfg.tune, final_checks=2)
+    load = run._Load(plant, cfg.controller, cfg.scenarios, cfg.simulator, s, cfg.margins,
+                     judge, np.random.SeedSequence(0), (("nominal", plant),), "rbf_pid",
+                     cfg.sensors, table_header(cfg.rig, cfg.controller, "rbf_pid"), points)
+    nets = (RBFNet.for_plant(plant, ts),)
+    kept = run._Finalists(((0, 0), (1, 0), (2, 0)),
+                          {k: np.array([1.0, 2.0, 3.0]) for k in ("score", "nominal", "worst",
+                                                                   "broken")})
+    judged = [run._judged(load, nets, kept.row(load, nets, 0), kept)]
+    assert not judged[0][1]
+    assert run._nearest_family([load], judged, s.families) == "rbf_pid"
+    with Workers(1) as workers:
+        walked = run._walked(functools.partial(workers.run, timeout_s=600.0), [load], [nets],
+                             [kept], judged, None)
+    row, passed, band, _ = walked[0]
+    assert passed
+    assert band < 1.0
+    assert row["kp_v_per_nm"] == good.kp_v_per_nm
+    assert run._nearest_family([load], walked, s.families) is None

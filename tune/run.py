@@ -21,6 +21,7 @@ every objective seed.
 import contextlib
 import dataclasses
 import functools
+import logging
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -74,6 +75,8 @@ __all__ = ["TuneError", "TuneSettings", "tune_loads"]
 
 
 TuneError = TaskError  # the tuning stage's failures: a task named by its load
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -430,7 +433,7 @@ def _checked(load: _Load, point: GridPoint, net: RBFNet, judge: Judge | None = N
 @dataclass(frozen=True)
 class _Finalists:
     """A load's finalists after the stress set: the candidates (point, net) by robust
-    score, best first, up to ``final_checks``, and their robust scores."""
+    score, best first (every one the screen kept), and their robust scores."""
 
     which: tuple[tuple[int, int], ...]
     robust: dict
@@ -452,7 +455,7 @@ def _finish(load: _Load, nets: Sequence[RBFNet], screened: np.ndarray
     which = load.screened(nets)
     chosen = [which[k] for k in finalists(screened, load.s.screen_keep)]
     robust = load.robust_score(load.candidates(nets, chosen), seeds[1:])
-    order = np.argsort(robust["score"], kind="stable")[:load.s.final_checks]
+    order = np.argsort(robust["score"], kind="stable")
     kept = _Finalists(tuple(chosen[k] for k in order),
                       {key: v[order] for key, v in robust.items()})
     return kept.row(load, nets, 0), kept
@@ -463,20 +466,71 @@ def _judged(load: _Load, nets: Sequence[RBFNet], row: Mapping[str, float],
     """The load's row as the validation will judge it, whether the judge passes it, its
     nominal band over the limit and the judge's memo (:meth:`Judge.figures`): ``row`` (the
     best finalist, as the schedule smoothed it) if the judge passes it; else the
-    finalists, best score first, each as it is, with its box shrunk or fixed
-    (:func:`_checked`), the first that passes; else the one whose nominal band comes
-    nearest to the limit (what the validation's "what the rig can reach" then reports)."""
+    first ``final_checks`` finalists, best score first, each as it is, with its box shrunk
+    or fixed (:func:`_checked`), the first that passes; else the one of them whose nominal
+    band comes nearest to the limit (what the validation's "what the rig can reach" then
+    reports)."""
     judge = Judge(load.judge, load.simulator)
     v = _verdict(load, _tabled(load, row), judge=judge)
     if v.passed:
         return dict(row), True, v.nominal_band, judge.memo
-    for k, (i, n) in enumerate(kept.which):
+    first = kept.which[:load.s.final_checks]
+    for k, (i, n) in enumerate(first):
         point, v = _checked(load, load.points[i], nets[n], judge)
         if v.passed:
             return kept.row(load, nets, k, point), True, v.nominal_band, judge.memo
-    bands = [_nominal_band(load, load.points[i], nets[n]) for i, n in kept.which]
+    bands = [_nominal_band(load, load.points[i], nets[n]) for i, n in first]
     best = int(np.argmin(bands))
     return kept.row(load, nets, best), False, bands[best], judge.memo
+
+
+def _finalist_judged(load: _Load, nets: Sequence[RBFNet], kept: _Finalists, k: int
+                     ) -> tuple[dict, bool, float, dict[str, dict]]:
+    """Finalist ``k`` as :func:`_judged` judges each: its row (box shrunk or fixed where
+    that passes), whether the judge passes it, its nominal band over the limit (inf where
+    its check stopped) and the judge's memo."""
+    judge = Judge(load.judge, load.simulator)
+    i, n = kept.which[k]
+    point, v = _checked(load, load.points[i], nets[n], judge)
+    return kept.row(load, nets, k, point), v.passed, v.nominal_band, judge.memo
+
+
+def _nearest_family(loads: Sequence[_Load], judged: Sequence[tuple[dict, bool, float, dict]],
+                    families: Sequence[str]) -> str | None:
+    """None where a family's rows pass at every load; else the family nearest to that:
+    failing at the fewest loads, then with the narrowest worst band, then the first of
+    ``families``."""
+    def key(family: str) -> tuple[int, float, int]:
+        mine = [j for d, j in zip(loads, judged, strict=True) if d.family == family]
+        return (sum(not ok for _, ok, _, _ in mine), max(b for _, _, b, _ in mine),
+                families.index(family))
+
+    keys = {key(f) for f in {d.family for d in loads}}
+    best = min(keys)
+    return None if best[0] == 0 else families[best[2]]
+
+
+def _walked(run: Callable[[list[Task]], list], loads: Sequence[_Load],
+            nets: Sequence[Sequence[RBFNet]], kept: Sequence[_Finalists],
+            judged: list[tuple[dict, bool, float, dict]], progress: Progress | None) -> list:
+    """When no family's rows pass at every load, the family nearest to passing
+    (:func:`_nearest_family`) has the rest of its finalists judged at the loads where it
+    fails, one task each; at each such load the best-scored one that passes becomes the
+    row. ``judged`` with those rows in place."""
+    family = _nearest_family(loads, judged, loads[0].s.families)
+    if family is None:
+        return judged
+    where = [(i, k) for i, d in enumerate(loads) if d.family == family and not judged[i][1]
+             for k in range(d.s.final_checks, len(kept[i].which))]
+    if progress is not None:
+        progress.add(len(where))
+    got = run([Task(f"{loads[i].name}: finalist {k + 1} judged", _finalist_judged,
+                    (loads[i], nets[i], kept[i], k)) for i, k in where])
+    out = list(judged)
+    for (i, _), result in zip(where, got, strict=True):
+        if result[1] and not out[i][1]:  # the first passing one in score order
+            out[i] = result
+    return out
 
 
 def _nominal_band(load: _Load, point: GridPoint, net: RBFNet) -> float:
@@ -612,6 +666,11 @@ def tune_loads(rig: RigConfig, controller: ControllerConfig, scenarios: Scenario
         judged = run([Task(f"{d.name}: the row judged as the validation judges",
                                    _judged, (d, nets[i], rows[i], kept[i]))
                               for i, d in enumerate(loads)])
+        judged = _walked(run, loads, nets, kept, judged, progress)
+    for f in dict.fromkeys(d.family for d in loads):  # lowg -v: why the family won
+        log.info("%s: %s", f, ", ".join(
+            f"{d.plant.mass_kg:g} kg {'passes' if ok else 'fails'} ({band:.3f} of its limit)"
+            for d, (_, ok, band, _) in zip(loads, judged, strict=True) if d.family == f))
     family = _best_family(loads, judged, s.families)
     mine = [j for d, j in zip(loads, judged, strict=True) if d.family == family]
     if memo is not None:
