@@ -346,7 +346,7 @@ def test_the_family_nearest_to_passing_has_its_other_finalists_judged(cfg):
     ts = cfg.controller.sample_time_s
     plant = cfg.rig.at_mass(20.0)
     paper = cfg.controller.pid
-    good = PIDGains(2.0, 400.0, 3.2e-3, paper.derivative_filter_s)
+    good = PIDGains(3.6, 500.0, 2.9e-3, paper.derivative_filter_s)  # 0.876 N measured
     points = tuple(GridPoint(g, _fixed_learning(cfg.controller, g)) for g in (paper, paper, good))
     judge = dataclasses.replace(cfg.validate.judge(cfg.scenarios, cfg.sensors), realisations=4)
     s = dataclasses.replace(cfg.tune, final_checks=2)
@@ -365,6 +365,6 @@ def test_the_family_nearest_to_passing_has_its_other_finalists_judged(cfg):
                              [kept], judged, None)
     row, passed, band, _ = walked[0]
     assert passed
-    assert band < 1.0
+    assert band < 0.95
     assert row["kp_v_per_nm"] == good.kp_v_per_nm
     assert run._nearest_family([load], walked, s.families) is None
