@@ -475,21 +475,21 @@ def _judged(load: _Load, nets: Sequence[RBFNet], row: Mapping[str, float],
     if v.passed:
         return dict(row), True, v.nominal_band, judge.memo
     first = kept.which[:load.s.final_checks]
-    for k, (i, n) in enumerate(first):
-        point, v = _checked(load, load.points[i], nets[n], judge)
-        if v.passed:
-            return kept.row(load, nets, k, point), True, v.nominal_band, judge.memo
+    for k in range(len(first)):
+        result = _finalist_judged(load, nets, kept, k, judge)
+        if result[1]:
+            return result
     bands = [_nominal_band(load, load.points[i], nets[n]) for i, n in first]
     best = int(np.argmin(bands))
     return kept.row(load, nets, best), False, bands[best], judge.memo
 
 
-def _finalist_judged(load: _Load, nets: Sequence[RBFNet], kept: _Finalists, k: int
-                     ) -> tuple[dict, bool, float, dict[str, dict]]:
+def _finalist_judged(load: _Load, nets: Sequence[RBFNet], kept: _Finalists, k: int,
+                     judge: Judge | None = None) -> tuple[dict, bool, float, dict[str, dict]]:
     """Finalist ``k`` as :func:`_judged` judges each: its row (box shrunk or fixed where
     that passes), whether the judge passes it, its nominal band over the limit (inf where
-    its check stopped) and the judge's memo."""
-    judge = Judge(load.judge, load.simulator)
+    its check stopped) and the memo of ``judge`` (a new one)."""
+    judge = judge or Judge(load.judge, load.simulator)
     i, n = kept.which[k]
     point, v = _checked(load, load.points[i], nets[n], judge)
     return kept.row(load, nets, k, point), v.passed, v.nominal_band, judge.memo
@@ -497,17 +497,20 @@ def _finalist_judged(load: _Load, nets: Sequence[RBFNet], kept: _Finalists, k: i
 
 def _nearest_family(loads: Sequence[_Load], judged: Sequence[tuple[dict, bool, float, dict]],
                     families: Sequence[str]) -> str | None:
-    """None where a family's rows pass at every load; else the family nearest to that:
-    failing at the fewest loads, then with the narrowest worst band, then the first of
-    ``families``."""
-    def key(family: str) -> tuple[int, float, int]:
-        mine = [j for d, j in zip(loads, judged, strict=True) if d.family == family]
-        return (sum(not ok for _, ok, _, _ in mine), max(b for _, _, b, _ in mine),
-                families.index(family))
+    """None where a family's rows pass at every load; else the family nearest to that
+    (:func:`_standing`)."""
+    failing, _, index = min(_standing(loads, judged, f, families)
+                            for f in {d.family for d in loads})
+    return None if failing == 0 else families[index]
 
-    keys = {key(f) for f in {d.family for d in loads}}
-    best = min(keys)
-    return None if best[0] == 0 else families[best[2]]
+
+def _standing(loads: Sequence[_Load], judged: Sequence[tuple[dict, bool, float, dict]],
+              family: str, families: Sequence[str]) -> tuple[int, float, int]:
+    """How near ``family``'s judged rows come to passing: the loads where they fail, their
+    worst nominal band over its limit, and the family's place in ``families``."""
+    mine = [j for d, j in zip(loads, judged, strict=True) if d.family == family]
+    return (sum(not ok for _, ok, _, _ in mine), max(b for _, _, b, _ in mine),
+            families.index(family))
 
 
 def _walked(run: Callable[[list[Task]], list], loads: Sequence[_Load],
@@ -685,9 +688,8 @@ def _best_family(loads: Sequence[_Load], judged: Sequence[tuple[dict, bool, floa
     band over its limit is the narrowest among those (or among all when none passes),
     the first of ``families`` on a tie."""
     def key(family: str) -> tuple[bool, float, int]:
-        mine = [j for d, j in zip(loads, judged, strict=True) if d.family == family]
-        return (not all(p for _, p, _, _ in mine), max(b for _, _, b, _ in mine),
-                families.index(family))
+        failing, band, index = _standing(loads, judged, family, families)
+        return failing > 0, band, index
 
     return min({d.family for d in loads}, key=key)
 
