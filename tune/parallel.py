@@ -132,7 +132,7 @@ class Workers:
         # killed worker leaves its registration of the pool's semaphores with loky's
         # resource tracker, which then warns of "leaked semlock objects" on the user's
         # terminal, joblib/loky#369); after an error they may be busy, and are killed.
-        self._end_pool(wait=True, kill=exc_type is not None)
+        self._end_pool(kill=exc_type is not None)
 
     @property
     def _worker_died(self) -> tuple[type[BaseException], ...]:
@@ -239,14 +239,15 @@ class Workers:
             return [i for i, t in started.items() if wall - t > timeout_s]
         return list(unfinished) if now - last > timeout_s and self._client else []
 
-    def _end_pool(self, *, wait: bool = False, kill: bool = True) -> None:
+    def _end_pool(self, *, kill: bool = True) -> None:
         """End this machine's workers, if any (the next task starts new ones): ``kill``
-        them, or let them exit; ``wait``: until the pool's manager thread has released its
-        queues' semaphores (at the end of the Workers: else, under load, the interpreter
-        may exit first and loky's resource tracker warns of leaked ones)."""
+        them, or let them exit; either way wait until the pool's manager thread has
+        released its queues' semaphores (else, under load, the interpreter may exit first,
+        as a night does right after a task past its limit, and loky's resource tracker
+        warns of leaked ones on the user's terminal)."""
         with self._lock:
             if self._pool is not None:
-                self._pool.shutdown(wait=wait, kill_workers=kill)
+                self._pool.shutdown(wait=True, kill_workers=kill)
                 self._pool = None
 
     def _error(self, tasks: Sequence[Task], unfinished, marks: Path, exc: Exception,
