@@ -7,6 +7,7 @@ through them) in the paper's case and the sweep; beside the paper's PID + FF.
 
     .venv/bin/python bench/observer.py [--masses 10 50] [--delays 0 1 2] [--screen 8]
                                        [--realisations 32] [--force-lag-s S] [--any-stable]
+                                       [--stress-stable]
                                        [--gains 0.2 0.4 ...] [--leads 0 4 ...]
                                        [--set KEY=VALUE ...]
 
@@ -14,7 +15,10 @@ Plant: the configured rig (data/rig.toml) at each load with its loop's delay rep
 observer is designed on that same plant (the identified model's role). Screen: every
 candidate over --screen realisations; the best 6 of each family again over --realisations.
 ``--any-stable``: every stable loop is a candidate, whatever its margins (what the law can
-reach on the plant, not what a table may hold); ``--force-lag-s``: the force sensor's lag
+reach on the plant, not what a table may hold); ``--stress-stable``: only candidates whose
+loop is also stable on every plant of the stress set, the model-error suite's included (as
+the tuner's observer grid requires, tune.grid.observer_points: the observer keeps its model
+of the nominal plant there); ``--force-lag-s``: the force sensor's lag
 replaced too (a study's "2 ms lag"); ``--gains``, ``--leads``: the compensation's axes. Each
 best controller's figure is given as the 95th percentile and, after the slash, the median
 over the realisations (a single run's figure is near the median, not the 95th percentile).
@@ -32,6 +36,7 @@ from lowg.rig.criteria import realisation_seeds
 from lowg.rig.margins import LoopModel
 from lowg.rig.metrics import averaged_peaks
 from lowg.rig.observer import ObserverSettings, design
+from lowg.rig.stress import stress_cases
 
 PID_AXES = {"kp": (1.5, 2.0, 3.0, 4.0, 5.0, 6.0), "ki_ts": (0.1, 0.2, 0.3, 0.5, 0.8),
             "kd_over_ts": (0.5, 1.0, 2.0, 3.5)}
@@ -44,7 +49,8 @@ CHUNK = 32  # controllers per simulate call (its traces are held in memory)
 
 def _peaks(cfg, plant, ctrls, n_real, q=0.95):
     """The ``q`` quantile of each controller's peak over the realisations, max over the
-    paper's case and the sweep, N."""
+    paper's case and the sweep, N: the judge's order statistic (the ceil(q n)-th smallest,
+    rig.criteria.case_statistics), inf where the realisations it falls on diverged."""
     if len(ctrls) > CHUNK:
         return np.concatenate([_peaks(cfg, plant, ctrls[i:i + CHUNK], n_real, q)
                                for i in range(0, len(ctrls), CHUNK)])
@@ -57,7 +63,7 @@ def _peaks(cfg, plant, ctrls, n_real, q=0.95):
                      settings=cfg.simulator)
         pk = averaged_peaks(r.tension_error_n, r.time_s, 10, start).reshape(len(ctrls), -1)
         pk[np.isfinite(r.diverged_at_s).reshape(len(ctrls), -1)] = np.inf
-        worst = np.maximum(worst, np.quantile(pk, q, axis=1))
+        worst = np.maximum(worst, np.quantile(pk, q, axis=1, method="inverted_cdf"))
     return worst
 
 
@@ -88,6 +94,7 @@ def main() -> None:
     ap.add_argument("--realisations", type=int, default=32)
     ap.add_argument("--force-lag-s", type=float, default=None)
     ap.add_argument("--any-stable", action="store_true")
+    ap.add_argument("--stress-stable", action="store_true")
     ap.add_argument("--gains", type=float, nargs="+", default=list(OBSERVER_AXES["gain"]))
     ap.add_argument("--leads", type=float, nargs="+", default=list(OBSERVER_AXES["lead"]))
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -99,6 +106,9 @@ def main() -> None:
     def kept(m) -> bool:
         return m.stable if args.any_stable else m.meets(cfg.margins)
 
+    def stress_stable(stressed, gains, ob=None) -> bool:
+        return not args.stress_stable or all(s.stable(gains, ob) for s in stressed)
+
     print(f"{'delay':>5} {'kg':>4} {'PID+FF':>7} {'best PID':>11} {'+observer':>11}  "
           "observer row (k_p, k_i T_s, k_d/T_s; rate, gain, lead)   s")
     for delay, mass in itertools.product(args.delays, args.masses):
@@ -108,17 +118,19 @@ def main() -> None:
         plant = plant.replace(loop=plant.loop.replace(delay_periods=delay, **lag))
         ff = FeedForward.from_motor(plant.motor)
         model = LoopModel(plant, ts)
+        stressed = [LoopModel(c.plant, ts) for c in stress_cases(plant, cfg.stress,
+                                                                 model_error=True)[1:]]
         pids = [PIDGains(kp, ki / ts, kd * ts) for kp, ki, kd in itertools.product(
             *PID_AXES.values())]
         feasible = [g for g, m in zip(pids, model.margins_of(pids), strict=True)
-                    if kept(m)]
+                    if kept(m) and stress_stable(stressed, g)]
         pid_peak, pid_median, _ = _best(
             cfg, plant, [Controller("pid", g, ts, ff) for g in feasible], args)
         observed, labels = [], []
         for g, (rate, gain, lead) in itertools.product(
                 pids, itertools.product(*axes.values())):
             ob = design(plant, ts, ObserverSettings(rate, gain, lead), cfg.sensors)
-            if kept(model.margins(g, ob)):
+            if kept(model.margins(g, ob)) and stress_stable(stressed, g, ob):
                 observed.append(Controller("pid", g, ts, ff, observer=ob))
                 labels.append((g.kp_v_per_nm, g.ki_v_per_nm_s * ts, g.kd_v_s_per_nm / ts,
                                rate, gain, lead))
