@@ -156,9 +156,11 @@ def test_a_task_past_its_time_limit_is_named_not_waited_for(cfg, small):
     slow = dataclasses.replace(small, loads_kg=(10.0, 50.0), task_timeout_s=1.0,
                                validation_s=3000.0, grid_kp_fraction=(0.25, 0.5, 0.75, 1.0))
     # The first task past 1 s is named: a grid part (each over a minute of simulation) or,
-    # on a machine slower than the limit, the grid on the margins before it.
-    with pytest.raises(TuneError, match=r"the task load [15]0 kg: grid (part 1/1|on the "
-                                        r"margins).* ran past task_timeout_s = 1 s"):
+    # on a machine slower than the limit, a task of the round before it (the grid on the
+    # margins, or the colony's start net, over 1 s on this machine).
+    with pytest.raises(TuneError, match=r"the task load [15]0 kg: (grid (part 1/1|on the "
+                                        r"margins)|RBF start by the ant colony).* ran past "
+                                        r"task_timeout_s = 1 s"):
         _tune(cfg, slow, workers=Workers(2))
 
 
