@@ -94,8 +94,9 @@ def step_ns(folder: Path, flags: list[str], exe: Path) -> tuple[int, float]:
     """(samples per pass, best ns per lowg_step) of the harness built with ``flags``."""
     src = exe.with_suffix(".c")
     src.write_text(HARNESS % {"repeats": REPEATS})
-    subprocess.run(["cc", "-std=c99", "-O2", *flags, "-I", str(folder), str(src),
-                    str(folder / "lowg_controller.c"), "-o", str(exe), "-lm"], check=True)
+    law = sorted(str(p) for p in folder.glob("lowg_*.c"))  # the controller and its observer
+    subprocess.run(["cc", "-std=c99", "-O2", *flags, "-I", str(folder), str(src), *law,
+                    "-o", str(exe), "-lm"], check=True)
     vectors = sorted(str(p) for p in (folder / "vectors").glob("*.csv"))
     out = subprocess.run([str(exe), *vectors], capture_output=True, text=True,
                          check=True).stdout.split()
