@@ -9,7 +9,10 @@ validation case), over several noise seeds, in the ideal loop, with one period o
 and a 2 ms force-sensor lag, and with two periods of delay; beside it, the paper's PID +
 FF (paper gains) on the same plant and loop. Printed per rig and load: divergence and the
 10 ms-averaged peak ratio tuned / PID + FF (the issue's targets: no divergence, at most
-0.6 with the delay and lag, at most 0.5 in the ideal loop).
+0.6 with the delay and lag, at most 0.5 in the ideal loop). Also in the two loops of
+issue 21's must-show 6 (the independent simulator's): the rig's own loop, and one period
+more with the force sensor's lag at 2 ms (our reading of "plus a 2 ms force-sensor lag":
+the lag is 2 ms, as in the "delay 1 + lag 2 ms" loop), against at most 0.5 and 0.6.
 
 With ``--oracle``, beside the table: the best that any fixed PID + FF the table could hold
 reaches on the true rig, knowing its truth (a bound, not a controller): PIDs on a wide grid
@@ -65,6 +68,16 @@ ORACLE_KP_FRACTIONS = (0.6, 0.8, 1.0)
 ORACLE_TRIES = 10  # --verdicts: the best nominal PIDs judged on the stress set, in turn
 
 
+EXTERNAL = {"own": 0.5, "own + 1 + lag 2 ms": 0.6}  # issue 21, must-show 6: the limits
+
+
+def external_loops(truth: LoopParams) -> dict[str, LoopParams]:
+    """The loops of issue 21's must-show 6: the rig's own, and one period more with a 2 ms
+    force-sensor lag."""
+    return {"own": truth, "own + 1 + lag 2 ms": truth.replace(
+        delay_periods=truth.delay_periods + 1.0, force_sensor_lag_s=0.002)}
+
+
 def loops(truth: LoopParams) -> dict[str, LoopParams]:
     """The three loops of the independent check."""
     return {"ideal": truth.replace(delay_periods=0.0, force_sensor_lag_s=0.0,
@@ -113,7 +126,7 @@ def main() -> None:
                 tuned = controller_of_row(gains, row)
                 pid_ff = base.controller.pid_controller(FeedForward.from_motor(plant.motor))
                 res = {"mass_kg": row["mass_kg"]}
-                for name, loop in loops(plant.loop).items():
+                for name, loop in {**loops(plant.loop), **external_loops(plant.loop)}.items():
                     res[name] = _ratio(_peaks(truth, plant.replace(loop=loop),
                                               [tuned, pid_ff], args.seeds))
                 if args.oracle:
@@ -145,6 +158,12 @@ def main() -> None:
                       f"{o['best_ideal']:.2f}, best delay + lag {o['best_delay_lag']:.2f}; "
                       f"best at both: {o['joint'][0]:.2f} / {o['joint'][1]:.2f} "
                       f"({o['joint_gains']})")
+    deployed = [e for e in out if e["nightly_exit"] == 0]
+    for name, limit in EXTERNAL.items():
+        held = sum(all(r[name]["diverged"] == 0 and r[name]["ratio"] <= limit
+                       for r in e["loads"]) for e in deployed)
+        print(f"{name}: {held} of {len(deployed)} deployed tables never diverge and keep at "
+              f"most {limit:g} of PID + FF at every load")
 
 
 def oracle_meets(truth, plant, pid_ff: Controller) -> dict:
