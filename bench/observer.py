@@ -107,7 +107,7 @@ def main() -> None:
         return m.stable if args.any_stable else m.meets(cfg.margins)
 
     def stress_stable(stressed, gains, ob=None) -> bool:
-        return not args.stress_stable or all(s.stable(gains, ob) for s in stressed)
+        return all(s.stable(gains, ob) for s in stressed)
 
     print(f"{'delay':>5} {'kg':>4} {'PID+FF':>7} {'best PID':>11} {'+observer':>11}  "
           "observer row (k_p, k_i T_s, k_d/T_s; rate, gain, lead)   s")
@@ -118,8 +118,8 @@ def main() -> None:
         plant = plant.replace(loop=plant.loop.replace(delay_periods=delay, **lag))
         ff = FeedForward.from_motor(plant.motor)
         model = LoopModel(plant, ts)
-        stressed = [LoopModel(c.plant, ts) for c in stress_cases(plant, cfg.stress,
-                                                                 model_error=True)[1:]]
+        stressed = ([LoopModel(c.plant, ts) for c in stress_cases(
+            plant, cfg.stress, model_error=True)[1:]] if args.stress_stable else [])
         pids = [PIDGains(kp, ki / ts, kd * ts) for kp, ki, kd in itertools.product(
             *PID_AXES.values())]
         feasible = [g for g, m in zip(pids, model.margins_of(pids), strict=True)
